@@ -1,0 +1,119 @@
+"""The ``starnet`` command line: parse options, call one pipeline or model function, print.
+
+Bad input anywhere surfaces as one line ``error: <file>: <problem>`` and exit status 1.
+"""
+
+from __future__ import annotations
+
+import sys
+from enum import Enum
+from pathlib import Path
+
+import typer
+
+from pipeline.errors import InputError
+from pipeline.progress import console
+
+app = typer.Typer(
+    name="starnet",
+    help="StarNet: drone recordings (inD, INTERACTION) -> staged tables -> samples -> trained predictors.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+class DatasetName(str, Enum):
+    interaction = "interaction"
+    inD = "inD"
+
+
+class OutputFormat(str, Enum):
+    table = "table"
+    csv = "csv"
+    json = "json"
+
+
+@app.command()
+def prepare(
+    dataset: DatasetName = typer.Argument(..., help="Raw layout: 'interaction' or 'inD'.", case_sensitive=False),
+    raw: Path = typer.Option(..., "--raw", help="Folder of the raw release (official layout)."),
+    out: Path = typer.Option(Path("staged"), "--out", help="Staged data folder (shared by all datasets)."),
+    workers: int = typer.Option(0, "--workers", help="Worker processes; 0 = all cores."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Stage good recordings, list the bad ones."),
+) -> None:
+    """Stage raw CSV tracks and Lanelet2 maps as Parquet tables (tracks, recordings, polylines, lanelets).
+
+    Re-running skips everything that is current; an interrupted run resumes.
+
+    Examples:
+
+      starnet prepare interaction --raw ~/data/INTERACTION-Dataset-DR-v1_1 --out staged
+
+      starnet prepare inD --raw ~/data/inD-dataset-v1.0 --out staged --workers 2
+    """
+    from pipeline.prepare import prepare as run
+
+    report = run(dataset.value, raw, out, workers or None, skip_bad)
+    console.print(
+        f"staged {len(report.staged)} outputs ({report.rows:,} track rows), {len(report.current)} current, "
+        f"{len(report.skipped)} skipped, {len(report.removed)} removed in {report.seconds:.1f} s -> {out}"
+    )
+    for line in report.skipped:
+        console.print(f"  skipped: {line}")
+    if report.skipped:
+        raise typer.Exit(1)
+
+
+@app.command()
+def query(
+    sql: str = typer.Argument(..., help="SQL over the views recordings, tracks, polylines, lanelets, samples, ..."),
+    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder."),
+    fmt: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table, csv (with header) or json."),
+    output: Path | None = typer.Option(None, "--output", help="Write the result to this file instead of stdout."),
+) -> None:
+    """Run SQL (DuckDB) over every staged table.
+
+    Examples:
+
+      starnet query "SELECT split, count(*) FROM recordings GROUP BY split"
+
+      starnet query "SELECT * FROM tracks LIMIT 5" --format csv --output head.csv
+    """
+    import polars as pl
+
+    from pipeline.query import run_query
+
+    result = run_query(data, sql)
+    df = result.pl() if result is not None else pl.DataFrame()
+    if fmt is OutputFormat.csv:
+        text = df.write_csv()
+    elif fmt is OutputFormat.json:
+        text = df.write_json()
+    else:
+        with pl.Config(tbl_rows=50, tbl_cols=-1, fmt_str_lengths=40, tbl_width_chars=200):
+            text = str(df)
+    if output is None:
+        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+    else:
+        from pipeline.store import atomic_path
+
+        tmp = atomic_path(output)
+        tmp.write_text(text)
+        tmp.replace(output)
+
+
+def main() -> None:
+    """Console-script entry: one line per bad-input error, exit status 1."""
+    try:
+        app()
+    except InputError as exc:
+        console.print(f"[red]error:[/] {exc}", markup=True, highlight=False, soft_wrap=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        console.print("interrupted: finished outputs are kept; rerun to resume")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,35 @@
+"""Raw dataset adapters, one module per release layout, behind :class:`base.RawDataset`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import polars as pl
+
+from pipeline.config import PrepareConfig
+from pipeline.datasets.base import RawDataset, RecordingSource
+from pipeline.datasets.ind import InDDataset
+from pipeline.datasets.interaction import InteractionDataset
+from pipeline.errors import InputError
+
+#: CLI name (lower case) -> canonical dataset name.
+DATASETS = {"interaction": "interaction", "ind": "inD"}
+
+
+def open_dataset(name: str, raw: Path, cfg: PrepareConfig, warn: Callable[[str], None]) -> RawDataset:
+    """The adapter for ``name`` ('interaction' or 'inD', any case) over the folder ``raw``."""
+    key = name.lower()
+    if key not in DATASETS:
+        raise InputError(name, f"unknown dataset (known: {', '.join(DATASETS.values())})")
+    if not Path(raw).is_dir():
+        raise InputError(raw, "raw data folder not found")
+    if key == "interaction":
+        return InteractionDataset(raw, warn)
+    return InDDataset(raw, cfg, warn)
+
+
+def read_recording(rec: RecordingSource) -> pl.DataFrame:
+    """One recording's tracks in the common schema, by the adapter of its dataset."""
+    reader = InteractionDataset if rec.dataset == InteractionDataset.name else InDDataset
+    return reader.read_tracks(rec)

@@ -1,0 +1,282 @@
+"""``starnet prepare``: raw recordings and maps -> staged, hive-partitioned Parquet tables.
+
+Work is split into independent jobs (one per map, one per recording) that run in worker
+processes; the parent only records finished jobs in the manifest, so an interrupted run
+resumes where it stopped and a rerun skips everything that is current.
+
+Layout under OUT (``D`` dataset, ``L`` location, ``R`` recording)::
+
+    tracks/dataset=D/location=L/R.parquet
+    recordings/dataset=D/location=L/recordings.parquet
+    polylines/dataset=D/location=L/map.parquet
+    lanelets/dataset=D/location=L/map.parquet
+    _manifest.json
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+import pyarrow as pa
+
+from pipeline.config import PrepareConfig, config_hash
+from pipeline.datasets import open_dataset, read_recording
+from pipeline.datasets.base import MapSource, RecordingSource
+from pipeline.errors import InputError
+from pipeline.geometry import polyline_length
+from pipeline.lanelet_map import LaneletMap
+from pipeline.progress import console, human_rate, progress_bar
+from pipeline.store import Manifest, remove_stale_temporaries, write_parquet
+
+
+def partition(table: str, dataset: str, location: str) -> str:
+    return f"{table}/dataset={dataset}/location={location}"
+
+
+def track_output(rec: RecordingSource) -> str:
+    return f"{partition('tracks', rec.dataset, rec.location)}/{rec.recording}.parquet"
+
+
+def map_outputs(src: MapSource) -> tuple[str, str]:
+    return (
+        f"{partition('polylines', src.dataset, src.location)}/map.parquet",
+        f"{partition('lanelets', src.dataset, src.location)}/map.parquet",
+    )
+
+
+def _sha256(paths: tuple[Path, ...]) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        with p.open("rb") as fh:
+            while chunk := fh.read(1 << 22):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def stage_recording(rec: RecordingSource, target: Path, cfg: PrepareConfig) -> dict[str, Any]:
+    """Read, validate and write one recording's tracks; returns its ``recordings`` row."""
+    df = read_recording(rec)
+    write_parquet(df.to_arrow(), target, cfg.row_group_bytes)
+    steps = df["step"]
+    vehicles = df.filter(pl.col("is_vehicle"))["track_id"].n_unique()
+    return {
+        "recording": rec.recording,
+        "split": rec.split,
+        "source_frame_rate": rec.frame_rate,
+        "first_step": int(steps.min()),
+        "last_step": int(steps.max()),
+        "num_steps": int(steps.max()) - int(steps.min()) + 1,
+        "num_tracks": df["track_id"].n_unique(),
+        "num_vehicles": vehicles,
+        "num_rows": df.height,
+        "source_files": [p.name for p in rec.files],
+        "source_fingerprint": _sha256(rec.files),
+    }
+
+
+def _map_tables(lmap: LaneletMap) -> tuple[pa.Table, pa.Table]:
+    rows: list[dict[str, Any]] = []
+    for b in lmap.boundaries:
+        rows.append({"kind": "road_boundary", "type": b.type, "source_id": b.way_id, "xy": b.xy})
+    for ll in lmap.lanelets.values():
+        if ll.drivable:
+            rows.append({"kind": "centerline", "type": ll.subtype, "source_id": ll.id, "xy": ll.centerline})
+    polylines = pa.table({
+        "polyline_id": pa.array(range(len(rows)), pa.int32()),
+        "kind": [r["kind"] for r in rows],
+        "type": [r["type"] for r in rows],
+        "source_id": pa.array([r["source_id"] for r in rows], pa.int64()),
+        "num_points": pa.array([len(r["xy"]) for r in rows], pa.int32()),
+        "length_m": [polyline_length(r["xy"]) for r in rows],
+        "x": [r["xy"][:, 0].tolist() for r in rows],
+        "y": [r["xy"][:, 1].tolist() for r in rows],
+    })
+    preds: dict[int, list[int]] = {i: [] for i in lmap.lanelets}
+    for a, succ in lmap.successors.items():
+        for b in succ:
+            preds[b].append(a)
+    lls = sorted(lmap.lanelets.values(), key=lambda ll: ll.id)
+    i64 = pa.list_(pa.int64())
+    lanelets = pa.table({
+        "lanelet_id": pa.array([ll.id for ll in lls], pa.int64()),
+        "subtype": [ll.subtype for ll in lls],
+        "drivable": [ll.drivable for ll in lls],
+        "one_way": [ll.one_way for ll in lls],
+        "left_way_ids": pa.array([list(ll.left.way_ids) for ll in lls], i64),
+        "right_way_ids": pa.array([list(ll.right.way_ids) for ll in lls], i64),
+        "left_inverted": [ll.left.inverted for ll in lls],
+        "right_inverted": [ll.right.inverted for ll in lls],
+        "left_x": [ll.left.xy[:, 0].tolist() for ll in lls],
+        "left_y": [ll.left.xy[:, 1].tolist() for ll in lls],
+        "right_x": [ll.right.xy[:, 0].tolist() for ll in lls],
+        "right_y": [ll.right.xy[:, 1].tolist() for ll in lls],
+        "center_x": [ll.centerline[:, 0].tolist() for ll in lls],
+        "center_y": [ll.centerline[:, 1].tolist() for ll in lls],
+        "successors": pa.array([lmap.successors.get(ll.id, []) for ll in lls], i64),
+        "predecessors": pa.array([sorted(preds[ll.id]) for ll in lls], i64),
+    })
+    return polylines, lanelets
+
+
+def stage_map(src: MapSource, targets: tuple[Path, Path], cfg: PrepareConfig) -> dict[str, Any]:
+    """Parse one map and write its polylines and lanelets tables."""
+    lmap = src.load(cfg.map)
+    polylines, lanelets = _map_tables(lmap)
+    write_parquet(polylines, targets[0], cfg.row_group_bytes)
+    write_parquet(lanelets, targets[1], cfg.row_group_bytes)
+    return {"lanelets": lanelets.num_rows, "polylines": polylines.num_rows}
+
+
+@dataclass
+class PrepareReport:
+    """What a run did; printed by the CLI."""
+
+    staged: list[str] = field(default_factory=list)
+    current: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    removed: list[str] = field(default_factory=list)
+    rows: int = 0
+    seconds: float = 0.0
+
+
+@dataclass(frozen=True)
+class _Job:
+    kind: str  # "map" | "recording"
+    output: str
+    inputs: tuple[Path, ...]
+    source: MapSource | RecordingSource
+
+
+def _run_job(job: _Job, root: Path, cfg: PrepareConfig) -> dict[str, Any]:
+    if job.kind == "map":
+        assert isinstance(job.source, MapSource)
+        a, b = map_outputs(job.source)
+        return stage_map(job.source, (root / a, root / b), cfg)
+    assert isinstance(job.source, RecordingSource)
+    return stage_recording(job.source, root / job.output, cfg)
+
+
+def _write_recordings_tables(dataset: str, recs: list[RecordingSource], manifest: Manifest,
+                             root: Path, cfg: PrepareConfig) -> None:
+    by_loc: dict[str, list[dict[str, Any]]] = {}
+    for rec in recs:
+        entry = manifest.entries.get(track_output(rec))
+        if entry is not None:
+            by_loc.setdefault(rec.location, []).append(entry["meta"])
+    for loc, rows in by_loc.items():
+        table = pl.DataFrame(sorted(rows, key=lambda r: r["recording"])).to_arrow()
+        write_parquet(table, root / partition("recordings", dataset, loc) / "recordings.parquet", cfg.row_group_bytes)
+
+
+def _prune(dataset: str, keep: set[str], manifest: Manifest, root: Path) -> list[str]:
+    """Delete staged files of this dataset whose raw inputs are gone."""
+    removed = []
+    for table in ("tracks", "polylines", "lanelets", "recordings"):
+        base = root / table / f"dataset={dataset}"
+        if not base.is_dir():
+            continue
+        for path in sorted(base.rglob("*.parquet")):
+            rel = path.relative_to(root).as_posix()
+            if rel not in keep:
+                path.unlink()
+                manifest.forget(rel)
+                removed.append(rel)
+    return removed
+
+
+def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip_bad: bool = False,
+            cfg: PrepareConfig | None = None) -> PrepareReport:
+    """Stage one raw dataset folder into ``out``. Raises InputError on bad input (unless
+    ``skip_bad``, which stages the rest and reports what it skipped)."""
+    cfg = cfg or PrepareConfig()
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)
+    ds = open_dataset(dataset, Path(raw), cfg, warn=lambda m: console.print(f"[yellow]warning:[/] {m}"))
+    name = ds.name
+    maps, recs = ds.maps(), ds.recordings()
+    chash = config_hash(cfg)
+    manifest = Manifest(out)
+    jobs = [_Job("map", map_outputs(m)[0], (m.path, *m.depends_on), m) for m in maps]
+    jobs += [_Job("recording", track_output(r), r.files, r) for r in recs]
+
+    report = PrepareReport()
+    todo = []
+    for job in jobs:
+        extra_ok = job.kind != "map" or (out / map_outputs(job.source)[1]).is_file()  # type: ignore[arg-type]
+        if extra_ok and manifest.is_current(job.output, chash, list(job.inputs)):
+            report.current.append(job.output)
+        else:
+            todo.append(job)
+    keep = {j.output for j in jobs} | {map_outputs(m)[1] for m in maps}
+    keep |= {f"{partition('recordings', name, loc)}/recordings.parquet" for loc in {r.location for r in recs}}
+
+    def finish(job: _Job, meta: dict[str, Any]) -> None:
+        manifest.record(job.output, chash, list(job.inputs), meta)
+        manifest.save()
+        report.staged.append(job.output)
+        report.rows += int(meta.get("num_rows", 0))
+
+    total_rows = 0
+    try:
+        with progress_bar() as bar:
+            task = bar.add_task(f"prepare {name}", total=len(todo), rate="")
+            for job, result in _execute(todo, out, cfg, workers):
+                if isinstance(result, InputError):
+                    if not skip_bad:
+                        raise result
+                    console.print(f"[red]skipped:[/] {result}")
+                    report.skipped.append(str(result))
+                else:
+                    finish(job, result)
+                    total_rows += int(result.get("num_rows", 0))
+                bar.update(task, advance=1, rate=human_rate(total_rows, time.perf_counter() - t0, "rows"))
+    finally:
+        manifest.save()
+    _write_recordings_tables(name, recs, manifest, out, cfg)
+    report.removed = _prune(name, keep, manifest, out)
+    manifest.save()
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def _execute(jobs: list[_Job], root: Path, cfg: PrepareConfig, workers: int | None):
+    """Yield (job, result or InputError) as jobs finish, biggest inputs first."""
+    jobs = sorted(jobs, key=lambda j: -sum(p.stat().st_size for p in j.inputs))
+    workers = workers or os.cpu_count() or 1
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            try:
+                yield job, _run_job(job, root, cfg)
+            except InputError as exc:
+                yield job, exc
+        return
+    # One Polars thread per worker: the workers already use every core.
+    old = os.environ.get("POLARS_MAX_THREADS")
+    os.environ["POLARS_MAX_THREADS"] = "1"
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"))
+    try:
+        pending: dict[Future, _Job] = {pool.submit(_run_job, j, root, cfg): j for j in jobs}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                job = pending.pop(fut)
+                try:
+                    yield job, fut.result()
+                except InputError as exc:
+                    yield job, exc
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        if old is None:
+            os.environ.pop("POLARS_MAX_THREADS", None)
+        else:
+            os.environ["POLARS_MAX_THREADS"] = old

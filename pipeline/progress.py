@@ -1,0 +1,39 @@
+"""Rich progress bars with counts and a rate, shared by every long-running command."""
+
+from __future__ import annotations
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+#: Diagnostics and progress go to stderr so stdout stays clean for query results.
+console = Console(stderr=True, soft_wrap=True)
+
+
+def progress_bar(transient: bool = False) -> Progress:
+    """A bar showing done/total, a free ``rate`` field (e.g. '812k rows/s'), elapsed and ETA."""
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=transient,
+    )
+
+
+def human_rate(count: float, seconds: float, unit: str) -> str:
+    """'812k rows/s' style rate text."""
+    rate = count / seconds if seconds > 0 else 0.0
+    for scale, suffix in ((1e6, "M"), (1e3, "k")):
+        if rate >= scale:
+            return f"{rate / scale:.1f}{suffix} {unit}/s"
+    return f"{rate:.0f} {unit}/s"
