@@ -61,8 +61,6 @@ def prepare(
     )
     for line in report.skipped:
         console.print(f"  skipped: {line}")
-    if report.skipped:
-        raise typer.Exit(1)
 
 
 @app.command()

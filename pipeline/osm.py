@@ -120,6 +120,11 @@ def read_osm(path: Path, projector: Projector) -> OsmData:
         raise InputError(path, "map file not found")
     if path.stat().st_size == 0:
         raise InputError(path, "empty map file")
+    with path.open("rb") as fh:
+        head = fh.read(1 << 16)
+    doctype, root_at = head.find(b"<!DOCTYPE"), head.find(b"<osm")
+    if doctype >= 0 and (root_at < 0 or doctype < root_at):
+        raise InputError(path, "document declares a DOCTYPE (entities/DTDs are refused for safety)")
     try:
         tree = etree.parse(str(path), _hardened_parser())
     except etree.XMLSyntaxError as exc:

@@ -61,6 +61,13 @@ def _sha256(paths: tuple[Path, ...]) -> str:
     return h.hexdigest()
 
 
+#: Column order of the ``recordings`` table (the rows come from the manifest's JSON).
+RECORDING_COLUMNS = [
+    "recording", "split", "source_frame_rate", "first_step", "last_step", "num_steps", "num_tracks",
+    "num_vehicles", "num_rows", "source_files", "source_fingerprint",
+]
+
+
 def stage_recording(rec: RecordingSource, target: Path, cfg: PrepareConfig) -> dict[str, Any]:
     """Read, validate and write one recording's tracks; returns its ``recordings`` row."""
     df = read_recording(rec)
@@ -164,16 +171,20 @@ def _run_job(job: _Job, root: Path, cfg: PrepareConfig) -> dict[str, Any]:
     return stage_recording(job.source, root / job.output, cfg)
 
 
-def _write_recordings_tables(dataset: str, recs: list[RecordingSource], manifest: Manifest,
-                             root: Path, cfg: PrepareConfig) -> None:
+def _write_recordings_tables(dataset: str, recs: list[RecordingSource], manifest: Manifest, root: Path,
+                             cfg: PrepareConfig, changed: set[str]) -> None:
+    """(Re)write each location's ``recordings`` table where a recording changed or it is missing."""
     by_loc: dict[str, list[dict[str, Any]]] = {}
     for rec in recs:
         entry = manifest.entries.get(track_output(rec))
         if entry is not None:
             by_loc.setdefault(rec.location, []).append(entry["meta"])
     for loc, rows in by_loc.items():
-        table = pl.DataFrame(sorted(rows, key=lambda r: r["recording"])).to_arrow()
-        write_parquet(table, root / partition("recordings", dataset, loc) / "recordings.parquet", cfg.row_group_bytes)
+        target = root / partition("recordings", dataset, loc) / "recordings.parquet"
+        if target.is_file() and loc not in changed:
+            continue
+        table = pl.DataFrame(sorted(rows, key=lambda r: r["recording"])).select(RECORDING_COLUMNS)
+        write_parquet(table.to_arrow(), target, cfg.row_group_bytes)
 
 
 def _prune(dataset: str, keep: set[str], manifest: Manifest, root: Path) -> list[str]:
@@ -242,8 +253,10 @@ def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip
                 bar.update(task, advance=1, rate=human_rate(total_rows, time.perf_counter() - t0, "rows"))
     finally:
         manifest.save()
-    _write_recordings_tables(name, recs, manifest, out, cfg)
     report.removed = _prune(name, keep, manifest, out)
+    changed = {j.source.location for j in todo if j.output in report.staged}
+    changed |= {loc for loc in {r.location for r in recs} if any(f"location={loc}/" in p for p in report.removed)}
+    _write_recordings_tables(name, recs, manifest, out, cfg, changed)
     manifest.save()
     report.seconds = time.perf_counter() - t0
     return report

@@ -28,7 +28,7 @@ def fingerprint(path: Path) -> list[int]:
 
 def atomic_path(target: Path) -> Path:
     """A temporary sibling of ``target`` (same folder, so the rename is atomic)."""
-    return target.with_name(f"{_TMP_PREFIX}{os.getpid()}-{target.name}")
+    return target.with_name(f"{_TMP_PREFIX}{os.getpid()}-{target.name}.partial")
 
 
 def write_parquet(table: pa.Table, target: Path, row_group_bytes: int) -> None:

@@ -1,0 +1,47 @@
+"""Shared fixtures: paths to the real data in ../shared/data (skipped with a reason when absent)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+INTERACTION = SHARED_DATA / "INTERACTION-Dataset-DR-v1_1"
+IND_MAPS = SHARED_DATA / "inD-maps" / "lanelets"
+TEST_SCENARIO = SHARED_DATA / "interaction-test-scenario"
+
+#: inD per-location constants of the real recordingMeta files (../shared/data/README.md).
+IND_ORIGINS = {
+    1: (293487.1224, 5629711.58163, 0.00814636091724916),
+    2: (295620.9575, 5628102.04258, 0.00814636091724502),
+    3: (300127.0853, 5629091.0587, 0.00814635379575616),
+    4: (297631.3187, 5629917.34465, 0.0126999352667008),
+}
+
+
+def need(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"{path} is absent: this test needs the registration-only real data in ../shared/data")
+    return path
+
+
+@pytest.fixture(scope="session")
+def interaction_raw() -> Path:
+    return need(INTERACTION)
+
+
+@pytest.fixture(scope="session")
+def ind_maps() -> Path:
+    return need(IND_MAPS)
+
+
+@pytest.fixture(scope="session")
+def staged_interaction(interaction_raw: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """All shared INTERACTION recordings staged once per test session."""
+    from pipeline.prepare import prepare
+
+    out = tmp_path_factory.mktemp("staged")
+    prepare("interaction", interaction_raw, out, workers=2)
+    return out
