@@ -48,8 +48,10 @@ def write_interaction_release(root: Path, recordings: int = 3, scenario: str = "
     for r in range(recordings):
         rows = interaction_rows(n_tracks=4 + r, n_frames=80)
         (tdir / f"vehicle_tracks_{r:03d}.csv").write_text("\n".join([HEADER, *rows]) + "\n")
-    listing = [f"{scenario} "] + [f"vehicle_tracks_{v:03d}" for v in val] + ["", "DR_ABSENT_Scenario", "vehicle_tracks_000"]
-    (root / "recorded_trackfiles" / "validation-set-list_INTERACTION-dataset_v1.txt").write_text("\n".join(listing) + "\n")
+    stems = [f"vehicle_tracks_{v:03d}" for v in val]
+    listing = [f"{scenario} ", *stems, "", "DR_ABSENT_Scenario", "vehicle_tracks_000"]
+    val_list = root / "recorded_trackfiles" / "validation-set-list_INTERACTION-dataset_v1.txt"
+    val_list.write_text("\n".join(listing) + "\n")
     return root
 
 

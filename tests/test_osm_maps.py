@@ -71,7 +71,8 @@ def test_map_matches_lanelet2(path: Path) -> None:
 
 def test_split_borders_are_exactly_the_lanelets_lanelet2_refuses(ind_maps: Path) -> None:
     """JOSM-edited inD maps split some borders over several ways; we chain them, lanelet2 errors."""
-    for path, expected in ((ind_maps / "04_aseag" / "location4.osm", 24), (ind_maps / "01_bendplatz" / "location1.osm", 7)):
+    cases = ((ind_maps / "04_aseag" / "location4.osm", 24), (ind_maps / "01_bendplatz" / "location1.osm", 7))
+    for path, expected in cases:
         _, ours, _, bad, _ = _load_both(path)
         split = {i for i, ll in ours.lanelets.items() if len(ll.left.way_ids) > 1 or len(ll.right.way_ids) > 1}
         assert len(split) == expected
