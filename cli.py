@@ -89,7 +89,8 @@ def query(
     elif fmt is OutputFormat.json:
         text = df.write_json()
     else:
-        with pl.Config(tbl_rows=50, tbl_cols=-1, fmt_str_lengths=40, tbl_width_chars=200):
+        with pl.Config(tbl_rows=50, tbl_cols=-1, fmt_str_lengths=40, tbl_width_chars=200,
+                       tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True):
             text = str(df)
     if output is None:
         sys.stdout.write(text if text.endswith("\n") else text + "\n")

@@ -59,16 +59,18 @@ def write_ind_recording(data_dir: Path, meta: IndRecordingMeta, tracks: list[Ind
     fps = meta.frame_rate
     parts, metas = [], []
     for tr in tracks:
-        n = len(tr.x)
+        x, y = np.asarray(tr.x, dtype=np.float64), np.asarray(tr.y, dtype=np.float64)
+        heading = np.asarray(tr.heading_rad, dtype=np.float64)
+        n = len(x)
         frames = tr.initial_frame + np.arange(n)
-        vx, vy = _derivative(tr.x, fps), _derivative(tr.y, fps)
+        vx, vy = _derivative(x, fps), _derivative(y, fps)
         ax, ay = _derivative(vx, fps), _derivative(vy, fps)
-        c, s = np.cos(tr.heading_rad), np.sin(tr.heading_rad)
+        c, s = np.cos(heading), np.sin(heading)
         parts.append(pl.DataFrame({
             "recordingId": np.full(n, meta.recording_id), "trackId": np.full(n, tr.track_id),
             "frame": frames, "trackLifetime": np.arange(n),
-            "xCenter": tr.x, "yCenter": tr.y, "heading": np.degrees(tr.heading_rad) % 360.0,
-            "width": np.full(n, tr.width), "length": np.full(n, tr.length),
+            "xCenter": x, "yCenter": y, "heading": np.degrees(heading) % 360.0,
+            "width": np.full(n, float(tr.width)), "length": np.full(n, float(tr.length)),
             "xVelocity": vx, "yVelocity": vy, "xAcceleration": ax, "yAcceleration": ay,
             "lonVelocity": c * vx + s * vy, "latVelocity": -s * vx + c * vy,
             "lonAcceleration": c * ax + s * ay, "latAcceleration": -s * ax + c * ay,

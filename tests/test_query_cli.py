@@ -1,0 +1,74 @@
+"""`starnet query` and the CLI surface."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import duckdb
+import pytest
+
+from pipeline.prepare import prepare
+from tests.fakes import write_interaction_release
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True,
+                          cwd=REPO, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def staged(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("q")
+    out = root / "staged"
+    prepare("interaction", write_interaction_release(root / "raw", recordings=3), out, workers=1)
+    return out
+
+
+def test_csv_json_and_output_file(staged: Path, tmp_path: Path) -> None:
+    sql = "SELECT recording, split, count(*) AS n FROM tracks JOIN recordings USING (dataset, location, recording) " \
+          "GROUP BY ALL ORDER BY recording"
+    csv = _cli("query", sql, "--data", str(staged), "--format", "csv")
+    assert csv.returncode == 0, csv.stderr
+    assert csv.stdout.splitlines() == ["recording,split,n", "000,train,320", "001,val,400", "002,train,480"]
+    js = _cli("query", sql, "--data", str(staged), "--format", "json")
+    assert json.loads(js.stdout) == [{"recording": "000", "split": "train", "n": 320},
+                                     {"recording": "001", "split": "val", "n": 400},
+                                     {"recording": "002", "split": "train", "n": 480}]
+    target = tmp_path / "result.csv"
+    _cli("query", sql, "--data", str(staged), "--format", "csv", "--output", str(target))
+    assert target.read_text() == csv.stdout
+    table = _cli("query", sql, "--data", str(staged))
+    assert "001" in table.stdout and "val" in table.stdout
+
+
+def test_counts_equal_a_direct_duckdb_read(staged: Path) -> None:
+    sql = f"SELECT count(*) FROM read_parquet('{staged}/tracks/**/*.parquet')"
+    direct = duckdb.connect().execute(sql).fetchone()[0]
+    ours = _cli("query", "SELECT count(*) AS n FROM tracks", "--data", str(staged), "--format", "csv")
+    assert ours.stdout.splitlines()[1] == str(direct) == "1200"
+
+
+def test_every_view_has_dataset_location_recording(staged: Path) -> None:
+    for view in ("recordings", "tracks", "polylines", "lanelets"):
+        res = _cli("query", f"SELECT dataset, location, recording FROM {view} LIMIT 1", "--data", str(staged),
+                   "--format", "csv")
+        assert res.returncode == 0, res.stderr
+        assert res.stdout.splitlines()[1].startswith("interaction,DR_TEST_Road,")
+
+
+def test_bad_sql_and_missing_data_are_one_line_errors(staged: Path, tmp_path: Path) -> None:
+    bad = _cli("query", "SELECT nope FROM tracks", "--data", str(staged))
+    assert bad.returncode == 1 and bad.stderr.count("\n") == 1 and "nope" in bad.stderr
+    empty = _cli("query", "SELECT 1", "--data", str(tmp_path))
+    assert empty.returncode == 1 and "no staged tables here" in empty.stderr
+
+
+@pytest.mark.parametrize("command", ["prepare", "query"])
+def test_help_has_examples(command: str) -> None:
+    res = _cli(command, "--help")
+    assert res.returncode == 0 and "Examples" in res.stdout and "starnet " + command in res.stdout
