@@ -64,6 +64,8 @@ class LaneletMap:
     lanelets: dict[int, Lanelet] = field(default_factory=dict)
     boundaries: list[Boundary] = field(default_factory=list)
     successors: dict[int, list[int]] = field(default_factory=dict)
+    #: right_of_way regulatory elements as (lanelets with priority, lanelets that yield).
+    right_of_way: list[tuple[frozenset[int], frozenset[int]]] = field(default_factory=list)
 
     def drivable_area(self) -> shapely.Geometry:
         """Union of every drivable lanelet's polygon."""
@@ -153,6 +155,13 @@ def build_lanelet_map(data: OsmData, cfg: MapConfig) -> LaneletMap:
     for ll in out.lanelets.values():
         key = (ll.left.node_ids[-1], ll.right.node_ids[-1])
         out.successors[ll.id] = sorted(s for s in starts.get(key, []) if s != ll.id)
+
+    for rel in data.relations.values():
+        if rel.tags.get("type") == "regulatory_element" and rel.tags.get("subtype") == "right_of_way":
+            refs = {role: frozenset(m.ref for m in rel.members if m.role == role and m.ref in out.lanelets)
+                    for role in ("right_of_way", "yield")}
+            if refs["right_of_way"] and refs["yield"]:
+                out.right_of_way.append((refs["right_of_way"], refs["yield"]))
 
     for way in data.ways.values():
         wtype = way.tags.get("type", "")

@@ -32,6 +32,9 @@ class IndTrack:
     heading_rad: np.ndarray
     length: float
     width: float
+    #: Smoothed velocities as a tracker reports them; None: differentiated from x, y.
+    vx: np.ndarray | None = None
+    vy: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -63,7 +66,8 @@ def write_ind_recording(data_dir: Path, meta: IndRecordingMeta, tracks: list[Ind
         heading = np.asarray(tr.heading_rad, dtype=np.float64)
         n = len(x)
         frames = tr.initial_frame + np.arange(n)
-        vx, vy = _derivative(x, fps), _derivative(y, fps)
+        vx = _derivative(x, fps) if tr.vx is None else np.asarray(tr.vx, dtype=np.float64)
+        vy = _derivative(y, fps) if tr.vy is None else np.asarray(tr.vy, dtype=np.float64)
         ax, ay = _derivative(vx, fps), _derivative(vy, fps)
         c, s = np.cos(heading), np.sin(heading)
         parts.append(pl.DataFrame({

@@ -1,0 +1,187 @@
+"""Routes through a lanelet graph and the conflicts between them, precomputed once per map.
+
+A route is a sequence of drivable lanelets from an entry (no predecessor) to an exit (no
+successor), its centreline resampled every ``DS`` metres with heading, curvature and a speed
+profile (speed limit, lateral-acceleration limit on curves, braking ahead of them). Two routes
+conflict where their not-shared parts come closer than a vehicle's width (crossings, merges,
+tight parallel turns); diverging just after a shared stretch is not a conflict. Who yields at a
+conflict comes from the map's right_of_way regulatory elements, else the straighter approach
+has priority, else first come first served.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.geometry import cumulative_length, resample_at
+from pipeline.lanelet_map import LaneletMap
+
+DS = 0.5  # m between route points
+CLEARANCE = 3.3  # m: centrelines closer than this are a conflict (lanes are 3.5 m apart)
+DIVERGE_IGNORE = 0.0  # m after a shared stretch ends where closeness counts as mere separation
+
+
+@dataclass
+class Route:
+    lanelets: list[int]
+    xy: np.ndarray  # (M, 2)
+    s: np.ndarray  # (M,)
+    heading: np.ndarray
+    curvature: np.ndarray
+    speed: np.ndarray  # speed profile, m/s
+    lanelet_start: dict[int, float]  # lanelet id -> s where it starts on this route
+    point_lanelet: np.ndarray  # (M,) index into ``lanelets``
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    @property
+    def turn(self) -> float:
+        """Absolute heading change from start to end, rad."""
+        return float(abs(np.unwrap(self.heading)[-1] - self.heading[0]))
+
+
+def _enumerate(lmap: LaneletMap, max_routes_per_entry: int = 40, max_lanelets: int = 40) -> list[list[int]]:
+    drivable = {i for i, ll in lmap.lanelets.items() if ll.drivable}
+    succ = {i: [j for j in lmap.successors.get(i, []) if j in drivable] for i in drivable}
+    has_pred = {j for i in drivable for j in succ[i]}
+    out: list[list[int]] = []
+    for entry in sorted(drivable - has_pred):
+        found: list[list[int]] = []
+        stack = [[entry]]
+        while stack and len(found) < max_routes_per_entry:
+            path = stack.pop()
+            nxt = [j for j in succ[path[-1]] if j not in path]
+            if not succ[path[-1]]:
+                found.append(path)
+            elif len(path) < max_lanelets:
+                stack.extend(path + [j] for j in reversed(nxt))
+        out.extend(found)
+    return out
+
+
+def _smooth(v: np.ndarray, n: int) -> np.ndarray:
+    k = np.ones(2 * n + 1) / (2 * n + 1)
+    return np.convolve(np.pad(v, n, mode="edge"), k, mode="valid")
+
+
+def build_route(lmap: LaneletMap, lanelets: list[int], speed_limit: float, lat_acc: float, decel: float) -> Route:
+    pieces, starts, owner = [], {}, []
+    offset = 0.0
+    for k, lid in enumerate(lanelets):
+        c = lmap.lanelets[lid].centerline
+        if pieces:
+            c = c[1:] if np.allclose(c[0], pieces[-1][-1]) else c
+        cum = cumulative_length(np.concatenate([pieces[-1][-1:], c])) if pieces else cumulative_length(c)
+        starts[lid] = offset
+        offset += cum[-1]
+        pieces.append(c)
+        owner.append((offset, k))
+    raw = np.concatenate(pieces)
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(raw, axis=0), axis=1) > 1e-6])
+    raw = raw[keep]
+    total = cumulative_length(raw)[-1]
+    s = np.arange(0.0, total, DS)
+    xy = resample_at(raw, s)
+    d = np.gradient(xy, axis=0)
+    heading = np.arctan2(_smooth(d[:, 1], 2), _smooth(d[:, 0], 2))
+    curv = _smooth(np.gradient(np.unwrap(heading)) / DS, 4)
+    v = np.minimum(speed_limit, np.sqrt(lat_acc / np.maximum(np.abs(curv), 1e-4)))
+    for i in range(len(v) - 2, -1, -1):  # brake ahead of curves
+        v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2 * decel * DS))
+    ends = np.array([e for e, _ in owner])
+    point_lanelet = np.searchsorted(ends, s, side="right").clip(0, len(lanelets) - 1)
+    return Route(lanelets, xy, s, heading, curv, v, starts, point_lanelet)
+
+
+def build_routes(lmap: LaneletMap, speed_limit: float, lat_acc: float = 2.2, decel: float = 1.5,
+                 min_length: float = 30.0) -> list[Route]:
+    routes = [build_route(lmap, r, speed_limit, lat_acc, decel) for r in _enumerate(lmap)]
+    return [r for r in routes if r.length >= min_length]
+
+
+@dataclass
+class Conflicts:
+    """Per ordered route pair (a, b): a's zone [enter, leave] in a's arc length (NaN: none) and
+    whether a has priority over b."""
+
+    enter: np.ndarray  # (R, R)
+    leave: np.ndarray
+    priority: np.ndarray  # bool (R, R)
+    #: (R, L): where lanelet l starts on route r (NaN if not on it), for car-following.
+    lanelet_start: np.ndarray
+    lanelet_index: dict[int, int]
+
+
+def _approach_turn(route: Route, s_at: float, window: float = 20.0) -> float:
+    i1 = int(np.searchsorted(route.s, s_at))
+    i0 = int(np.searchsorted(route.s, s_at - window))
+    h = np.unwrap(route.heading[i0: max(i1, i0 + 1) + 1])
+    return float(abs(h[-1] - h[0]))
+
+
+def _lanelets_near(route: Route, s_at: float, back: float = 8.0) -> set[int]:
+    """Lanelets of the route at ``s_at`` and up to ``back`` metres before it."""
+    i0, i1 = np.searchsorted(route.s, [s_at - back, s_at])
+    return {route.lanelets[k] for k in route.point_lanelet[i0: i1 + 1]}
+
+
+def _priority_from_map(lmap: LaneletMap, a: Route, sa: float, b: Route, sb: float) -> int:
+    """+1 if a right_of_way element gives a (on its lanelets at the conflict) priority over b,
+    -1 for the reverse, 0 if no element says."""
+    la, lb = _lanelets_near(a, sa), _lanelets_near(b, sb)
+    for prio, yld in lmap.right_of_way:
+        if la & prio and lb & yld and not la & yld:
+            return 1
+        if lb & prio and la & yld and not lb & yld:
+            return -1
+    return 0
+
+
+def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
+    n = len(routes)
+    enter = np.full((n, n), np.nan)
+    leave = np.full((n, n), np.nan)
+    priority = np.zeros((n, n), dtype=bool)
+    ids = sorted({lid for r in routes for lid in r.lanelets})
+    index = {lid: k for k, lid in enumerate(ids)}
+    starts = np.full((n, len(ids)), np.nan)
+    for i, r in enumerate(routes):
+        for lid, s0 in r.lanelet_start.items():
+            starts[i, index[lid]] = s0
+    step = max(1, int(round(1.0 / DS)))  # compare points 1 m apart
+    for a in range(n):
+        for b in range(a + 1, n):
+            ra, rb = routes[a], routes[b]
+            shared = set(ra.lanelets) & set(rb.lanelets)
+            ma, mb = _free_mask(ra, shared), _free_mask(rb, shared)
+            ia, ib = np.flatnonzero(ma)[::step], np.flatnonzero(mb)[::step]
+            if not len(ia) or not len(ib):
+                continue
+            d = np.linalg.norm(ra.xy[ia][:, None] - rb.xy[ib][None], axis=2)
+            close = d < CLEARANCE
+            if not close.any():
+                continue
+            pa, pb = np.nonzero(close)
+            sa, sb = ra.s[ia[pa]], rb.s[ib[pb]]
+            enter[a, b], leave[a, b] = sa.min(), sa.max()
+            enter[b, a], leave[b, a] = sb.min(), sb.max()
+            rule = _priority_from_map(lmap, ra, sa.min(), rb, sb.min())
+            if rule == 0:
+                ta, tb = _approach_turn(ra, sa.min()), _approach_turn(rb, sb.min())
+                rule = 1 if ta + 0.25 < tb else (-1 if tb + 0.25 < ta else 0)
+            priority[a, b], priority[b, a] = rule > 0, rule < 0
+    return Conflicts(enter, leave, priority, starts, index)
+
+
+def _free_mask(route: Route, shared: set[int]) -> np.ndarray:
+    """Points not on shared lanelets, and not just after a shared stretch ends (diverging)."""
+    on_shared = np.array([route.lanelets[k] in shared for k in route.point_lanelet])
+    mask = ~on_shared
+    ends = np.flatnonzero(on_shared[:-1] & ~on_shared[1:])
+    for e in ends:
+        mask &= ~((route.s > route.s[e]) & (route.s < route.s[e] + DIVERGE_IGNORE))
+    return mask

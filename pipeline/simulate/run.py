@@ -1,0 +1,162 @@
+"""``starnet simulate``: realistic recordings in the official inD format on Lanelet2 maps.
+
+Per recording: warm the traffic up (not recorded), simulate at 10 Hz, then write 25 Hz tracks
+as a drone tracker would report them: positions and headings interpolated in time with
+centimetre, temporally correlated noise; velocities and accelerations from the noise-free motion
+(trackers smooth). The map is read through the same reader and projection as ``prepare inD``,
+so simulated positions and staged positions live in one frame.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.config import MapConfig
+from pipeline.datasets.base import MapSource
+from pipeline.datasets.ind import UTM_ZONE
+from pipeline.datasets.ind_format import IndRecordingMeta, IndTrack, write_ind_recording
+from pipeline.errors import InputError
+from pipeline.lanelet_map import LaneletMap
+from pipeline.osm import read_osm, utm_projector
+from pipeline.simulate.mapgen import GENERATED, GENERATED_ORIGIN_UTM, GENERATED_PX_TO_METER, write_generated
+from pipeline.simulate.routes import build_conflicts, build_routes
+from pipeline.simulate.traffic import AgentLog, Traffic, TrafficConfig
+
+FPS = 25.0
+STEPS_PER_MINUTE = 600
+#: (xUtmOrigin, yUtmOrigin, orthoPxToMeter) of the real inD locations' recordingMeta files.
+IND_LOCATIONS = {
+    1: (293487.1224, 5629711.58163, 0.00814636091724916),
+    2: (295620.9575, 5628102.04258, 0.00814636091724502),
+    3: (300127.0853, 5629091.0587, 0.00814635379575616),
+    4: (297631.3187, 5629917.34465, 0.0126999352667008),
+}
+NOISE_SIGMA_M = 0.012
+NOISE_CLIP_M = 0.03
+HEADING_JITTER_RAD = 0.004
+
+
+@dataclass(frozen=True)
+class SimMap:
+    """A map placed in the inD layout, with the UTM origin its recordings use."""
+
+    location_id: int
+    path: Path
+    origin: tuple[float, float]
+    px_to_meter: float
+
+    def load(self) -> LaneletMap:
+        return MapSource("inD", self.path.parent.name, self.path, UTM_ZONE, self.origin).load(MapConfig())
+
+
+def place_map(spec: str, out: Path) -> SimMap:
+    """``spec`` is a generated map name or a path to a Lanelet2 .osm file; put it under out/maps."""
+    maps_dir = out / "maps" / "lanelets"
+    if spec in GENERATED:
+        location_id, path = write_generated(spec, maps_dir)
+        return SimMap(location_id, path, GENERATED_ORIGIN_UTM, GENERATED_PX_TO_METER)
+    src = Path(spec)
+    if not src.is_file():
+        raise InputError(spec, f"not a generated map ({', '.join(GENERATED)}) nor an existing .osm file")
+    match = re.match(r"^location(\d+)$", src.stem)
+    location_id = int(match.group(1)) if match else 9
+    folder = src.parent.name if re.match(r"^\d\d_", src.parent.name) else f"{location_id:02d}_{src.stem}"
+    target = maps_dir / folder / f"location{location_id}.osm"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    if src.resolve() != target.resolve():
+        shutil.copyfile(src, target)
+    if location_id in IND_LOCATIONS and match:
+        ox, oy, px = IND_LOCATIONS[location_id]
+        return SimMap(location_id, target, (ox, oy), px)
+    # Any other map: the origin is the UTM position of its first node, rounded to a metre.
+    data = read_osm(target, utm_projector(UTM_ZONE, offset_xy=(0.0, 0.0)))
+    x0, y0 = next(iter(data.node_xy.values()))
+    return SimMap(location_id, target, (float(round(x0)), float(round(y0))), GENERATED_PX_TO_METER)
+
+
+def simulate_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: int) -> tuple[list[AgentLog], int]:
+    """Run traffic for warm-up + ``minutes``; returns every agent's log and the warm-up steps."""
+    routes = build_routes(lmap, cfg.speed_limit)
+    if not routes:
+        raise InputError(lmap.path, "no drivable route from an entry lanelet to an exit lanelet")
+    traffic = Traffic(lmap, routes, build_conflicts(lmap, routes), cfg, np.random.default_rng(seed))
+    warmup = int(round(cfg.warmup_s * 10))
+    for _ in range(warmup + int(round(minutes * STEPS_PER_MINUTE))):
+        traffic.step()
+    return list(traffic.logs.values()), warmup
+
+
+def _correlated_noise(rng: np.random.Generator, n: int, sigma: float, clip: float) -> np.ndarray:
+    """AR(1) noise (correlation 0.9 per frame): drone trackers jitter smoothly, not white."""
+    e = rng.normal(0.0, sigma * np.sqrt(1 - 0.81), n)
+    out = np.empty(n)
+    acc = rng.normal(0.0, sigma)
+    for i in range(n):
+        acc = 0.9 * acc + e[i]
+        out[i] = acc
+    return np.clip(out, -clip, clip)
+
+
+def to_ind_tracks(logs: list[AgentLog], warmup: int, steps: int, rng: np.random.Generator) -> list[IndTrack]:
+    """Cut the logs to the recorded window and resample them to 25 Hz with tracker noise."""
+    tracks = []
+    for log in logs:
+        k = log.first_step + np.arange(len(log.x)) - warmup  # recording steps
+        keep = (k >= 0) & (k < steps)
+        if keep.sum() < 2:
+            continue
+        k = k[keep]
+        x, y = np.asarray(log.x)[keep], np.asarray(log.y)[keep]
+        psi, v = np.unwrap(np.asarray(log.psi)[keep]), np.asarray(log.v)[keep]
+        t = k / 10.0
+        frames = np.arange(int(np.ceil(t[0] * FPS - 1e-9)), int(np.floor(t[-1] * FPS + 1e-9)) + 1)
+        if len(frames) < 2:
+            continue
+        tf = frames / FPS
+        xs, ys, hs = np.interp(tf, t, x), np.interp(tf, t, y), np.interp(tf, t, psi)
+        vx, vy = np.gradient(xs, 1 / FPS), np.gradient(ys, 1 / FPS)
+        n = len(frames)
+        xs = xs + _correlated_noise(rng, n, NOISE_SIGMA_M, NOISE_CLIP_M)
+        ys = ys + _correlated_noise(rng, n, NOISE_SIGMA_M, NOISE_CLIP_M)
+        hs = hs + _correlated_noise(rng, n, HEADING_JITTER_RAD, 3 * HEADING_JITTER_RAD)
+        tracks.append(IndTrack(len(tracks), log.agent_class, int(frames[0]), xs, ys, hs, round(log.length, 2),
+                               round(log.width, 2), vx, vy))
+    return tracks
+
+
+@dataclass
+class SimulateReport:
+    location_id: int
+    recordings: list[Path]
+    tracks: int
+    rows: int
+
+
+def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, recordings: int = 1,
+             seed: int = 0, first_recording: int = 0, cfg: TrafficConfig | None = None) -> SimulateReport:
+    """Write ``recordings`` recordings of ``minutes`` each on one map into ``out`` (inD layout)."""
+    cfg = cfg or TrafficConfig()
+    if minutes <= 0 or recordings < 1:
+        raise InputError("simulate", "--minutes must be > 0 and --recordings >= 1")
+    out = Path(out)
+    sim_map = place_map(map_spec, out)
+    lmap = sim_map.load()
+    written, n_tracks, n_rows = [], 0, 0
+    steps = int(round(minutes * STEPS_PER_MINUTE))
+    for r in range(recordings):
+        rec_id = first_recording + r
+        rng = np.random.default_rng([seed, rec_id])
+        logs, warmup = simulate_logs(lmap, minutes, cfg, int(rng.integers(2**31)))
+        tracks = to_ind_tracks(logs, warmup, steps, rng)
+        meta = IndRecordingMeta(rec_id, sim_map.location_id, sim_map.origin[0], sim_map.origin[1],
+                                sim_map.px_to_meter, FPS, cfg.speed_limit)
+        paths = write_ind_recording(out / "data", meta, tracks)
+        written.append(paths[0])
+        n_tracks += len(tracks)
+        n_rows += sum(len(t.x) for t in tracks)
+    return SimulateReport(sim_map.location_id, written, n_tracks, n_rows)
