@@ -20,6 +20,9 @@ from pipeline.lanelet_map import LaneletMap
 
 DS = 0.5  # m between route points
 CLEARANCE = 3.3  # m: centrelines closer than this are a conflict (lanes are 3.5 m apart)
+#: A long vehicle's swept corners reach further in turns: for pairs with a truck or bus, paths
+#: that cross at an angle (not parallel lanes) conflict within this distance.
+WIDE_CLEARANCE = 6.0
 DIVERGE_IGNORE = 0.0  # m after a shared stretch ends where closeness counts as mere separation
 
 
@@ -111,6 +114,9 @@ class Conflicts:
     enter: np.ndarray  # (R, R)
     leave: np.ndarray
     priority: np.ndarray  # bool (R, R)
+    #: The same zones for pairs involving a long vehicle (WIDE_CLEARANCE), at least as large.
+    wide_enter: np.ndarray
+    wide_leave: np.ndarray
     #: (R, L): where lanelet l starts on route r (NaN if not on it), for car-following.
     lanelet_start: np.ndarray
     lanelet_index: dict[int, int]
@@ -145,6 +151,8 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
     n = len(routes)
     enter = np.full((n, n), np.nan)
     leave = np.full((n, n), np.nan)
+    wide_enter = np.full((n, n), np.nan)
+    wide_leave = np.full((n, n), np.nan)
     priority = np.zeros((n, n), dtype=bool)
     ids = sorted({lid for r in routes for lid in r.lanelets})
     index = {lid: k for k, lid in enumerate(ids)}
@@ -162,8 +170,18 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
             if not len(ia) or not len(ib):
                 continue
             d = np.linalg.norm(ra.xy[ia][:, None] - rb.xy[ib][None], axis=2)
+            angle = np.abs(np.cos(ra.heading[ia][:, None] - rb.heading[ib][None]))
             close = d < CLEARANCE
+            wide = close | ((d < WIDE_CLEARANCE) & (angle < np.cos(np.radians(20))))
+            if wide.any():
+                pa, pb = np.nonzero(wide)
+                sa, sb = ra.s[ia[pa]], rb.s[ib[pb]]
+                wide_enter[a, b], wide_leave[a, b] = sa.min(), sa.max()
+                wide_enter[b, a], wide_leave[b, a] = sb.min(), sb.max()
             if not close.any():
+                if wide.any():
+                    rule = _priority_from_map(lmap, ra, sa.min(), rb, sb.min())
+                    priority[a, b], priority[b, a] = rule > 0, rule < 0
                 continue
             pa, pb = np.nonzero(close)
             sa, sb = ra.s[ia[pa]], rb.s[ib[pb]]
@@ -174,7 +192,7 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
                 ta, tb = _approach_turn(ra, sa.min()), _approach_turn(rb, sb.min())
                 rule = 1 if ta + 0.25 < tb else (-1 if tb + 0.25 < ta else 0)
             priority[a, b], priority[b, a] = rule > 0, rule < 0
-    return Conflicts(enter, leave, priority, starts, index)
+    return Conflicts(enter, leave, priority, wide_enter, wide_leave, starts, index)
 
 
 def _free_mask(route: Route, shared: set[int]) -> np.ndarray:

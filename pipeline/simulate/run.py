@@ -102,9 +102,13 @@ def _correlated_noise(rng: np.random.Generator, n: int, sigma: float, clip: floa
     return np.clip(out, -clip, clip)
 
 
-def to_ind_tracks(logs: list[AgentLog], warmup: int, steps: int, rng: np.random.Generator) -> list[IndTrack]:
-    """Cut the logs to the recorded window and resample them to 25 Hz with tracker noise."""
-    tracks = []
+def to_ind_tracks(logs: list[AgentLog], warmup: int, steps: int,
+                  rng: np.random.Generator) -> list[tuple[IndTrack, AgentLog]]:
+    """Cut the logs to the recorded window and resample them to 25 Hz with tracker noise.
+
+    Returns each written track with the log it came from (track ids are 0, 1, ... in order).
+    """
+    tracks: list[tuple[IndTrack, AgentLog]] = []
     for log in logs:
         k = log.first_step + np.arange(len(log.x)) - warmup  # recording steps
         keep = (k >= 0) & (k < steps)
@@ -124,8 +128,8 @@ def to_ind_tracks(logs: list[AgentLog], warmup: int, steps: int, rng: np.random.
         xs = xs + _correlated_noise(rng, n, NOISE_SIGMA_M, NOISE_CLIP_M)
         ys = ys + _correlated_noise(rng, n, NOISE_SIGMA_M, NOISE_CLIP_M)
         hs = hs + _correlated_noise(rng, n, HEADING_JITTER_RAD, 3 * HEADING_JITTER_RAD)
-        tracks.append(IndTrack(len(tracks), log.agent_class, int(frames[0]), xs, ys, hs, round(log.length, 2),
-                               round(log.width, 2), vx, vy))
+        tracks.append((IndTrack(len(tracks), log.agent_class, int(frames[0]), xs, ys, hs, round(log.length, 2),
+                                round(log.width, 2), vx, vy), log))
     return tracks
 
 
@@ -137,10 +141,18 @@ class SimulateReport:
     rows: int
 
 
+#: Vehicles per minute per entry lanelet that keep each generated map busy but flowing.
+DEFAULT_ARRIVALS = {"intersection": 5.0, "roundabout": 3.0, "merge": 6.0}
+
+
+def default_config(map_spec: str) -> TrafficConfig:
+    return TrafficConfig(arrivals_per_minute=DEFAULT_ARRIVALS.get(map_spec, 3.0))
+
+
 def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, recordings: int = 1,
              seed: int = 0, first_recording: int = 0, cfg: TrafficConfig | None = None) -> SimulateReport:
     """Write ``recordings`` recordings of ``minutes`` each on one map into ``out`` (inD layout)."""
-    cfg = cfg or TrafficConfig()
+    cfg = cfg or default_config(map_spec)
     if minutes <= 0 or recordings < 1:
         raise InputError("simulate", "--minutes must be > 0 and --recordings >= 1")
     out = Path(out)
@@ -152,7 +164,7 @@ def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, re
         rec_id = first_recording + r
         rng = np.random.default_rng([seed, rec_id])
         logs, warmup = simulate_logs(lmap, minutes, cfg, int(rng.integers(2**31)))
-        tracks = to_ind_tracks(logs, warmup, steps, rng)
+        tracks = [t for t, _ in to_ind_tracks(logs, warmup, steps, rng)]
         meta = IndRecordingMeta(rec_id, sim_map.location_id, sim_map.origin[0], sim_map.origin[1],
                                 sim_map.px_to_meter, FPS, cfg.speed_limit)
         paths = write_ind_recording(out / "data", meta, tracks)

@@ -34,7 +34,7 @@ VEHICLE_TYPES = {  # class -> (length range, width range)
 class TrafficConfig:
     """Tunables of one simulated recording."""
 
-    arrivals_per_minute: float = 8.0  # per entry lanelet
+    arrivals_per_minute: float = 5.0  # per entry lanelet
     truck_share: float = 0.06
     pedestrians_per_minute: float = 4.0
     bicycles_per_minute: float = 1.0
@@ -70,6 +70,8 @@ class Traffic:
         self.rlane = np.concatenate([[conflicts.lanelet_index[r.lanelets[k]] for k in r.point_lanelet]
                                      for r in routes])
         self.first_conflict = np.where(np.isfinite(conflicts.enter), conflicts.enter, np.inf).min(axis=1)
+        self.first_conflict_wide = np.where(np.isfinite(conflicts.wide_enter), conflicts.wide_enter,
+                                            np.inf).min(axis=1)
         entries = sorted({r.lanelets[0] for r in routes})
         self.entry_routes = {e: [i for i, r in enumerate(routes) if r.lanelets[0] == e] for e in entries}
         self.next_arrival = {e: rng.exponential(60.0 / cfg.arrivals_per_minute) for e in entries}
@@ -198,7 +200,9 @@ class Traffic:
         """
         n = len(self.s)
         ri, rj = self.route[:, None], self.route[None, :]
-        zone, leave = self.c.enter[ri, rj], self.c.leave[ri, rj]
+        long_pair = (self.length[:, None] > 5.5) | (self.length[None, :] > 5.5)
+        zone = np.where(long_pair, self.c.wide_enter[ri, rj], self.c.enter[ri, rj])
+        leave = np.where(long_pair, self.c.wide_leave[ri, rj], self.c.leave[ri, rj])
         prio = self.c.priority[ri, rj]
         s_i, h_i, v_i = self.s[:, None], half[:, None], self.v[:, None]
         d_in = zone - (s_i + h_i)  # my front to my zone entry
@@ -219,7 +223,8 @@ class Traffic:
         first = np.where(can_stop & ~can_stop_t, False, np.where(~can_stop & can_stop_t, True, first))
         first = np.where(d_in <= 0, True, np.where(d_in_t <= 0, False, first))
         # Inside a junction (past my route's first conflict zone) I go before those outside it.
-        inside = (self.s + half > self.first_conflict[self.route])
+        first_zone = np.where(self.length > 5.5, self.first_conflict_wide[self.route], self.first_conflict[self.route])
+        inside = self.s + half > first_zone
         first = np.where(inside[:, None] & ~inside[None, :], True, np.where(~inside[:, None] & inside[None, :], False, first))
         new = cand & (self.order == 0) & np.triu(np.ones((n, n), dtype=bool), 1)
         decided = np.where(new, np.where(first, 1, -1), 0).astype(np.int8)
@@ -234,12 +239,14 @@ class Traffic:
         # of vehicles waiting for each other survives.
         key = self.waited + 1e-6 * np.arange(n)
         stuck = (self.order == -1) & (self.waited[:, None] > 3.0) & (self.v[None, :] < 0.1)
-        stuck &= (key[:, None] > key[None, :]) & (d_in_t > 0)
+        in_zone = (valid & (d_in <= 0) & (d_out > 0)).any(axis=1)
+        stuck &= (key[:, None] > key[None, :]) & (d_in_t > 0) & ~in_zone[None, :]
+        stuck &= ~(inside[None, :] & ~inside[:, None])  # never hold up one inside for one outside
         stuck &= ~stuck.T
         self.order[stuck] = 1
         self.order[stuck.T] = -1
         # Outside a junction a vehicle gives way at its entry, never half-way through it.
-        entry = self.first_conflict[ri]
+        entry = first_zone[:, None]
         stop_at = np.where(inside[:, None], zone, np.fmin(zone, entry)) - (s_i + h_i)
         must = (self.order == -1) & (d_in > 0)
         gap = np.where(must, stop_at - STOP_MARGIN, np.inf)

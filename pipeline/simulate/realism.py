@@ -1,0 +1,93 @@
+"""Measures that say whether simulated traffic is worth learning from (issue 3's acceptance).
+
+Computed from the simulator's own 10 Hz states, so tests and the benchmark report the same
+figures: footprint overlaps, positions on drivable lanelets, lateral acceleration, speeding,
+turning share, stop-and-go at yield points, and the constant-velocity error at 3 s for turning
+versus straight vehicles (the data must need map reasoning).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from pipeline.lanelet_map import LaneletMap
+from pipeline.simulate.traffic import AgentLog
+
+
+@dataclass
+class Realism:
+    vehicles: int
+    max_concurrent: int
+    overlapping_pairs: int
+    inside_drivable: float
+    max_abs_lateral_acc: float
+    max_speed: float
+    turning_share: float
+    stop_and_go: int
+    cv_fde_turning: float
+    cv_fde_straight: float
+
+
+def _corners(x, y, psi, length, width) -> np.ndarray:
+    c, s = np.cos(psi), np.sin(psi)
+    local = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
+    dx, dy = local[:, 0][None] * length[:, None], local[:, 1][None] * width[:, None]
+    return np.stack([x[:, None] + c[:, None] * dx - s[:, None] * dy,
+                     y[:, None] + s[:, None] * dx + c[:, None] * dy], axis=-1)
+
+
+def measure(logs: list[AgentLog], lmap: LaneletMap) -> Realism:
+    cars = [g for g in logs if g.agent_class in ("car", "truck_bus") and len(g.x) >= 2]
+    steps = np.concatenate([g.first_step + np.arange(len(g.x)) for g in cars])
+    owner = np.concatenate([np.full(len(g.x), i) for i, g in enumerate(cars)])
+    x = np.concatenate([g.x for g in cars])
+    y = np.concatenate([g.y for g in cars])
+    psi = np.concatenate([g.psi for g in cars])
+    length = np.array([g.length for g in cars])[owner]
+    width = np.array([g.width for g in cars])[owner]
+    boxes = shapely.polygons(_corners(x, y, psi, length, width))
+    pairs: set[tuple[int, int]] = set()
+    order = np.argsort(steps, kind="stable")
+    bounds = np.flatnonzero(np.diff(steps[order])) + 1
+    max_concurrent = 0
+    for idx in np.split(order, bounds):
+        max_concurrent = max(max_concurrent, len(idx))
+        if len(idx) < 2:
+            continue
+        tree = shapely.STRtree(boxes[idx])
+        a, b = tree.query(boxes[idx], predicate="intersects")
+        for i, j in zip(a[a < b], b[a < b], strict=True):
+            pairs.add((int(owner[idx[i]]), int(owner[idx[j]])))
+    area = lmap.drivable_area()
+    shapely.prepare(area)
+    inside = float(shapely.contains_xy(area, x, y).mean())
+
+    lat, vmax, turning, stop_go = 0.0, 0.0, 0, 0
+    fde_turn, fde_straight = [], []
+    for g in cars:
+        v, h = np.asarray(g.v), np.unwrap(np.asarray(g.psi))
+        gx, gy = np.asarray(g.x), np.asarray(g.y)
+        vmax = max(vmax, float(v.max()))
+        if len(v) > 2:
+            lat = max(lat, float(np.abs(v[1:] * np.diff(h) / 0.1).max()))
+        turning += abs(h[-1] - h[0]) > np.pi / 4
+        moving_after = np.flatnonzero(v > 3.0)
+        stopped = np.flatnonzero(v < 0.1)
+        stop_go += bool(len(stopped) and len(moving_after) and moving_after[-1] > stopped[0])
+        for t0 in range(24, len(v) - 30, 15):
+            dx = gx[t0 + 30] - (gx[t0] + 3.0 * v[t0] * np.cos(h[t0]))
+            dy = gy[t0 + 30] - (gy[t0] + 3.0 * v[t0] * np.sin(h[t0]))
+            change = abs(h[t0 + 30] - h[t0])
+            if change > np.radians(30):
+                fde_turn.append(np.hypot(dx, dy))
+            elif change < np.radians(5):
+                fde_straight.append(np.hypot(dx, dy))
+    return Realism(
+        vehicles=len(cars), max_concurrent=max_concurrent, overlapping_pairs=len(pairs), inside_drivable=inside,
+        max_abs_lateral_acc=lat, max_speed=vmax, turning_share=turning / max(1, len(cars)), stop_and_go=stop_go,
+        cv_fde_turning=float(np.mean(fde_turn)) if fde_turn else float("nan"),
+        cv_fde_straight=float(np.mean(fde_straight)) if fde_straight else float("nan"),
+    )
