@@ -64,6 +64,42 @@ def prepare(
 
 
 @app.command()
+def simulate(
+    out: Path = typer.Option(..., "--out", help="Folder to write (official inD layout: data/ and maps/lanelets/)."),
+    map_spec: str = typer.Option("intersection", "--map",
+                                 help="intersection, roundabout, merge, or a Lanelet2 .osm file."),
+    minutes: float = typer.Option(2.0, "--minutes", help="Recorded minutes per recording."),
+    recordings: int = typer.Option(1, "--recordings", help="Number of recordings."),
+    seed: int = typer.Option(0, "--seed", help="Random seed; the same seed writes the same files."),
+    first_recording: int = typer.Option(0, "--first-recording", help="Id of the first recording (XX_tracks.csv)."),
+    rate: float = typer.Option(0.0, "--rate", help="Vehicles per minute per entry lane; 0 = the map's default."),
+    trucks: float = typer.Option(0.06, "--trucks", help="Share of trucks and buses among vehicles."),
+    pedestrians: float = typer.Option(4.0, "--pedestrians",
+                                      help="Pedestrians per minute (on maps with walkways/crosswalks)."),
+) -> None:
+    """Simulate traffic and write it as inD recordings (25 Hz, tracker noise) that `prepare inD` reads.
+
+    Examples:
+
+      starnet simulate --out sim --map roundabout --minutes 10 --recordings 3 --seed 1
+
+      starnet simulate --out sim --map ../shared/data/inD-maps/lanelets/01_bendplatz/location1.osm
+
+      starnet prepare inD --raw sim --out staged
+    """
+    from pipeline.simulate.run import default_config
+    from pipeline.simulate.run import simulate as run
+
+    cfg = default_config(map_spec)
+    cfg.arrivals_per_minute = rate or cfg.arrivals_per_minute
+    cfg.truck_share = trucks
+    cfg.pedestrians_per_minute = pedestrians
+    report = run(out, map_spec, minutes, recordings, seed, first_recording, cfg)
+    console.print(f"wrote {len(report.recordings)} recordings ({report.tracks:,} tracks, "
+                  f"{report.rows:,} rows at 25 Hz) on location {report.location_id} -> {out}")
+
+
+@app.command()
 def query(
     sql: str = typer.Argument(..., help="SQL over the views recordings, tracks, polylines, lanelets, samples, ..."),
     data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder."),

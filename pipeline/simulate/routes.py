@@ -61,7 +61,7 @@ def _enumerate(lmap: LaneletMap, max_routes_per_entry: int = 40, max_lanelets: i
             if not succ[path[-1]]:
                 found.append(path)
             elif len(path) < max_lanelets:
-                stack.extend(path + [j] for j in reversed(nxt))
+                stack.extend([*path, j] for j in reversed(nxt))
         out.extend(found)
     return out
 
@@ -160,7 +160,7 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
     for i, r in enumerate(routes):
         for lid, s0 in r.lanelet_start.items():
             starts[i, index[lid]] = s0
-    step = max(1, int(round(1.0 / DS)))  # compare points 1 m apart
+    step = max(1, round(1.0 / DS))  # compare points 1 m apart
     for a in range(n):
         for b in range(a + 1, n):
             ra, rb = routes[a], routes[b]

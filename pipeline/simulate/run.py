@@ -85,8 +85,8 @@ def simulate_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: in
     if not routes:
         raise InputError(lmap.path, "no drivable route from an entry lanelet to an exit lanelet")
     traffic = Traffic(lmap, routes, build_conflicts(lmap, routes), cfg, np.random.default_rng(seed))
-    warmup = int(round(cfg.warmup_s * 10))
-    for _ in range(warmup + int(round(minutes * STEPS_PER_MINUTE))):
+    warmup = round(cfg.warmup_s * 10)
+    for _ in range(warmup + round(minutes * STEPS_PER_MINUTE)):
         traffic.step()
     return list(traffic.logs.values()), warmup
 
@@ -116,7 +116,7 @@ def to_ind_tracks(logs: list[AgentLog], warmup: int, steps: int,
             continue
         k = k[keep]
         x, y = np.asarray(log.x)[keep], np.asarray(log.y)[keep]
-        psi, v = np.unwrap(np.asarray(log.psi)[keep]), np.asarray(log.v)[keep]
+        psi, _v = np.unwrap(np.asarray(log.psi)[keep]), np.asarray(log.v)[keep]
         t = k / 10.0
         frames = np.arange(int(np.ceil(t[0] * FPS - 1e-9)), int(np.floor(t[-1] * FPS + 1e-9)) + 1)
         if len(frames) < 2:
@@ -159,7 +159,7 @@ def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, re
     sim_map = place_map(map_spec, out)
     lmap = sim_map.load()
     written, n_tracks, n_rows = [], 0, 0
-    steps = int(round(minutes * STEPS_PER_MINUTE))
+    steps = round(minutes * STEPS_PER_MINUTE)
     for r in range(recordings):
         rec_id = first_recording + r
         rng = np.random.default_rng([seed, rec_id])

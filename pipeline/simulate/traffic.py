@@ -225,7 +225,8 @@ class Traffic:
         # Inside a junction (past my route's first conflict zone) I go before those outside it.
         first_zone = np.where(self.length > 5.5, self.first_conflict_wide[self.route], self.first_conflict[self.route])
         inside = self.s + half > first_zone
-        first = np.where(inside[:, None] & ~inside[None, :], True, np.where(~inside[:, None] & inside[None, :], False, first))
+        first = np.where(inside[:, None] & ~inside[None, :], True,
+                         np.where(~inside[:, None] & inside[None, :], False, first))
         new = cand & (self.order == 0) & np.triu(np.ones((n, n), dtype=bool), 1)
         decided = np.where(new, np.where(first, 1, -1), 0).astype(np.int8)
         self.order = self.order + decided - decided.T

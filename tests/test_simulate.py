@@ -1,0 +1,126 @@
+"""`starnet simulate`: generated maps, realistic traffic, inD-format output that `prepare` reads."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import lanelet2
+import numpy as np
+import polars as pl
+import pytest
+
+from pipeline.datasets.ind_format import IndRecordingMeta, write_ind_recording
+from pipeline.prepare import prepare
+from pipeline.query import connect
+from pipeline.simulate.mapgen import GENERATED
+from pipeline.simulate.realism import measure
+from pipeline.simulate.run import FPS, default_config, place_map, simulate, simulate_logs, to_ind_tracks
+
+REPO = Path(__file__).resolve().parents[1]
+LIMIT = default_config("intersection").speed_limit
+
+
+@pytest.mark.parametrize("name", sorted(GENERATED))
+def test_generated_maps_load_in_lanelet2(name: str, tmp_path: Path) -> None:
+    sim_map = place_map(name, tmp_path)
+    ll2, errors = lanelet2.io.loadRobust(str(sim_map.path),
+                                         lanelet2.projection.UtmProjector(lanelet2.io.Origin(50.78, 6.10)))
+    assert errors == []
+    ours = sim_map.load()
+    assert {ll.id for ll in ll2.laneletLayer} == set(ours.lanelets)
+    assert ours.right_of_way, "priority rules are written as right_of_way regulatory elements"
+    widths = [np.linalg.norm(ll.left.xy[0] - ll.right.xy[0]) for ll in ours.lanelets.values()]
+    assert np.allclose(widths, 3.5, atol=0.01)
+    assert any(ll.left.inverted for ll in ours.lanelets.values())  # shared centre lines, as in real maps
+    assert {b.type for b in ours.boundaries} == {"curbstone"}
+
+
+@pytest.fixture(scope="module", params=sorted(GENERATED))
+def ten_minutes(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    name = request.param
+    sim_map = place_map(name, tmp_path_factory.mktemp(name))
+    lmap = sim_map.load()
+    logs, _ = simulate_logs(lmap, 10.0, default_config(name), seed=0)
+    return name, measure(logs, lmap)
+
+
+def test_ten_minutes_of_traffic_are_realistic(ten_minutes) -> None:
+    name, r = ten_minutes
+    assert r.vehicles > 60
+    assert r.overlapping_pairs == 0, f"{name}: vehicle footprints overlap"
+    assert r.inside_drivable >= 0.95
+    assert r.max_abs_lateral_acc < 4.0
+    assert r.max_speed <= 1.2 * LIMIT
+    assert r.turning_share >= 0.30
+    assert r.stop_and_go > 0, "some vehicles stop at a yield point and later move on"
+    # Constant velocity fails on turns: the data needs map reasoning.
+    assert r.cv_fde_turning >= 2.0 * r.cv_fde_straight
+
+
+def test_round_trip_through_prepare_within_5cm(tmp_path: Path) -> None:
+    sim_map = place_map("intersection", tmp_path / "raw")
+    lmap = sim_map.load()
+    logs, warmup = simulate_logs(lmap, 2.0, default_config("intersection"), seed=5)
+    pairs = to_ind_tracks(logs, warmup, 1200, np.random.default_rng(5))
+    meta = IndRecordingMeta(2, sim_map.location_id, *sim_map.origin, sim_map.px_to_meter, FPS)
+    write_ind_recording(tmp_path / "raw" / "data", meta, [t for t, _ in pairs])
+    prepare("inD", tmp_path / "raw", tmp_path / "staged", workers=1)
+    staged = connect(tmp_path / "staged").sql("SELECT track_id, step, x, y FROM tracks ORDER BY ALL").pl()
+    worst = 0.0
+    for (track_id,), rows in staged.group_by(["track_id"]):
+        log = pairs[track_id][1]
+        k = rows["step"].to_numpy() + warmup - log.first_step
+        dx = rows["x"].to_numpy() - np.asarray(log.x)[k]
+        dy = rows["y"].to_numpy() - np.asarray(log.y)[k]
+        worst = max(worst, float(np.hypot(dx, dy).max()))
+    assert 0.0 < worst < 0.05  # tracker noise is there, and stays within 5 cm
+    assert staged["track_id"].n_unique() == len(pairs)
+
+
+def test_official_columns_and_determinism(tmp_path: Path) -> None:
+    a = simulate(tmp_path / "a", "merge", minutes=0.5, recordings=2, seed=7)
+    b = simulate(tmp_path / "b", "merge", minutes=0.5, recordings=2, seed=7)
+    c = simulate(tmp_path / "c", "merge", minutes=0.5, recordings=1, seed=8)
+    digest = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
+    assert [digest(p) for p in a.recordings] == [digest(p) for p in b.recordings]
+    assert digest(a.recordings[0]) != digest(c.recordings[0])
+    tracks = pl.read_csv(a.recordings[0])
+    assert tracks.columns == [
+        "recordingId", "trackId", "frame", "trackLifetime", "xCenter", "yCenter", "heading", "width", "length",
+        "xVelocity", "yVelocity", "xAcceleration", "yAcceleration", "lonVelocity", "latVelocity",
+        "lonAcceleration", "latAcceleration"]
+    assert tracks["heading"].min() >= 0 and tracks["heading"].max() < 360
+    meta = pl.read_csv(a.recordings[0].with_name("00_tracksMeta.csv"))
+    joined = tracks.join(meta.select("trackId", "initialFrame", "numFrames"), on="trackId")
+    assert (joined["trackLifetime"] == joined["frame"] - joined["initialFrame"]).all()
+    assert joined.group_by("trackId").agg(pl.len(), pl.col("numFrames").first()).filter(
+        pl.col("len") != pl.col("numFrames")).height == 0
+    assert set(meta["class"]) <= {"car", "truck_bus", "pedestrian", "bicycle"}
+    rec = pl.read_csv(a.recordings[0].with_name("00_recordingMeta.csv")).row(0, named=True)
+    assert rec["frameRate"] == 25 and rec["locationId"] == 7 and rec["xUtmOrigin"] == 296000.0
+    assert abs(rec["orthoPxToMeter"] - 0.00814636) < 1e-6
+
+
+def test_cli_on_a_real_ind_map_uses_its_utm_origin(ind_maps: Path, tmp_path: Path) -> None:
+    src = ind_maps / "01_bendplatz" / "location1.osm"
+    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "simulate", "--out", str(tmp_path / "sim"),
+                           "--map", str(src), "--minutes", "1", "--seed", "2", "--pedestrians", "20"],
+                          capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rec = pl.read_csv(tmp_path / "sim" / "data" / "00_recordingMeta.csv").row(0, named=True)
+    assert (rec["locationId"], rec["xUtmOrigin"], rec["yUtmOrigin"]) == (1, 293487.1224, 5629711.58163)
+    classes = set(pl.read_csv(tmp_path / "sim" / "data" / "00_tracksMeta.csv")["class"])
+    assert "pedestrian" in classes and "car" in classes  # walkers use the map's walkways
+    prepare("inD", tmp_path / "sim", tmp_path / "staged", workers=1)
+    con = connect(tmp_path / "staged")
+    assert con.execute("SELECT count(DISTINCT location) FROM tracks").fetchone()[0] == 1
+    assert con.execute("SELECT count(*) FROM tracks WHERE NOT is_vehicle").fetchone()[0] > 0
+
+
+def test_bad_map_argument(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "simulate", "--out", str(tmp_path),
+                           "--map", "nowhere.osm"], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 1 and "not a generated map" in proc.stderr
