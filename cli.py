@@ -99,6 +99,59 @@ def simulate(
                   f"{report.rows:,} rows at 25 Hz) on location {report.location_id} -> {out}")
 
 
+sample_app = typer.Typer(help="Samples: windows, local frames, actions, map vectors -> shards and tensor store.",
+                         no_args_is_help=False)
+app.add_typer(sample_app, name="sample")
+
+
+@sample_app.callback(invoke_without_command=True)
+def sample(
+    ctx: typer.Context,
+    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder (samples are written into it)."),
+    joint: bool = typer.Option(False, "--joint", help="Also write joint samples (virtual-ego candidate sets)."),
+    split: str = typer.Option("all", "--split", help="train, val, test or all."),
+    workers: int = typer.Option(0, "--workers", help="Worker processes; 0 = all cores."),
+) -> None:
+    """Cut staged recordings into samples (2.5 s past + 3 s future, stride 1.5 s) and build the tensor store.
+
+    Examples:
+
+      starnet sample --data staged --joint
+
+      starnet sample --data staged --split val
+
+      starnet sample show interaction:DR_USA_Intersection_EP0:000:124:7 --data staged --png sample.png
+    """
+    if ctx.invoked_subcommand is not None:
+        return
+    from pipeline.sampler import sample as run
+
+    report = run(data, joint, split, workers or None)
+    stores = ", ".join(f"{k} {v:,}" for k, v in report.stores.items())
+    console.print(f"{report.samples:,} samples, {report.joint_samples:,} joint samples ({report.staged} recordings "
+                  f"sampled, {report.current} current) in {report.seconds:.1f} s; tensor stores: {stores}")
+
+
+@sample_app.command("show")
+def sample_show(
+    sample_id: str = typer.Argument(..., help="A sample_id (samples) or joint_id (joint_samples)."),
+    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder with samples."),
+    png: Path = typer.Option(Path("sample.png"), "--png", help="Picture to write."),
+) -> None:
+    """Draw one sample in its local frame: map vectors by kind, the target's past and future, neighbours.
+
+    Examples:
+
+      starnet sample show interaction:DR_USA_Roundabout_FT:003:240:12 --png s.png
+
+      starnet sample show interaction:DR_USA_Roundabout_FT:003:240:j12 --png joint.png
+    """
+    from pipeline.plot import plot_sample
+
+    plot_sample(data, sample_id, png)
+    console.print(f"wrote {png}")
+
+
 @app.command()
 def query(
     sql: str = typer.Argument(..., help="SQL over the views recordings, tracks, polylines, lanelets, samples, ..."),

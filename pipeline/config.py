@@ -52,3 +52,29 @@ def config_hash(cfg: object, schema_version: int = STAGED_SCHEMA_VERSION) -> str
     payload = {"schema_version": schema_version, "config": dataclasses.asdict(cfg)}  # type: ignore[arg-type]
     text = json.dumps(payload, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+#: Bumped whenever the layout or meaning of a sample table changes.
+SAMPLE_SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    """Settings of ``starnet sample`` (DESIGN 2, 3, 5): windows, agents, map vectors, joint sets."""
+
+    history: int = 25  # past steps including the current one
+    future: int = 30
+    stride: int = 15  # steps between window starts, from the recording's first step
+    max_agents: int = 32  # N: the target plus up to N-1 neighbours
+    agent_radius_m: float = 50.0
+    vector_length_m: float = 2.0
+    chunk_vectors: int = 10  # L: vectors per polyline chunk
+    max_chunks: int = 64  # Q
+    map_radius_m: float = 50.0  # math.inf: unlimited field of view
+    joint_distance_m: float = 20.0
+    joint_max_agents: int = 8  # K_max
+    row_group_bytes: int = 32 * 1024 * 1024
+
+    @property
+    def window(self) -> int:
+        return self.history + self.future

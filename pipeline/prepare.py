@@ -16,11 +16,9 @@ Layout under OUT (``D`` dataset, ``L`` location, ``R`` recording)::
 from __future__ import annotations
 
 import hashlib
-import os
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
-from multiprocessing import get_context
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +31,7 @@ from pipeline.datasets.base import MapSource, RecordingSource
 from pipeline.errors import InputError
 from pipeline.geometry import polyline_length
 from pipeline.lanelet_map import LaneletMap
+from pipeline.parallel import run_jobs
 from pipeline.progress import console, human_rate, progress_bar
 from pipeline.store import Manifest, remove_stale_temporaries, write_parquet
 
@@ -241,7 +240,8 @@ def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip
     try:
         with progress_bar() as bar:
             task = bar.add_task(f"prepare {name}", total=len(todo), rate="")
-            for job, result in _execute(todo, out, cfg, workers):
+            run = partial(_run_job, root=out, cfg=cfg)
+            for job, result in run_jobs(run, todo, workers, size=lambda j: sum(p.stat().st_size for p in j.inputs)):
                 if isinstance(result, InputError):
                     if not skip_bad:
                         raise result
@@ -260,36 +260,3 @@ def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip
     manifest.save()
     report.seconds = time.perf_counter() - t0
     return report
-
-
-def _execute(jobs: list[_Job], root: Path, cfg: PrepareConfig, workers: int | None):
-    """Yield (job, result or InputError) as jobs finish, biggest inputs first."""
-    jobs = sorted(jobs, key=lambda j: -sum(p.stat().st_size for p in j.inputs))
-    workers = workers or os.cpu_count() or 1
-    if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            try:
-                yield job, _run_job(job, root, cfg)
-            except InputError as exc:
-                yield job, exc
-        return
-    # One Polars thread per worker: the workers already use every core.
-    old = os.environ.get("POLARS_MAX_THREADS")
-    os.environ["POLARS_MAX_THREADS"] = "1"
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"))
-    try:
-        pending: dict[Future, _Job] = {pool.submit(_run_job, j, root, cfg): j for j in jobs}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                job = pending.pop(fut)
-                try:
-                    yield job, fut.result()
-                except InputError as exc:
-                    yield job, exc
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-        if old is None:
-            os.environ.pop("POLARS_MAX_THREADS", None)
-        else:
-            os.environ["POLARS_MAX_THREADS"] = old

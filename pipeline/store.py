@@ -67,9 +67,9 @@ def remove_stale_temporaries(root: Path) -> int:
 class Manifest:
     """Output path (relative to the root) -> {config_hash, inputs, meta}."""
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, name: str = MANIFEST) -> None:
         self.root = Path(root)
-        self.path = self.root / MANIFEST
+        self.path = self.root / name
         self.entries: dict[str, dict[str, Any]] = {}
         if self.path.is_file():
             try:
@@ -77,13 +77,15 @@ class Manifest:
             except (json.JSONDecodeError, AttributeError):
                 self.entries = {}
 
-    def is_current(self, output: str, config_hash: str, inputs: list[Path]) -> bool:
+    def is_current(self, output: str, config_hash: str, inputs: list[Path], empty_ok: bool = False) -> bool:
+        """Recorded with this config from these inputs, and on disk (or recorded as empty, when
+        ``empty_ok``: a job that had nothing to write)."""
         entry = self.entries.get(output)
         return (
             entry is not None
             and entry["config_hash"] == config_hash
             and entry["inputs"] == {str(p): fingerprint(p) for p in inputs}
-            and (self.root / output).is_file()
+            and ((self.root / output).is_file() or (empty_ok and entry["meta"].get("rows", 1) == 0))
         )
 
     def record(self, output: str, config_hash: str, inputs: list[Path], meta: dict[str, Any] | None = None) -> None:

@@ -1,0 +1,51 @@
+"""Run independent jobs over worker processes, yielding results as they finish.
+
+Shared by ``prepare`` and ``sample``: biggest jobs first, one Polars thread per worker (the
+workers already use every core), bad input comes back as the InputError instead of stopping
+the other jobs, so the caller decides between failing and ``--skip-bad``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from typing import Any, TypeVar
+
+from pipeline.errors import InputError
+
+J = TypeVar("J")
+
+
+def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: Callable[[J], int]
+             ) -> Iterator[tuple[J, Any]]:
+    """Yield (job, fn(job) or the InputError it raised) in completion order."""
+    jobs = sorted(jobs, key=lambda j: -size(j))
+    workers = workers or os.cpu_count() or 1
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            try:
+                yield job, fn(job)
+            except InputError as exc:
+                yield job, exc
+        return
+    old = os.environ.get("POLARS_MAX_THREADS")
+    os.environ["POLARS_MAX_THREADS"] = "1"
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"))
+    try:
+        pending: dict[Future, J] = {pool.submit(fn, j): j for j in jobs}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                job = pending.pop(fut)
+                try:
+                    yield job, fut.result()
+                except InputError as exc:
+                    yield job, exc
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        if old is None:
+            os.environ.pop("POLARS_MAX_THREADS", None)
+        else:
+            os.environ["POLARS_MAX_THREADS"] = old

@@ -1,0 +1,150 @@
+"""The training tensor store: uncompressed, memory-mapped .npy arrays derived from sample shards.
+
+Why not train from Parquet: it decodes whole row groups, so random access is orders of magnitude
+slower. Here a shuffled batch is one fancy-index per array. Positions are stored as int16
+centimetres (at most 5 mm rounding error; int32 when the map radius allows coordinates beyond
+327 m), presence as uint8, actions as float16, map kinds and lengths per chunk, about 9.5 KB per
+default sample instead of 25 KB of float32. ``meta.json`` carries the fingerprint of the shards
+it was built from, so a stale store is detected and rebuilt.
+
+Layout of ``store/<split>/``: tracks_xy (S, N, H, 2), tracks_mask (S, N, H), actions (S, H-1, 2),
+future (S, F, 2), map_xy (S, Q, L, 4), map_kind (S, Q) (-1: padding), map_len (S, Q),
+scalars (S, len(SCALARS)), origin (S, 3) (x0, y0, psi0, float64), index.parquet (ids; not read
+while training), meta.json.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.config import SampleConfig
+from pipeline.errors import InputError
+from pipeline.vectorize import KINDS
+
+SCALARS = ("v0", "vx0_local", "vy0_local", "length", "width", "past_psi_start", "past_v_start",
+           "heading_end_local", "speed_end")
+INDEX_COLUMNS = ("sample_id", "recording", "track_id", "t0_step", "agent_class", "num_neighbours", "num_polylines")
+STORE_VERSION = 1
+
+
+def shard_paths(data: Path, split: str) -> list[Path]:
+    return sorted((data / "samples").glob(f"dataset=*/location=*/split={split}/*.parquet"))
+
+
+def shards_fingerprint(paths: list[Path], root: Path, cfg: SampleConfig) -> str:
+    h = hashlib.sha256(f"{STORE_VERSION}:{cfg}".encode())
+    for p in paths:
+        st = p.stat()
+        h.update(f"{p.relative_to(root)}:{st.st_size}:{st.st_mtime_ns};".encode())
+    return h.hexdigest()[:20]
+
+
+def store_dir(data: Path, split: str) -> Path:
+    return Path(data) / "store" / split
+
+
+def is_current(data: Path, split: str, cfg: SampleConfig) -> bool:
+    meta = store_dir(data, split) / "meta.json"
+    if not meta.is_file():
+        return False
+    fp = shards_fingerprint(shard_paths(data, split), data, cfg)
+    return json.loads(meta.read_text()).get("fingerprint") == fp
+
+
+def _xy_dtype(cfg: SampleConfig) -> np.dtype:
+    return np.dtype(np.int16) if cfg.map_radius_m <= 250.0 else np.dtype(np.int32)
+
+
+def _centimetres(a: np.ndarray, dtype: np.dtype, what: str) -> np.ndarray:
+    cm = np.rint(a * 100.0)
+    limit = np.iinfo(dtype).max
+    if np.abs(cm).max(initial=0) > limit:
+        raise InputError(what, f"coordinate beyond {limit / 100:.0f} m does not fit the store's {dtype}")
+    return cm.astype(dtype)
+
+
+def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
+    """(Re)build the store of one split unless current; returns its number of samples."""
+    data = Path(data)
+    paths = shard_paths(data, split)
+    fp = shards_fingerprint(paths, data, cfg)
+    target = store_dir(data, split)
+    if is_current(data, split, cfg):
+        return int(json.loads((target / "meta.json").read_text())["count"])
+    counts = [pq.ParquetFile(p).metadata.num_rows for p in paths]
+    total = int(sum(counts))
+    n, h, f, q, l_ = cfg.max_agents, cfg.history, cfg.future, cfg.max_chunks, cfg.chunk_vectors
+    xy_t = _xy_dtype(cfg)
+    tmp = target.with_name(f".tmp-{os.getpid()}-{split}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    shapes = {
+        "tracks_xy": ((total, n, h, 2), xy_t), "tracks_mask": ((total, n, h), np.uint8),
+        "actions": ((total, h - 1, 2), np.float16), "future": ((total, f, 2), xy_t),
+        "map_xy": ((total, q, l_, 4), xy_t), "map_kind": ((total, q), np.int8), "map_len": ((total, q), np.uint8),
+        "scalars": ((total, len(SCALARS)), np.float32), "origin": ((total, 3), np.float64),
+    }
+    try:
+        arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", mode="w+", dtype=dt, shape=shape)
+                  for k, (shape, dt) in shapes.items()}
+        index_parts = []
+        at = 0
+        for path in paths:
+            for batch in pq.ParquetFile(path).iter_batches(batch_size=2048):
+                m = batch.num_rows
+                sl = slice(at, at + m)
+
+                def col(name: str, b: pa.RecordBatch = batch) -> np.ndarray:
+                    return b.column(name).values.to_numpy(zero_copy_only=False)
+
+                tracks = col("tracks").reshape(m, n, 3, h)
+                arrays["tracks_xy"][sl] = _centimetres(tracks[:, :, :2].transpose(0, 1, 3, 2), xy_t, str(path))
+                arrays["tracks_mask"][sl] = tracks[:, :, 2] > 0.5
+                arrays["actions"][sl] = col("actions").reshape(m, h - 1, 2)
+                arrays["future"][sl] = _centimetres(col("future").reshape(m, f, 2), xy_t, str(path))
+                mp = col("map").reshape(m, q, l_, 4 + len(KINDS))
+                arrays["map_xy"][sl] = _centimetres(mp[..., :4], xy_t, str(path))
+                valid = mp[..., 4:].sum(-1) > 0.5  # (m, q, l)
+                arrays["map_len"][sl] = valid.sum(-1)
+                arrays["map_kind"][sl] = np.where(valid[..., 0], mp[:, :, 0, 4:].argmax(-1), -1)
+                arrays["scalars"][sl] = np.stack([batch.column(s).to_numpy() for s in SCALARS], axis=-1)
+                arrays["origin"][sl] = np.stack([batch.column(s).to_numpy() for s in ("x0", "y0", "psi0")], -1)
+                index_parts.append(pa.Table.from_batches([batch.select(list(INDEX_COLUMNS))]).append_column(
+                    "location", pa.array([path.parent.parent.name.split("=", 1)[1]] * m)).append_column(
+                    "dataset", pa.array([path.parent.parent.parent.name.split("=", 1)[1]] * m)))
+                at += m
+        for arr in arrays.values():
+            arr.flush()
+        del arrays
+        if index_parts:
+            pq.write_table(pa.concat_tables(index_parts), tmp / "index.parquet")
+        (tmp / "meta.json").write_text(json.dumps({
+            "fingerprint": fp, "count": total, "version": STORE_VERSION, "scalars": list(SCALARS),
+            "kinds": list(KINDS), "centimetres": True, "config": {k: getattr(cfg, k) for k in (
+                "history", "future", "max_agents", "max_chunks", "chunk_vectors")},
+        }, indent=1))
+        if target.exists():
+            shutil.rmtree(target)
+        tmp.rename(target)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return total
+
+
+def open_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """(meta, memory-mapped arrays) of a built store folder."""
+    path = Path(path)
+    meta_file = path / "meta.json"
+    if not meta_file.is_file():
+        raise InputError(path, "no tensor store here (run 'starnet sample')")
+    meta = json.loads(meta_file.read_text())
+    names = ("tracks_xy", "tracks_mask", "actions", "future", "map_xy", "map_kind", "map_len", "scalars", "origin")
+    return meta, {k: np.load(path / f"{k}.npy", mmap_mode="r") for k in names}
