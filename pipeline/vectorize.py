@@ -39,7 +39,7 @@ def vectorize(polylines: list[np.ndarray], kinds: list[int], ids: list[int], vec
         total = cumulative_length(xy)[-1]
         if total <= 1e-6:
             continue
-        n = max(1, int(round(total / vector_length)))
+        n = max(1, round(total / vector_length))
         pts = resample_count(xy, n + 1)
         seg = np.concatenate([pts[:-1], pts[1:]], axis=1)  # (n, 4)
         for start in range(0, n, chunk_vectors):
