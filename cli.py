@@ -152,6 +152,35 @@ def sample_show(
     console.print(f"wrote {png}")
 
 
+class ModelName(str, Enum):
+    cv = "cv"
+
+
+@app.command()
+def evaluate(
+    model: ModelName = typer.Option(ModelName.cv, "--model", help="Model to evaluate (cv: constant velocity)."),
+    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder with a tensor store."),
+    split: str = typer.Option("val", "--split", help="Split to evaluate."),
+    json_out: Path | None = typer.Option(None, "--json", help="Also write the metrics as JSON."),
+) -> None:
+    """minADE/minFDE (m = 3 modes; cv has one) and the INTERACTION miss rate, per location and overall.
+
+    Examples:
+
+      starnet evaluate --model cv --data staged --split val
+
+      starnet evaluate --model cv --data staged --json cv.json
+    """
+    import json
+
+    from model.evaluate import evaluate_cv, format_table
+
+    results = evaluate_cv(data, split)
+    sys.stdout.write(format_table(model.value, split, results) + "\n")
+    if json_out is not None:
+        json_out.write_text(json.dumps({"model": model.value, "split": split, "results": results}, indent=1))
+
+
 @app.command()
 def query(
     sql: str = typer.Argument(..., help="SQL over the views recordings, tracks, polylines, lanelets, samples, ..."),

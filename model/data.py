@@ -1,0 +1,64 @@
+"""A torch Dataset over the memory-mapped tensor store (pipeline.tensor_store).
+
+It opens no Parquet: every field is a slice of a .npy memmap. ``__getitems__`` fetches a whole
+batch with one sorted fancy-index per array (what DataLoader calls when the sampler yields
+batches), so shuffled batches cost one pass over the pages they touch.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from pipeline.tensor_store import SCALARS, open_store
+
+Batch = dict[str, torch.Tensor]
+
+
+class StoreDataset(Dataset):
+    """Samples of one split's store, decoded to float32 metres."""
+
+    def __init__(self, path: Path) -> None:
+        self.meta, self.arrays = open_store(path)
+        self.kinds = len(self.meta["kinds"])
+
+    def __len__(self) -> int:
+        return int(self.meta["count"])
+
+    def __getitem__(self, i: int) -> Batch:
+        return {k: v[0] for k, v in self.__getitems__([i]).items()}
+
+    def __getitems__(self, indices: list[int]) -> Batch:
+        idx = np.asarray(indices, dtype=np.int64)
+        a = {k: v[idx] for k, v in self.arrays.items()}
+        b, n, h, _ = a["tracks_xy"].shape
+        tracks = np.empty((b, n, 3, h), dtype=np.float32)
+        np.multiply(a["tracks_xy"].transpose(0, 1, 3, 2), np.float32(0.01), out=tracks[:, :, :2])
+        tracks[:, :, 2] = a["tracks_mask"]
+        q_len, kind = a["map_len"], a["map_kind"]
+        vec_valid = np.arange(a["map_xy"].shape[2])[None, None, :] < q_len[..., None]  # (B, Q, L)
+        map_t = np.empty(a["map_xy"].shape[:3] + (4 + self.kinds,), dtype=np.float32)
+        np.multiply(a["map_xy"], np.float32(0.01), out=map_t[..., :4])  # padding is stored as zeros
+        for k in range(self.kinds):
+            map_t[..., 4 + k] = vec_valid & (kind == k)[..., None]
+        return {
+            "tracks": torch.from_numpy(tracks),
+            "actions": torch.from_numpy(a["actions"].astype(np.float32)),
+            "future": torch.from_numpy(a["future"].astype(np.float32) * np.float32(0.01)),
+            "map": torch.from_numpy(map_t),
+            "map_mask": torch.from_numpy(vec_valid),
+            "agent_mask": torch.from_numpy(a["tracks_mask"].any(axis=-1)),
+            "scalars": torch.from_numpy(a["scalars"]),
+            "origin": torch.from_numpy(a["origin"]),
+        }
+
+    def scalar(self, batch: Batch, name: str) -> torch.Tensor:
+        return batch["scalars"][:, SCALARS.index(name)]
+
+
+def identity_collate(batch: Batch) -> Batch:
+    """DataLoader collate for batches that ``__getitems__`` already assembled."""
+    return batch
