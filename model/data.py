@@ -40,7 +40,7 @@ class StoreDataset(Dataset):
         tracks[:, :, 2] = a["tracks_mask"]
         q_len, kind = a["map_len"], a["map_kind"]
         vec_valid = np.arange(a["map_xy"].shape[2])[None, None, :] < q_len[..., None]  # (B, Q, L)
-        map_t = np.empty(a["map_xy"].shape[:3] + (4 + self.kinds,), dtype=np.float32)
+        map_t = np.empty((*a["map_xy"].shape[:3], 4 + self.kinds), dtype=np.float32)
         np.multiply(a["map_xy"], np.float32(0.01), out=map_t[..., :4])  # padding is stored as zeros
         for k in range(self.kinds):
             map_t[..., 4 + k] = vec_valid & (kind == k)[..., None]
