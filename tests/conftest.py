@@ -45,3 +45,12 @@ def staged_interaction(interaction_raw: Path, tmp_path_factory: pytest.TempPathF
     out = tmp_path_factory.mktemp("staged")
     prepare("interaction", interaction_raw, out, workers=2)
     return out
+
+
+@pytest.fixture(scope="session")
+def sampled_interaction(staged_interaction: Path) -> Path:
+    """The staged shared INTERACTION data sampled (single-agent and joint) once per session."""
+    from pipeline.sampler import sample
+
+    sample(staged_interaction, joint=True, workers=2)
+    return staged_interaction

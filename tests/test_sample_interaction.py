@@ -1,0 +1,103 @@
+"""`starnet sample` on the real shared INTERACTION data: the independent reference figures."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from pipeline import kinematics
+from pipeline.config import SampleConfig
+from pipeline.frames import to_global
+from pipeline.query import connect
+from pipeline.tensor_store import open_store
+
+REPO = Path(__file__).resolve().parents[1]
+CFG = SampleConfig()
+JOINT_K = {  # ../shared/data/README.md
+    "train": [3654, 11479, 19205, 20718, 16971, 11597, 6717, 6555],
+    "val": [1231, 3952, 7545, 8013, 6818, 4360, 2352, 2172],
+}
+
+
+def test_sample_counts(sampled_interaction: Path) -> None:
+    con = connect(sampled_interaction)
+    counts = dict(con.execute("SELECT split, count(*) FROM samples GROUP BY split").fetchall())
+    assert counts == {"train": 96_896, "val": 36_443}
+    assert con.execute("SELECT count(DISTINCT sample_id) FROM samples").fetchone()[0] == 133_339
+    for split, per_k in JOINT_K.items():
+        got = dict(con.execute(f"SELECT k, count(*) FROM joint_samples WHERE split = '{split}' GROUP BY k").fetchall())
+        assert [got.get(k, 0) for k in range(1, 9)] == per_k
+    for split, n in (("train", 96_896), ("val", 36_443)):
+        meta, _ = open_store(sampled_interaction / "store" / split)
+        assert meta["count"] == n
+
+
+def test_constant_velocity_reference(sampled_interaction: Path, tmp_path: Path) -> None:
+    out = tmp_path / "cv.json"
+    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "evaluate", "--model", "cv", "--data",
+                           str(sampled_interaction), "--split", "val", "--json", str(out)],
+                          capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    overall = json.loads(out.read_text())["results"]["overall"]
+    assert overall["samples"] == 36_443
+    assert round(overall["minADE"], 3) == 1.342
+    assert round(overall["minFDE"], 3) == 3.680
+    assert "interaction/DR_USA_Roundabout_FT" in proc.stdout
+
+
+def _some_samples(data: Path, n: int = 300) -> pl.DataFrame:
+    return connect(data).sql(f"SELECT * FROM samples USING SAMPLE {n} ROWS (reservoir, 7)").pl()
+
+
+def test_local_frame_round_trip_to_raw_positions(sampled_interaction: Path) -> None:
+    samples = _some_samples(sampled_interaction)
+    con = connect(sampled_interaction)
+    worst = 0.0
+    for row in samples.iter_rows(named=True):
+        raw = con.execute(
+            "SELECT step, x, y FROM tracks WHERE location = ? AND recording = ? AND track_id = ? "
+            "AND step BETWEEN ? AND ? ORDER BY step",
+            [row["location"], row["recording"], row["track_id"], row["t0_step"] - CFG.history + 1,
+             row["t0_step"] + CFG.future]).fetchnumpy()
+        tracks = np.asarray(row["tracks"]).reshape(CFG.max_agents, 3, CFG.history)
+        local = np.concatenate([tracks[0, :2].T, np.asarray(row["future"]).reshape(CFG.future, 2)])
+        back = to_global(local[None], np.array([[row["x0"], row["y0"]]]), np.array([row["psi0"]]))[0]
+        worst = max(worst, float(np.abs(back - np.column_stack([raw["x"], raw["y"]])).max()))
+    assert worst < 1e-3
+
+
+def test_past_actions_reproduce_the_past(sampled_interaction: Path) -> None:
+    samples = _some_samples(sampled_interaction)
+    tracks = np.stack(samples["tracks"].to_numpy()).reshape(-1, CFG.max_agents, 3, CFG.history)
+    past = tracks[:, 0, :2].transpose(0, 2, 1)  # (S, H, 2)
+    actions = np.stack(samples["actions"].to_numpy()).reshape(-1, CFG.history - 1, 2)
+    states = kinematics.rollout(past[:, 0, 0], past[:, 0, 1], samples["past_psi_start"].to_numpy(),
+                                samples["past_v_start"].to_numpy(), actions[..., 0], actions[..., 1],
+                                samples["length"].to_numpy() / 2)
+    err = np.linalg.norm(states[:, :, :2] - past[:, 1:], axis=-1)
+    assert err.max() < 0.03  # a few centimetres (float32 storage)
+    # The last acceleration brings the model to the dataset's speed at t0.
+    np.testing.assert_allclose(np.abs(states[:, -1, 3]), samples["v0"].to_numpy(), atol=2e-3)
+
+
+def test_joint_candidates_are_in_every_context(sampled_interaction: Path) -> None:
+    con = connect(sampled_interaction)
+    joints = con.sql("SELECT * FROM joint_samples USING SAMPLE 400 ROWS (reservoir, 3)").pl()
+    ids = sorted({s for row in joints["candidate_sample_ids"].to_list() for s in row})
+    nbrs = dict(con.execute("SELECT sample_id, neighbour_ids FROM samples WHERE list_contains(?, sample_id)",
+                            [ids]).fetchall())
+    for row in joints.iter_rows(named=True):
+        k = row["k"]
+        assert 1 <= k <= CFG.joint_max_agents and len(row["candidates"]) == k
+        assert row["candidates"][0] == row["virtual_ego"]
+        index = np.asarray(row["context_index"]).reshape(k, k)
+        for a, sid in enumerate(row["candidate_sample_ids"]):
+            ctx = nbrs[sid]
+            assert index[a, a] == 0  # each context's own target is row 0
+            for b, agent in enumerate(row["candidates"]):
+                assert ctx[index[a, b]] == agent

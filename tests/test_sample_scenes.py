@@ -1,0 +1,159 @@
+"""`starnet sample` on hand-built scenes with known answers, the tensor store, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+from model.data import StoreDataset
+from pipeline.config import SampleConfig
+from pipeline.errors import InputError
+from pipeline.prepare import prepare
+from pipeline.query import connect
+from pipeline.sampler import sample
+from pipeline.tensor_store import is_current, open_store
+from tests.fakes import HEADER, write_interaction_release
+
+REPO = Path(__file__).resolve().parents[1]
+CFG = SampleConfig()
+
+
+def _scene(root: Path, tracks: dict[int, tuple[np.ndarray, np.ndarray]], first_frame: int = 1) -> Path:
+    """An INTERACTION-layout release whose recording 000 holds the given cars (x, y per frame)."""
+    raw = write_interaction_release(root / "raw", recordings=1, val=())
+    rows = [HEADER]
+    for tid, (x, y) in sorted(tracks.items()):
+        vx = np.gradient(x, 0.1)
+        vy = np.gradient(y, 0.1)
+        psi = np.arctan2(vy, vx)
+        for k in range(len(x)):
+            f = first_frame + k
+            rows.append(f"{tid},{f},{100 * f},car,{x[k]:.3f},{y[k]:.3f},{vx[k]:.3f},{vy[k]:.3f},{psi[k]:.4f},4.5,1.8")
+    (raw / "recorded_trackfiles" / "DR_TEST_Road" / "vehicle_tracks_000.csv").write_text("\n".join(rows) + "\n")
+    prepare("interaction", raw, root / "staged", workers=1)
+    return root / "staged"
+
+
+def test_known_windows_targets_and_joint_sets(tmp_path: Path) -> None:
+    n = 100  # frames 1..100: windows (55 steps) start at steps 1, 16, 31, 46; 61 + 54 > 100
+    t = np.arange(n)
+    tracks = {
+        1: (10.0 + 1.0 * t, np.full(n, 1.75)),  # A
+        2: (25.0 + 1.0 * t, np.full(n, 1.75)),  # B: 15 m ahead of A, always
+        3: (200.0 - 0.0 * t, np.full(n, 5.25)),  # C: parked far away, never within 20 m
+        # D: 80 m behind A at first, closing in (accelerating) to 10 m by the end of the first window
+        4: (10.0 + 1.0 * t - 80.0 + 70.0 * (np.minimum(t, 54) / 54) ** 2, np.full(n, 5.25)),
+    }
+    data = _scene(tmp_path, tracks)
+    sample(data, joint=True, workers=1)
+    con = connect(data)
+    windows = con.execute("SELECT DISTINCT t0_step FROM samples ORDER BY 1").fetchall()
+    assert windows == [(25,), (40,), (55,), (70,)]  # t0 = start + 24
+    assert con.execute("SELECT count(*) FROM samples").fetchone()[0] == 16  # 4 cars x 4 windows
+    sets = {(t0, ego): cands for t0, ego, cands in con.execute(
+        "SELECT t0_step, virtual_ego, candidates FROM joint_samples").fetchall()}
+    assert sets[(25, 1)] == [1, 4, 2]  # by minimum distance: D comes to 10.6 m, B stays at 15 m
+    assert sets[(25, 2)] == [2, 1]  # D gets no closer to B than 25 m
+    assert sets[(25, 3)] == [3]
+    # D is 70 m from A at t0 = 25 (beyond the 50 m radius), yet it is in A's context: forced.
+    nbrs = dict(con.execute("SELECT track_id, neighbour_ids FROM samples WHERE t0_step = 25").fetchall())
+    d_at_t0 = abs(tracks[4][0][24] - tracks[1][0][24])
+    assert d_at_t0 > CFG.agent_radius_m
+    assert 4 in nbrs[1] and nbrs[1][0] == 1
+    assert 3 not in nbrs[1]  # 190 m away: beyond the radius and in no joint set with A
+
+
+def test_store_size_precision_and_staleness(tmp_path: Path) -> None:
+    n = 120
+    t = np.arange(n)
+    tracks = {i: (5.0 * i + 0.8 * t, np.full(n, 1.75 + 3.5 * (i % 2))) for i in range(1, 7)}
+    data = _scene(tmp_path, tracks)
+    sample(data, workers=1)
+    store = data / "store" / "train"
+    meta, _arrays = open_store(store)
+    size = sum(p.stat().st_size for p in store.glob("*.npy")) / meta["count"]
+    assert size <= 16 * 1024
+    shard = pl.read_parquet(next((data / "samples").rglob("*.parquet")))
+    ds = StoreDataset(store)
+    batch = ds.__getitems__(list(range(len(ds)))[::-1])
+    order = np.arange(len(ds))[::-1]
+    ids = pl.read_parquet(store / "index.parquet")["sample_id"].to_list()
+    ref = {sid: i for i, sid in enumerate(shard["sample_id"].to_list())}
+    rows = [ref[ids[i]] for i in order]
+    fut = np.stack(shard["future"].to_numpy())[rows].reshape(-1, 30, 2)
+    assert np.abs(batch["future"].numpy() - fut).max() <= 0.005 + 1e-6  # centimetres: 5 mm at most
+    trk = np.stack(shard["tracks"].to_numpy())[rows].reshape(-1, CFG.max_agents, 3, CFG.history)
+    assert np.abs(batch["tracks"].numpy() - trk).max() <= 0.005 + 1e-6
+    mp = np.stack(shard["map"].to_numpy())[rows].reshape(-1, CFG.max_chunks, CFG.chunk_vectors, 6)
+    assert np.abs(batch["map"].numpy() - mp).max() <= 0.005 + 1e-6
+    single = ds[3]
+    assert np.array_equal(single["future"].numpy(), batch["future"][len(ds) - 1 - 3].numpy())
+    # Touching a shard makes the store stale; the next sample run rebuilds it.
+    shard_path = next((data / "samples").rglob("*.parquet"))
+    st = shard_path.stat()
+    os.utime(shard_path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert not is_current(data, "train", CFG)
+    sample(data, workers=1)
+    assert is_current(data, "train", CFG)
+
+
+def test_bad_staged_folders(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="missing staged table 'tracks'"):
+        sample(tmp_path, workers=1)
+    n = 80
+    data = _scene(tmp_path / "a", {1: (np.arange(n) * 1.0, np.full(n, 1.75))})
+    manifest = json.loads((data / "_manifest.json").read_text())
+    for entry in manifest["entries"].values():
+        entry["config_hash"] = "0123456789abcdef"
+    (data / "_manifest.json").write_text(json.dumps(manifest))
+    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "sample", "--data", str(data)],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 1 and "staged with another configuration" in proc.stderr
+
+
+def test_interrupted_sampling_resumes(tmp_path: Path) -> None:
+    raw = write_interaction_release(tmp_path / "raw", recordings=4)
+    data = tmp_path / "staged"
+    prepare("interaction", raw, data, workers=1)
+    script = (
+        "import os, signal, pipeline.store as s\n"
+        "real = os.replace\ncalls = []\n"
+        "def replace(a, b):\n"
+        "    calls.append(b)\n"
+        "    if len(calls) == 3:\n"  # shard 1, its manifest update, then killed on shard 2
+        "        os.kill(os.getpid(), signal.SIGKILL)\n"
+        "    real(a, b)\n"
+        "s.os.replace = replace\n"
+        "from pipeline.sampler import sample\n"
+        f"sample(r'{data}', workers=1)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, timeout=120)
+    assert proc.returncode == -9
+    report = sample(data, workers=1)
+    assert report.current == 1 and report.staged == 3
+    assert not [p for p in (data / "samples").rglob("*") if p.name.startswith(".tmp-")]
+    assert report.samples == connect(data).execute("SELECT count(*) FROM samples").fetchone()[0] > 0
+
+
+def test_sample_show_pictures(tmp_path: Path) -> None:
+    n = 100
+    t = np.arange(n)
+    data = _scene(tmp_path, {1: (10.0 + t, np.full(n, 1.75)), 2: (25.0 + t, np.full(n, 1.75))})
+    sample(data, joint=True, workers=1)
+    for sid in ("interaction:DR_TEST_Road:000:25:1", "interaction:DR_TEST_Road:000:25:j1"):
+        png = tmp_path / "p.png"
+        proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "sample", "show", sid, "--data", str(data),
+                               "--png", str(png)], capture_output=True, text=True, cwd=REPO, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+        png.unlink()
+    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "sample", "show", "interaction:DR_TEST_Road:000:25:9",
+                           "--data", str(data)], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 1 and "not found in samples" in proc.stderr
