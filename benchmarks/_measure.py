@@ -2,11 +2,28 @@
 
 from __future__ import annotations
 
+import argparse
 import os
+import platform
 import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
+
+SHARED_INTERACTION = Path(__file__).resolve().parents[2] / "shared" / "data" / "INTERACTION-Dataset-DR-v1_1"
+
+
+def interaction_args(doc: str | None) -> argparse.Namespace:
+    """``--raw`` (default: the shared INTERACTION data), checked; prints the machine line."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--raw", type=Path, default=SHARED_INTERACTION)
+    args = ap.parse_args()
+    if not args.raw.is_dir():
+        sys.exit(f"{args.raw}: not found (the shared INTERACTION data is needed for this benchmark)")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
+    return args
 
 _PAGE = os.sysconf("SC_PAGE_SIZE")
 

@@ -9,9 +9,7 @@ and prints wall time, rows/s, CPU use and peak RSS of the whole process tree.
 
 from __future__ import annotations
 
-import argparse
 import os
-import platform
 import shutil
 import sys
 import tempfile
@@ -19,20 +17,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._measure import measure
+from benchmarks._measure import interaction_args, measure
 
 REPO = Path(__file__).resolve().parents[1]
 ROWS = 2_833_814
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--raw", type=Path, default=REPO.parent / "shared" / "data" / "INTERACTION-Dataset-DR-v1_1")
-    args = ap.parse_args()
-    if not args.raw.is_dir():
-        sys.exit(f"{args.raw}: not found (the shared INTERACTION data is needed for this benchmark)")
+    args = interaction_args(__doc__)
     cores = os.cpu_count() or 1
-    print(f"machine: {platform.processor() or platform.machine()}, {cores} cores, python {platform.python_version()}")
     for workers in (cores, 1):
         out = Path(tempfile.mkdtemp(prefix="starnet-bench-"))
         try:

@@ -10,10 +10,8 @@ the Parquet shards (both measured here, in one run).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -22,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._measure import measure
+from benchmarks._measure import interaction_args, measure
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -68,12 +66,7 @@ def _reader(data: Path, mode: str, batches: int) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--raw", type=Path, default=REPO.parent / "shared" / "data" / "INTERACTION-Dataset-DR-v1_1")
-    args = ap.parse_args()
-    if not args.raw.is_dir():
-        sys.exit(f"{args.raw}: not found (the shared INTERACTION data is needed for this benchmark)")
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
+    args = interaction_args(__doc__)
     data = Path(tempfile.mkdtemp(prefix="starnet-bench-"))
     try:
         cli = [sys.executable, str(REPO / "cli.py")]

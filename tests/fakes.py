@@ -77,3 +77,20 @@ def write_ind_release(root: Path, maps_dir: Path, recordings: list[tuple[IndReco
         (lanelets / src.parent.name / src.name).write_bytes(src.read_bytes())
         write_ind_recording(root / "data", meta, tracks)
     return root
+
+
+def killed_at_rename(n: int, call: str) -> str:
+    """Python source that runs ``call`` and SIGKILLs itself just before the n-th atomic rename
+    of a pipeline output (no cleanup runs: what an interrupted run leaves behind)."""
+    return (
+        "import os, signal, pipeline.store as s\n"
+        "real = os.replace\ncalls = []\n"
+        "def replace(a, b):\n"
+        "    calls.append(b)\n"
+        f"    if len(calls) == {n}:\n"
+        "        os.kill(os.getpid(), signal.SIGKILL)\n"
+        "    real(a, b)\n"
+        "s.os.replace = replace\n"
+        f"{call}\n"
+    )
+

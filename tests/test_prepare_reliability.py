@@ -14,7 +14,7 @@ import pytest
 from pipeline.errors import InputError
 from pipeline.prepare import prepare
 from pipeline.query import connect
-from tests.fakes import HEADER, interaction_rows, write_interaction_release
+from tests.fakes import HEADER, interaction_rows, killed_at_rename, write_interaction_release
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -60,19 +60,9 @@ def test_splits_and_missing_validation_entries(tmp_path: Path, capsys: pytest.Ca
 def test_interrupted_run_leaves_no_partial_file_and_resumes(tmp_path: Path) -> None:
     raw = write_interaction_release(tmp_path / "raw", recordings=6)
     out = tmp_path / "staged"
-    # Kill the process (SIGKILL, no cleanup) right before its third output is renamed into place.
-    script = (
-        "import os, signal, pipeline.store as s\n"
-        "real = os.replace\ncalls = []\n"
-        "def replace(a, b):\n"
-        "    calls.append(b)\n"
-        "    if str(b).endswith('.parquet') and len([c for c in calls if str(c).endswith('.parquet')]) == 3:\n"
-        "        os.kill(os.getpid(), signal.SIGKILL)\n"
-        "    real(a, b)\n"
-        "s.os.replace = replace\n"
-        "from pipeline.prepare import prepare\n"
-        f"prepare('interaction', r'{raw}', r'{out}', workers=1)\n"
-    )
+    # Renames go output, manifest, output, manifest, ...: killed on the third output's rename.
+    script = killed_at_rename(5, f"from pipeline.prepare import prepare; prepare('interaction', r'{raw}', r'{out}', "
+                                 "workers=1)")
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, timeout=120)
     assert proc.returncode == -9
     leftovers = [p for p in out.rglob("*") if p.is_file() and p.name.startswith(".tmp-")]

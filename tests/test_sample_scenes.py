@@ -19,7 +19,7 @@ from pipeline.prepare import prepare
 from pipeline.query import connect
 from pipeline.sampler import sample
 from pipeline.tensor_store import is_current, open_store
-from tests.fakes import HEADER, write_interaction_release
+from tests.fakes import HEADER, killed_at_rename, write_interaction_release
 
 REPO = Path(__file__).resolve().parents[1]
 CFG = SampleConfig()
@@ -122,18 +122,8 @@ def test_interrupted_sampling_resumes(tmp_path: Path) -> None:
     raw = write_interaction_release(tmp_path / "raw", recordings=4)
     data = tmp_path / "staged"
     prepare("interaction", raw, data, workers=1)
-    script = (
-        "import os, signal, pipeline.store as s\n"
-        "real = os.replace\ncalls = []\n"
-        "def replace(a, b):\n"
-        "    calls.append(b)\n"
-        "    if len(calls) == 3:\n"  # shard 1, its manifest update, then killed on shard 2
-        "        os.kill(os.getpid(), signal.SIGKILL)\n"
-        "    real(a, b)\n"
-        "s.os.replace = replace\n"
-        "from pipeline.sampler import sample\n"
-        f"sample(r'{data}', workers=1)\n"
-    )
+    # Killed on the second shard's rename: the first shard and its manifest update are complete.
+    script = killed_at_rename(3, f"from pipeline.sampler import sample; sample(r'{data}', workers=1)")
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, timeout=120)
     assert proc.returncode == -9
     report = sample(data, workers=1)
