@@ -1,0 +1,36 @@
+"""Every size and training setting of the models, in one typed place (defaults: the paper's)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    d_track: int = 128  # z: position-track embeddings, graph nodes
+    d_action: int = 64  # w: action-track embedding
+    heads: int = 8  # GAT and MHA heads
+    gat_layers: int = 2
+    decoder_widths: tuple[int, int] = (512, 256)
+    gru_hidden: int = 512
+    gru_layers: int = 2
+    modes: int = 3  # m
+    future: int = 30
+    max_accel: float = 8.0  # m/s^2, bound of predicted accelerations
+    max_steer: float = math.pi / 4
+    use_map: bool = True  # ablations: False masks the polylines out
+    use_neighbours: bool = True  # False masks the other agents out
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 10
+    batch_size: int = 8
+    lr: float = 1e-4
+    lr_factor: float = 0.2  # after `patience` epochs without improvement of val minFDE
+    patience: int = 2
+    beta: float = 1.0  # weight of the mode classification loss
+    seed: int = 0
+    time_budget_min: float = 0.0  # 0: no limit
+    max_val_samples: int = 0  # 0: the whole validation split each epoch

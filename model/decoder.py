@@ -1,0 +1,31 @@
+"""Multi-modal action decoder: concat(z, w) -> Linear 512 (BN, tanh) -> Linear 256 (BN, tanh)
+-> a 2-layer GRU iterated once per mode, each step giving one mode's action track and score."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from model.config import ModelConfig
+from model.kinematics import bound_actions
+
+
+class ActionDecoder(nn.Module):
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        w1, w2 = cfg.decoder_widths
+        self.mlp = nn.Sequential(
+            nn.Linear(cfg.d_track + cfg.d_action, w1), nn.BatchNorm1d(w1), nn.Tanh(),
+            nn.Linear(w1, w2), nn.BatchNorm1d(w2), nn.Tanh(),
+        )
+        self.gru = nn.GRU(w2, cfg.gru_hidden, num_layers=cfg.gru_layers, batch_first=True)
+        self.head = nn.Linear(cfg.gru_hidden, cfg.future * 2 + 1)
+
+    def forward(self, z: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, m, F, 2) bounded actions and (B, m) mode logits."""
+        feat = self.mlp(torch.cat([z, w], dim=-1))
+        out, _ = self.gru(feat[:, None, :].expand(-1, self.cfg.modes, -1).contiguous())
+        raw = self.head(out)  # (B, m, 2F + 1)
+        actions = raw[..., :-1].reshape(*raw.shape[:2], self.cfg.future, 2)
+        return bound_actions(actions, self.cfg.max_accel, self.cfg.max_steer), raw[..., -1]

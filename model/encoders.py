@@ -1,0 +1,48 @@
+"""Track encoder after LaneGCN's ActorNet: 1D residual convolutions at three temporal scales,
+merged top-down, read out at the last (current) time step."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+class Res1d(nn.Module):
+    def __init__(self, c_in: int, c_out: int, stride: int = 1) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv1d(c_in, c_out, 3, stride=stride, padding=1, bias=False)
+        self.norm1 = nn.GroupNorm(1, c_out)
+        self.conv2 = nn.Conv1d(c_out, c_out, 3, padding=1, bias=False)
+        self.norm2 = nn.GroupNorm(1, c_out)
+        self.skip = (nn.Sequential(nn.Conv1d(c_in, c_out, 1, stride=stride, bias=False), nn.GroupNorm(1, c_out))
+                     if stride != 1 or c_in != c_out else nn.Identity())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = F.relu(self.norm1(self.conv1(x)))
+        return F.relu(self.norm2(self.conv2(out)) + self.skip(x))
+
+
+class TrackEncoder(nn.Module):
+    """(B, C, T) tracks -> (B, d_out) embeddings."""
+
+    def __init__(self, c_in: int, d_out: int, widths: tuple[int, int, int] = (32, 64, 128)) -> None:
+        super().__init__()
+        groups, c = [], c_in
+        for i, w in enumerate(widths):
+            groups.append(nn.Sequential(Res1d(c, w, stride=1 if i == 0 else 2), Res1d(w, w)))
+            c = w
+        self.groups = nn.ModuleList(groups)
+        self.lateral = nn.ModuleList(nn.Conv1d(w, d_out, 1) for w in widths)
+        self.out = Res1d(d_out, d_out)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        feats = []
+        for g in self.groups:
+            x = g(x)
+            feats.append(x)
+        out = self.lateral[-1](feats[-1])
+        for i in range(len(feats) - 2, -1, -1):
+            out = F.interpolate(out, size=feats[i].shape[-1], mode="linear", align_corners=False)
+            out = out + self.lateral[i](feats[i])
+        return self.out(out)[:, :, -1]
