@@ -62,7 +62,7 @@ class StarGraph(nn.Module):
 
     def forward(self, vectors: torch.Tensor, valid: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
         """Zeros for chunks without vectors (padding): only real chunks become graphs."""
-        b, q, l_, _ = vectors.shape
+        b, q = vectors.shape[:2]
         d = centre.shape[-1]
         chunk = valid.any(dim=-1)  # (B, Q)
         owner = torch.arange(b, device=vectors.device)[:, None].expand(b, q)[chunk]

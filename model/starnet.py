@@ -29,7 +29,7 @@ class StarNet(nn.Module):
     def encode(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, D) target embedding after map-dependent interaction, (B, d_action) action embedding."""
         tracks = batch["tracks"]  # (B, N, 3, H)
-        b, n, c, h = tracks.shape
+        b, n, _c, _h = tracks.shape
         agents = batch["agent_mask"].clone()
         agents[:, 0] = True
         if not self.cfg.use_neighbours:

@@ -1,0 +1,174 @@
+"""``starnet fit``: train a model on a split's tensor store, validate every epoch, checkpoint.
+
+RUN/ holds config.json (model, training and data settings), metrics.csv (one row per epoch),
+last.pt (everything needed to resume) and best.pt (weights with the best val minFDE).
+Checkpoints hold only tensors and plain values and are loaded with weights_only=True.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import BatchSampler, DataLoader, RandomSampler
+
+from model.config import ModelConfig, TrainConfig
+from model.data import StoreDataset, identity_collate
+from model.losses import wta_loss
+from model.metrics import summarize
+from model.registry import build_model
+from pipeline.errors import InputError
+from pipeline.progress import console, progress_bar
+from pipeline.tensor_store import SCALARS, store_dir
+
+
+@dataclass
+class FitReport:
+    epochs_run: int
+    best_epoch: int
+    best_val: dict[str, float]
+    samples_per_s: float
+    stopped_by_budget: bool
+
+
+def predict(model: torch.nn.Module, ds: StoreDataset, indices: np.ndarray, batch_size: int = 256,
+            device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
+    """Positions (S, m, F, 2) and mode probabilities (S, m) for the given samples."""
+    model.eval()
+    preds, probs = [], []
+    with torch.no_grad():
+        for start in range(0, len(indices), batch_size):
+            batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + batch_size].tolist()).items()}
+            pos, logits, _ = model(batch)
+            preds.append(pos.cpu().numpy())
+            probs.append(torch.softmax(logits, dim=-1).cpu().numpy())
+    return np.concatenate(preds), np.concatenate(probs)
+
+
+def validate(model: torch.nn.Module, ds: StoreDataset, indices: np.ndarray, device: str) -> dict[str, float]:
+    pred, _ = predict(model, ds, indices, device=device)
+    sc = np.asarray(ds.arrays["scalars"][indices], dtype=np.float64)
+    gt = np.asarray(ds.arrays["future"][indices], dtype=np.float64) / 100.0
+    return summarize(pred, gt, sc[:, SCALARS.index("heading_end_local")], sc[:, SCALARS.index("speed_end")])
+
+
+def _val_indices(n: int, cap: int, seed: int) -> np.ndarray:
+    if cap <= 0 or cap >= n:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, cap, replace=False))
+
+
+def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConfig | None = None,
+        train_cfg: TrainConfig | None = None, device: str = "cpu", resume: bool = False) -> FitReport:
+    model_cfg = model_cfg or ModelConfig()
+    train_cfg = train_cfg or TrainConfig()
+    out = Path(out)
+    if device == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda", "no CUDA device is available")
+    train_ds = StoreDataset(store_dir(data, "train"))
+    val_path = store_dir(data, "val")
+    val_ds = StoreDataset(val_path) if (val_path / "meta.json").is_file() else None
+    if len(train_ds) < train_cfg.batch_size:
+        raise InputError(store_dir(data, "train"), f"only {len(train_ds)} samples, fewer than one batch")
+    torch.manual_seed(train_cfg.seed)
+    model = build_model(model_name, model_cfg).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=train_cfg.lr_factor,
+                                                       patience=train_cfg.patience - 1, threshold=1e-3)
+    start_epoch, best, best_epoch = 0, float("inf"), -1
+    out.mkdir(parents=True, exist_ok=True)
+    last = out / "last.pt"
+    if resume and last.is_file():
+        state = torch.load(last, weights_only=True, map_location=device)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        start_epoch, best, best_epoch = state["epoch"] + 1, state["best"], state["best_epoch"]
+        torch.set_rng_state(state["rng"])
+        console.print(f"resuming {out} after epoch {state['epoch']}")
+    else:
+        if resume:
+            console.print(f"[yellow]warning:[/] nothing to resume in {out}; starting fresh")
+        for old in ("metrics.csv", "last.pt", "best.pt"):
+            (out / old).unlink(missing_ok=True)
+    (out / "config.json").write_text(json.dumps({
+        "model": model_name, "model_config": dataclasses.asdict(model_cfg),
+        "train_config": dataclasses.asdict(train_cfg), "data": str(Path(data).resolve()), "device": device,
+    }, indent=1))
+    val_idx = _val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
+    t_start = time.perf_counter()
+    budget = train_cfg.time_budget_min * 60.0
+    seen, train_time, by_budget, epoch = 0, 0.0, False, start_epoch - 1
+    for epoch in range(start_epoch, train_cfg.epochs):
+        gen = torch.Generator().manual_seed(train_cfg.seed * 1000 + epoch)
+        sampler = BatchSampler(RandomSampler(train_ds, generator=gen), train_cfg.batch_size, drop_last=True)
+        loader = DataLoader(train_ds, batch_sampler=sampler, collate_fn=identity_collate)
+        model.train()
+        sums = {"loss": 0.0, "reg": 0.0, "cls": 0.0}
+        steps = 0
+        t_epoch = time.perf_counter()
+        with progress_bar() as bar:
+            task = bar.add_task(f"epoch {epoch + 1}/{train_cfg.epochs}", total=len(sampler), rate="")
+            for batch in loader:
+                batch = {k: v.to(device) for k, v in batch.items()}
+                pred, logits, _ = model(batch)
+                loss, info = wta_loss(pred, logits, batch["future"], train_cfg.beta)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                steps += 1
+                seen += len(batch["future"])
+                for k in sums:
+                    sums[k] += info[k]
+                rate = steps * train_cfg.batch_size / (time.perf_counter() - t_epoch)
+                bar.update(task, advance=1, rate=f"loss {info['loss']:.3f}, {rate:.0f} samples/s")
+                if budget and time.perf_counter() - t_start > budget:
+                    by_budget = True
+                    break
+        train_time += time.perf_counter() - t_epoch
+        row = {"epoch": epoch + 1, "steps": steps, "lr": opt.param_groups[0]["lr"],
+               **{f"train_{k}": v / max(steps, 1) for k, v in sums.items()}}
+        if val_ds is not None:
+            val = validate(model, val_ds, val_idx, device)
+            row |= {f"val_{k}": v for k, v in val.items()}
+            sched.step(val["minFDE"])
+            if val["minFDE"] < best:
+                best, best_epoch = val["minFDE"], epoch + 1
+                torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
+        else:
+            torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
+            best_epoch = epoch + 1
+        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                    "epoch": epoch, "best": best, "best_epoch": best_epoch, "rng": torch.get_rng_state()}, last)
+        _append_csv(out / "metrics.csv", row)
+        console.print("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+        if by_budget:
+            console.print(f"time budget of {train_cfg.time_budget_min:g} min reached")
+            break
+    best_row = _best_row(out / "metrics.csv", best_epoch)
+    return FitReport(epoch + 1, best_epoch, best_row, seen / max(train_time, 1e-9), by_budget)
+
+
+def _append_csv(path: Path, row: dict) -> None:
+    new = not path.is_file()
+    with path.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def _best_row(path: Path, epoch: int) -> dict[str, float]:
+    if not path.is_file():
+        return {}
+    with path.open() as fh:
+        for row in csv.DictReader(fh):
+            if int(row["epoch"]) == epoch:
+                return {k: float(v) for k, v in row.items() if k.startswith("val_")}
+    return {}
