@@ -152,33 +152,112 @@ def sample_show(
     console.print(f"wrote {png}")
 
 
-class ModelName(str, Enum):
-    cv = "cv"
+@app.command()
+def fit(
+    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder with tensor stores (train, val)."),
+    model: str = typer.Option("starnet", "--model", help="Model to train: starnet."),
+    out: Path = typer.Option(..., "--out", help="Run folder (config, checkpoints, metrics.csv)."),
+    epochs: int = typer.Option(10, "--epochs"),
+    batch_size: int = typer.Option(8, "--batch-size", help="8 as in the paper; CPU runs train faster with 32-64."),
+    lr: float = typer.Option(1e-4, "--lr"),
+    time_budget: float = typer.Option(0.0, "--time-budget", help="Stop after this many minutes (0: no limit)."),
+    seed: int = typer.Option(0, "--seed"),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.pt."),
+    max_val_samples: int = typer.Option(0, "--max-val-samples", help="Validate on a fixed random subset (0: all)."),
+    no_map: bool = typer.Option(False, "--no-map", help="Ablation: mask the map out."),
+    no_neighbours: bool = typer.Option(False, "--no-neighbours", help="Ablation: mask the other agents out."),
+) -> None:
+    """Train a model: Adam, lr x0.2 after two epochs without val minFDE improvement, checkpoint per epoch.
+
+    Examples:
+
+      starnet fit --data staged --model starnet --out runs/starnet --batch-size 32 --time-budget 120
+
+      starnet fit --data staged --out runs/starnet --resume
+    """
+    from model.config import ModelConfig, TrainConfig
+    from model.train import fit as run
+
+    tc = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, time_budget_min=time_budget,
+                     max_val_samples=max_val_samples)
+    mc = ModelConfig(use_map=not no_map, use_neighbours=not no_neighbours)
+    report = run(data, out, model, mc, tc, device, resume)
+    console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "
+                  f"{report.samples_per_s:.0f} samples/s -> {out}")
+
+
+@app.command()
+def plot(
+    run: Path = typer.Argument(..., help="A `starnet fit` run folder."),
+    sample_id: str = typer.Argument(..., help="A sample_id from any split's tensor store."),
+    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder."),
+    png: Path = typer.Option(Path("prediction.png"), "--png", help="Picture to write."),
+) -> None:
+    """Draw a run's predicted modes (with probabilities) over the map, with the ground truth.
+
+    Examples:
+
+      starnet plot runs/starnet inD:05_intersection:01:340:12 --data staged --png p.png
+    """
+    from model.plot import plot_prediction
+
+    plot_prediction(run, data, sample_id, png)
+    console.print(f"wrote {png}")
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for everything the demo makes."),
+    minutes: float = typer.Option(4.0, "--minutes", help="Simulated minutes per recording (3 recordings)."),
+    train_minutes: float = typer.Option(4.0, "--train-minutes", help="CPU-minutes of StarNet training."),
+    seed: int = typer.Option(0, "--seed"),
+) -> None:
+    """The whole tool on simulated data: simulate, prepare, sample, fit StarNet, evaluate vs cv, picture.
+
+    Examples:
+
+      starnet demo
+
+      starnet demo --out /tmp/demo --train-minutes 2
+    """
+    from model.demo import demo as run
+
+    sys.stdout.write(run(out, minutes, train_minutes, seed) + "\n")
 
 
 @app.command()
 def evaluate(
-    model: ModelName = typer.Option(ModelName.cv, "--model", help="Model to evaluate (cv: constant velocity)."),
+    run: Path | None = typer.Argument(None, help="A `starnet fit` run folder; omitted: only the cv baseline."),
     data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder with a tensor store."),
     split: str = typer.Option("val", "--split", help="Split to evaluate."),
+    model: str = typer.Option("cv", "--model", help="Without RUN: the baseline to evaluate (cv)."),
     json_out: Path | None = typer.Option(None, "--json", help="Also write the metrics as JSON."),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
 ) -> None:
-    """minADE/minFDE (m = 3 modes; cv has one) and the INTERACTION miss rate, per location and overall.
+    """minADE/minFDE (m = 3) and the INTERACTION miss rate, per location and overall, next to cv.
 
     Examples:
 
       starnet evaluate --model cv --data staged --split val
 
-      starnet evaluate --model cv --data staged --json cv.json
+      starnet evaluate runs/starnet --data staged --json starnet.json
     """
     import json
 
-    from model.evaluate import evaluate_cv, format_table
+    from model.evaluate import evaluate_cv, evaluate_run, format_table
+    from pipeline.errors import InputError as _InputError
 
-    results = evaluate_cv(data, split)
-    sys.stdout.write(format_table(model.value, split, results) + "\n")
+    if run is None and model != "cv":
+        raise _InputError(model, "unknown baseline (cv); trained models are evaluated by their RUN folder")
+    results = {}
+    if run is not None:
+        name = json.loads((run / "config.json").read_text())["model"] if (run / "config.json").is_file() else "?"
+        results[f"{name} ({run.name})"] = evaluate_run(run, data, split, device)
+    results["cv"] = evaluate_cv(data, split)
+    sys.stdout.write(format_table(split, results) + "\n")
     if json_out is not None:
-        json_out.write_text(json.dumps({"model": model.value, "split": split, "results": results}, indent=1))
+        json_out.write_text(json.dumps({"split": split, "results": results}, indent=1))
 
 
 @app.command()

@@ -37,7 +37,7 @@ class DenseGAT(nn.Module):
         logits = F.leaky_relu(dst[:, :, None, :] + src[:, None, :, :], 0.2)  # (G, i, j, heads)
         logits = logits.masked_fill(~adj[..., None], float("-inf"))
         alpha = torch.softmax(logits, dim=2).nan_to_num(0.0)  # rows without edges: no message
-        out = torch.einsum("gijh,gjhd->gihd", alpha, h).reshape(g, v, -1)
+        out = torch.einsum("gijh,gjhd->gihd", alpha, h).reshape(g, v, self.heads * self.d_head)
         return out + self.bias
 
 

@@ -41,6 +41,47 @@ def _rows(data: Path, table: str, column: str, ids: list[str]) -> pl.DataFrame:
     return df
 
 
+def draw_local(ax, tracks: np.ndarray, future: np.ndarray, map_vectors: np.ndarray | None, colour: str,
+               label: str, place=lambda xy: xy) -> None:
+    """Draw one context from arrays: tracks (N, 3, H), future (F, 2), map (Q, L, 4 + kinds) or None.
+
+    ``place`` maps (P, 2) local points into the picture's frame.
+    """
+    if map_vectors is not None:
+        for c in range(map_vectors.shape[0]):
+            valid = map_vectors[c, :, 4:].sum(-1) > 0.5
+            if not valid.any():
+                continue
+            kind = KINDS[int(map_vectors[c, 0, 4:].argmax())]
+            seg = place(map_vectors[c, valid, :4].reshape(-1, 2)).reshape(-1, 4)
+            pts = np.concatenate([seg[:, :2], seg[-1:, 2:]])
+            ax.plot(pts[:, 0], pts[:, 1], **KIND_STYLE[kind], zorder=1)
+    for a in range(1, tracks.shape[0]):
+        present = tracks[a, 2] > 0.5
+        if present.any():
+            xy = place(tracks[a, :2].T[present])
+            ax.plot(xy[:, 0], xy[:, 1], color="#e6a04c", lw=1.0, alpha=0.8, zorder=2)
+            ax.scatter(xy[-1:, 0], xy[-1:, 1], s=10, color="#e6a04c", zorder=3)
+    past = place(tracks[0, :2].T)
+    fut = place(future)
+    ax.plot(past[:, 0], past[:, 1], color=colour, lw=2.2, zorder=4, label=f"{label} past")
+    ax.plot(fut[:, 0], fut[:, 1], color=colour, lw=1.6, ls=":", zorder=4, label=f"{label} future (3 s)")
+    ax.scatter(past[-1:, 0], past[-1:, 1], s=40, color=colour, edgecolor="k", zorder=5)
+
+
+def finish_axes(ax, title: str, radius: float) -> None:
+    ax.plot([], [], color="#e6a04c", label="neighbours' past (padding not drawn)")
+    for kind, style in KIND_STYLE.items():
+        ax.plot([], [], **style, label=kind.replace("_", " "))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m, along the heading at t0)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="lower left", fontsize=7)
+    ax.set_xlim(-radius, radius)
+    ax.set_ylim(-radius, radius)
+
+
 def _draw_sample(ax, row: dict, cfg: SampleConfig, frame: tuple[np.ndarray, float] | None, colour: str,
                  draw_map: bool, label: str) -> None:
     n, h, f, q, l_ = cfg.max_agents, cfg.history, cfg.future, cfg.max_chunks, cfg.chunk_vectors
@@ -52,28 +93,9 @@ def _draw_sample(ax, row: dict, cfg: SampleConfig, frame: tuple[np.ndarray, floa
         g = to_global(xy.reshape(1, -1, 2), *own)
         return to_local(g, frame[0][None], np.array([frame[1]])).reshape(xy.shape)
 
-    tracks = np.asarray(row["tracks"]).reshape(n, 3, h)
-    if draw_map:
-        mp = np.asarray(row["map"]).reshape(q, l_, 4 + len(KINDS))
-        for c in range(q):
-            valid = mp[c, :, 4:].sum(-1) > 0.5
-            if not valid.any():
-                continue
-            kind = KINDS[int(mp[c, 0, 4:].argmax())]
-            seg = place(mp[c, valid, :4].reshape(-1, 2)).reshape(-1, 4)
-            pts = np.concatenate([seg[:, :2], seg[-1:, 2:]])
-            ax.plot(pts[:, 0], pts[:, 1], **KIND_STYLE[kind], zorder=1)
-    for a in range(1, n):
-        present = tracks[a, 2] > 0.5
-        if present.any():
-            xy = place(tracks[a, :2].T[present])
-            ax.plot(xy[:, 0], xy[:, 1], color="#e6a04c", lw=1.0, alpha=0.8, zorder=2)
-            ax.scatter(xy[-1:, 0], xy[-1:, 1], s=10, color="#e6a04c", zorder=3)
-    past = place(tracks[0, :2].T)
-    fut = place(np.asarray(row["future"]).reshape(f, 2))
-    ax.plot(past[:, 0], past[:, 1], color=colour, lw=2.2, zorder=4, label=f"{label} past")
-    ax.plot(fut[:, 0], fut[:, 1], color=colour, lw=1.6, ls=":", zorder=4, label=f"{label} future (3 s)")
-    ax.scatter(past[-1:, 0], past[-1:, 1], s=40, color=colour, edgecolor="k", zorder=5)
+    map_vectors = np.asarray(row["map"]).reshape(q, l_, 4 + len(KINDS)) if draw_map else None
+    draw_local(ax, np.asarray(row["tracks"]).reshape(n, 3, h), np.asarray(row["future"]).reshape(f, 2),
+               map_vectors, colour, label, place)
 
 
 def plot_sample(data: Path, sample_id: str, png: Path, cfg: SampleConfig | None = None) -> None:
@@ -101,17 +123,7 @@ def plot_sample(data: Path, sample_id: str, png: Path, cfg: SampleConfig | None 
         _draw_sample(ax, row, cfg, None, CANDIDATE_COLOURS[0], True, "target")
         title = (f"{sample_id}: {row['num_neighbours']} neighbours, {row['num_polylines']} polyline chunks, "
                  f"v0 {row['v0']:.1f} m/s")
-    ax.plot([], [], color="#e6a04c", label="neighbours' past (padding not drawn)")
-    for kind, style in KIND_STYLE.items():
-        ax.plot([], [], **style, label=kind.replace("_", " "))
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m, along the heading at t0)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title, fontsize=9)
-    ax.legend(loc="lower left", fontsize=7)
-    r = cfg.agent_radius_m
-    ax.set_xlim(-r, r)
-    ax.set_ylim(-r, r)
+    finish_axes(ax, title, cfg.agent_radius_m)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)

@@ -43,7 +43,7 @@ def test_constant_velocity_reference(sampled_interaction: Path, tmp_path: Path) 
                            str(sampled_interaction), "--split", "val", "--json", str(out)],
                           capture_output=True, text=True, cwd=REPO, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    overall = json.loads(out.read_text())["results"]["overall"]
+    overall = json.loads(out.read_text())["results"]["cv"]["overall"]
     assert overall["samples"] == 36_443
     assert round(overall["minADE"], 3) == 1.342
     assert round(overall["minFDE"], 3) == 3.680

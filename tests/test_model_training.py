@@ -1,0 +1,144 @@
+"""StarNet behaviour: padding invariance, overfitting, checkpoints, seeds, resume, the CLI."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model.config import ModelConfig, TrainConfig
+from model.data import StoreDataset
+from model.losses import wta_loss
+from model.run import load_run
+from model.starnet import StarNet
+from model.train import fit, predict
+from pipeline.prepare import prepare
+from pipeline.sampler import sample
+from pipeline.simulate.run import simulate
+
+REPO = Path(__file__).resolve().parents[1]
+SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
+
+
+@pytest.fixture(scope="module")
+def sim_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("sim")
+    simulate(root / "raw", "intersection", minutes=1.5, recordings=2, seed=3)
+    prepare("inD", root / "raw", root / "staged", workers=1)
+    sample(root / "staged", workers=1)
+    return root / "staged"
+
+
+def _batch(data: Path, n: int = 16, split: str = "train") -> dict[str, torch.Tensor]:
+    ds = StoreDataset(data / "store" / split)
+    return ds.__getitems__(list(range(0, min(len(ds), n * 3), 3))[:n])
+
+
+def test_padding_changes_no_output(sim_data: Path) -> None:
+    torch.manual_seed(0)
+    model = StarNet(SMALL).eval()
+    batch = _batch(sim_data)
+    padded = dict(batch)
+    # Garbage in padded agent rows and padded map vectors must not matter.
+    agents = batch["agent_mask"]
+    tracks = batch["tracks"].clone()
+    tracks[~agents] = torch.randn_like(tracks[~agents]) * 50
+    padded["tracks"] = tracks
+    mp = batch["map"].clone()
+    mp[~batch["map_mask"]] = torch.randn_like(mp[~batch["map_mask"]]) * 50
+    padded["map"] = mp
+    with torch.no_grad():
+        a, la, _ = model(batch)
+        b, lb, _ = model(padded)
+    torch.testing.assert_close(a, b)
+    torch.testing.assert_close(la, lb)
+
+
+def test_ablation_flags_ignore_map_and_neighbours(sim_data: Path) -> None:
+    torch.manual_seed(0)
+    model = StarNet(replace(SMALL, use_map=False, use_neighbours=False)).eval()
+    batch = _batch(sim_data)
+    other = dict(batch)
+    other["map"] = batch["map"] + 7.0
+    other["tracks"] = batch["tracks"].clone()
+    other["tracks"][:, 1:, :2] += 5.0
+    with torch.no_grad():
+        torch.testing.assert_close(model(batch)[0], model(other)[0])
+
+
+def test_small_model_overfits_32_real_samples(sampled_interaction: Path) -> None:
+    torch.manual_seed(0)
+    ds = StoreDataset(sampled_interaction / "store" / "train")
+    batch = ds.__getitems__(list(range(0, 32 * 997, 997)))
+    model = StarNet(SMALL)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(400):
+        pred, logits, _ = model(batch)
+        loss, _info = wta_loss(pred, logits, batch["future"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        pred, _, actions = model(batch)
+    ade = torch.linalg.vector_norm(pred - batch["future"][:, None], dim=-1).mean(-1).min(-1).values
+    assert ade.mean() < 0.15, ade.mean()  # from about 1.3 m at the start
+    assert actions[..., 1].abs().max() <= np.pi / 4 and actions[..., 0].abs().max() <= SMALL.max_accel
+
+
+def _fit(data: Path, out: Path, **kw) -> None:
+    cfg = TrainConfig(epochs=kw.pop("epochs", 1), batch_size=16, lr=1e-3, seed=kw.pop("seed", 0))
+    fit(data, out, "starnet", SMALL, cfg, **kw)
+
+
+def _losses(run: Path) -> list[float]:
+    with (run / "metrics.csv").open() as fh:
+        return [float(r["train_loss"]) for r in csv.DictReader(fh)]
+
+
+def test_seed_checkpoint_and_resume(sim_data: Path, tmp_path: Path) -> None:
+    _fit(sim_data, tmp_path / "a")
+    _fit(sim_data, tmp_path / "b")
+    _fit(sim_data, tmp_path / "c", seed=1)
+    assert _losses(tmp_path / "a") == _losses(tmp_path / "b")  # same seed, same first-epoch loss
+    assert _losses(tmp_path / "a") != _losses(tmp_path / "c")
+    # Checkpoint round trip: the loaded best weights predict exactly what the saved model did.
+    model, _ = load_run(tmp_path / "a")
+    ds = StoreDataset(sim_data / "store" / "val")
+    p1, s1 = predict(model, ds, np.arange(20))
+    again, _ = load_run(tmp_path / "a")
+    p2, s2 = predict(again, ds, np.arange(20))
+    np.testing.assert_array_equal(p1, p2)
+    np.testing.assert_array_equal(s1, s2)
+    # Resume: a second epoch continues the first run and equals an uninterrupted 2-epoch run.
+    _fit(sim_data, tmp_path / "a", epochs=2, resume=True)
+    _fit(sim_data, tmp_path / "d", epochs=2)
+    assert len(_losses(tmp_path / "a")) == 2
+    np.testing.assert_allclose(_losses(tmp_path / "a"), _losses(tmp_path / "d"), rtol=1e-6)
+
+
+def test_cli_fit_evaluate_plot(sim_data: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    cli = [sys.executable, str(REPO / "cli.py")]
+    proc = subprocess.run([*cli, "fit", "--data", str(sim_data), "--out", str(run), "--epochs", "1", "--batch-size",
+                           "32"], capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert {"config.json", "metrics.csv", "best.pt", "last.pt"} <= {p.name for p in run.iterdir()}
+    proc = subprocess.run([*cli, "evaluate", str(run), "--data", str(sim_data), "--json", str(tmp_path / "m.json")],
+                          capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "starnet (run)" in proc.stdout and "cv" in proc.stdout
+    import pyarrow.parquet as pq
+
+    sid = pq.read_table(sim_data / "store" / "val" / "index.parquet")["sample_id"][0].as_py()
+    png = tmp_path / "p.png"
+    proc = subprocess.run([*cli, "plot", str(run), sid, "--data", str(sim_data), "--png", str(png)],
+                          capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert png.read_bytes()[:4] == b"\x89PNG"
