@@ -102,6 +102,7 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
         "train_config": dataclasses.asdict(train_cfg), "data": str(Path(data).resolve()), "device": device,
     }, indent=1))
     val_idx = _val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
+    board = _tensorboard(out)
     t_start = time.perf_counter()
     budget = train_cfg.time_budget_min * 60.0
     seen, train_time, by_budget, epoch = 0, 0.0, False, start_epoch - 1
@@ -147,12 +148,26 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                     "epoch": epoch, "best": best, "best_epoch": best_epoch, "rng": torch.get_rng_state()}, last)
         _append_csv(out / "metrics.csv", row)
+        if board is not None:
+            for k, v in row.items():
+                if k != "epoch":
+                    board.add_scalar(k, v, epoch + 1)
+            board.flush()
         console.print("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
         if by_budget:
             console.print(f"time budget of {train_cfg.time_budget_min:g} min reached")
             break
     best_row = _best_row(out / "metrics.csv", best_epoch)
     return FitReport(epoch + 1, best_epoch, best_row, seen / max(train_time, 1e-9), by_budget)
+
+
+def _tensorboard(out: Path):
+    """A SummaryWriter when tensorboard is installed (it is optional), else None."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(out / "tensorboard"))
 
 
 def _append_csv(path: Path, row: dict) -> None:
