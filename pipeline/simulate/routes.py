@@ -4,7 +4,7 @@ A route is a sequence of drivable lanelets from an entry (no predecessor) to an 
 successor), its centreline resampled every ``DS`` metres with heading, curvature and a speed
 profile (speed limit, lateral-acceleration limit on curves, braking ahead of them). Two routes
 conflict where their not-shared parts come closer than a vehicle's width (crossings, merges,
-tight parallel turns); diverging just after a shared stretch is not a conflict. Who yields at a
+tight parallel turns), including just after two routes diverge. Who yields at a
 conflict comes from the map's right_of_way regulatory elements, else the straighter approach
 has priority, else first come first served.
 """
@@ -23,7 +23,6 @@ CLEARANCE = 3.3  # m: centrelines closer than this are a conflict (lanes are 3.5
 #: A long vehicle's swept corners reach further in turns: for pairs with a truck or bus, paths
 #: that cross at an angle (not parallel lanes) conflict within this distance.
 WIDE_CLEARANCE = 6.0
-DIVERGE_IGNORE = 0.0  # m after a shared stretch ends where closeness counts as mere separation
 
 
 @dataclass
@@ -196,10 +195,5 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
 
 
 def _free_mask(route: Route, shared: set[int]) -> np.ndarray:
-    """Points not on shared lanelets, and not just after a shared stretch ends (diverging)."""
-    on_shared = np.array([route.lanelets[k] in shared for k in route.point_lanelet])
-    mask = ~on_shared
-    ends = np.flatnonzero(on_shared[:-1] & ~on_shared[1:])
-    for e in ends:
-        mask &= ~((route.s > route.s[e]) & (route.s < route.s[e] + DIVERGE_IGNORE))
-    return mask
+    """Points not on lanelets both routes share (car following handles those)."""
+    return np.array([route.lanelets[k] not in shared for k in route.point_lanelet])

@@ -95,7 +95,6 @@ class Traffic:
         self.walkers: list[dict] = []
         self.step_index = 0
         self._next_id = 0
-        self.stops = 0
 
     # ---------------------------------------------------------------- spawning
     def _spawn_vehicles(self, t: float) -> None:
