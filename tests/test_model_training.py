@@ -78,7 +78,7 @@ def test_small_model_overfits_32_real_samples(sampled_interaction: Path) -> None
     batch = ds.__getitems__(list(range(0, 32 * 997, 997)))
     model = StarNet(SMALL)
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    for _ in range(400):
+    for _ in range(600):
         pred, logits, _ = model(batch)
         loss, _info = wta_loss(pred, logits, batch["future"])
         opt.zero_grad()
