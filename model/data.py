@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from pipeline.tensor_store import SCALARS, open_store
+from pipeline.tensor_store import open_store
 
 Batch = dict[str, torch.Tensor]
 
@@ -54,9 +54,6 @@ class StoreDataset(Dataset):
             "scalars": torch.from_numpy(a["scalars"]),
             "origin": torch.from_numpy(a["origin"]),
         }
-
-    def scalar(self, batch: Batch, name: str) -> torch.Tensor:
-        return batch["scalars"][:, SCALARS.index(name)]
 
 
 def identity_collate(batch: Batch) -> Batch:

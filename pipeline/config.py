@@ -32,8 +32,6 @@ class MapConfig:
     boundary_types: tuple[str, ...] = (
         "curbstone", "road_border", "guard_rail", "fence", "wall", "curb", "barrier", "jersey_barrier",
     )
-    #: Spacing of the points of a computed centreline, metres.
-    centerline_spacing_m: float = 1.0
 
 
 @dataclass(frozen=True)
