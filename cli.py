@@ -5,6 +5,7 @@ Bad input anywhere surfaces as one line ``error: <file>: <problem>`` and exit st
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from enum import Enum
 from pathlib import Path
@@ -167,6 +168,10 @@ def fit(
     max_val_samples: int = typer.Option(0, "--max-val-samples", help="Validate on a fixed random subset (0: all)."),
     no_map: bool = typer.Option(False, "--no-map", help="Ablation: mask the map out."),
     no_neighbours: bool = typer.Option(False, "--no-neighbours", help="Ablation: mask the other agents out."),
+    schedule: str = typer.Option("plateau", "--schedule",
+                                 help="plateau (the paper's x0.2) or cosine (anneal over epochs / time budget)."),
+    size: str = typer.Option("paper", "--size", help="Model sizes: paper (DESIGN 8) or fast (half widths, CPU)."),
+    threads: int = typer.Option(0, "--threads", help="torch CPU threads (0: torch's default, one per core)."),
 ) -> None:
     """Train a model: Adam, lr x0.2 after two epochs without val minFDE improvement, checkpoint per epoch.
 
@@ -174,14 +179,23 @@ def fit(
 
       starnet fit --data staged --model starnet --out runs/starnet --batch-size 32 --time-budget 120
 
+      starnet fit --data staged --out runs/cpu --batch-size 32 --lr 1e-3 --schedule cosine --time-budget 120 \\
+        --threads 1
+
       starnet fit --data staged --out runs/starnet --resume
     """
-    from model.config import ModelConfig, TrainConfig
+    import torch
+
+    from model.config import SIZES, TrainConfig
     from model.train import fit as run
 
+    if threads > 0:
+        torch.set_num_threads(threads)
     tc = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, time_budget_min=time_budget,
-                     max_val_samples=max_val_samples)
-    mc = ModelConfig(use_map=not no_map, use_neighbours=not no_neighbours)
+                     max_val_samples=max_val_samples, schedule=schedule)
+    if size not in SIZES:
+        raise InputError("--size", f"unknown size {size!r}: one of {', '.join(SIZES)}")
+    mc = dataclasses.replace(SIZES[size], use_map=not no_map, use_neighbours=not no_neighbours)
     report = run(data, out, model, mc, tc, device, resume)
     console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "
                   f"{report.samples_per_s:.0f} samples/s -> {out}")
@@ -228,11 +242,15 @@ def demo(
 
 @app.command()
 def evaluate(
-    run: Path | None = typer.Argument(None, help="A `starnet fit` run folder; omitted: only the cv baseline."),
-    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder with a tensor store."),
+    runs: list[Path] | None = typer.Argument(None, help="`starnet fit` run folder(s); none: only the cv baseline."),
+    data: Path | None = typer.Option(None, "--data", help="Staged data folder (default: staged; with --table "
+                                     "each run's own training data)."),
     split: str = typer.Option("val", "--split", help="Split to evaluate."),
     model: str = typer.Option("cv", "--model", help="Without RUN: the baseline to evaluate (cv)."),
+    table: bool = typer.Option(False, "--table", help="The paper's Table I over every RUN, cv included."),
     json_out: Path | None = typer.Option(None, "--json", help="Also write the metrics as JSON."),
+    markdown: Path | None = typer.Option(None, "--markdown", help="With --table: also write it as Markdown."),
+    csv_out: Path | None = typer.Option(None, "--csv", help="With --table: also write it as CSV."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
 ) -> None:
     """minADE/minFDE (m = 3) and the INTERACTION miss rate, per location and overall, next to cv.
@@ -242,16 +260,40 @@ def evaluate(
       starnet evaluate --model cv --data staged --split val
 
       starnet evaluate runs/starnet --data staged --json starnet.json
+
+      starnet evaluate --table runs/starnet runs/joint runs/vectornet --markdown table1.md --csv table1.csv
     """
     import json
 
-    from model.evaluate import evaluate_cv, evaluate_run, format_table
+    from model.evaluate import evaluate_cv, evaluate_run, evaluate_table, format_table, table_markdown
     from pipeline.errors import InputError as _InputError
 
-    if run is None and model != "cv":
+    runs = runs or []
+    if table:
+        if not runs:
+            raise _InputError("--table", "name at least one RUN folder")
+        rows = evaluate_table(runs, split, data, device)
+        text = table_markdown(split, rows)
+        sys.stdout.write(text + "\n")
+        if markdown is not None:
+            markdown.write_text(text + "\n")
+        if csv_out is not None:
+            import csv
+
+            with csv_out.open("w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
+                writer.writeheader()
+                writer.writerows(rows)
+        if json_out is not None:
+            json_out.write_text(json.dumps({"split": split, "table": rows}, indent=1))
+        return
+    if len(runs) > 1:
+        raise _InputError(" ".join(map(str, runs)), "several runs need --table")
+    if runs == [] and model != "cv":
         raise _InputError(model, "unknown baseline (cv); trained models are evaluated by their RUN folder")
+    data = data or Path("staged")
     results = {}
-    if run is not None:
+    for run in runs:
         name = json.loads((run / "config.json").read_text())["model"] if (run / "config.json").is_file() else "?"
         results[f"{name} ({run.name})"] = evaluate_run(run, data, split, device)
     results["cv"] = evaluate_cv(data, split)

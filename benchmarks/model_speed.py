@@ -22,13 +22,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import torch
 
-from model.config import ModelConfig
+from model.config import SIZES, ModelConfig
 from model.data import StoreDataset
 from model.losses import wta_loss
 from model.starnet import StarNet
-
-#: A faster CPU configuration: half-width embeddings and decoder, one GRU layer.
-FAST = ModelConfig(d_track=64, d_action=32, decoder_widths=(256, 128), gru_hidden=256, gru_layers=1)
 
 
 def _store(data: Path | None, tmp: Path) -> Path:
@@ -83,7 +80,7 @@ def main() -> None:
     print(f"machine: {platform.machine()}, torch {torch.__version__}, {args.threads} threads")
     with tempfile.TemporaryDirectory() as tmp:
         ds = StoreDataset(_store(args.data, Path(tmp)))
-        for name, cfg in (("default (paper sizes)", ModelConfig()), ("fast CPU config", FAST)):
+        for name, cfg in (("default (paper sizes)", SIZES["paper"]), ("fast CPU config (--size fast)", SIZES["fast"])):
             for batch in (32, 64):
                 print(f"train {name}, batch {batch}: {train_rate(ds, cfg, batch, 20):.0f} samples/s")
             one = inference(ds, cfg, 1, 50)

@@ -21,6 +21,7 @@ class ModelConfig:
     max_steer: float = math.pi / 4
     use_map: bool = True  # ablations: False masks the polylines out
     use_neighbours: bool = True  # False masks the other agents out
+    joint_mask: bool = True  # joint-StarNet: False is the no-mask ablation
 
 
 @dataclass(frozen=True)
@@ -30,7 +31,19 @@ class TrainConfig:
     lr: float = 1e-4
     lr_factor: float = 0.2  # after `patience` epochs without improvement of val minFDE
     patience: int = 2
+    #: "plateau" (the paper's: x lr_factor after `patience` epochs without improvement) or
+    #: "cosine" (anneals per step to 0 over the epochs or the time budget, whichever ends first;
+    #: what a fixed CPU budget wants, since a plateau schedule rarely fires within a few epochs).
+    schedule: str = "plateau"
     beta: float = 1.0  # weight of the mode classification loss
     seed: int = 0
     time_budget_min: float = 0.0  # 0: no limit
     max_val_samples: int = 0  # 0: the whole validation split each epoch
+
+
+#: Named sizes for ``starnet fit --size``: the paper's, and a faster CPU configuration
+#: (half-width embeddings and decoder, one GRU layer; see benchmarks/README.md for speeds).
+SIZES = {
+    "paper": ModelConfig(),
+    "fast": ModelConfig(d_track=64, d_action=32, decoder_widths=(256, 128), gru_hidden=256, gru_layers=1),
+}

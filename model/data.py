@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from pipeline.tensor_store import open_store
+from pipeline.tensor_store import open_joint, open_store
 
 Batch = dict[str, torch.Tensor]
 
@@ -59,3 +59,33 @@ class StoreDataset(Dataset):
 def identity_collate(batch: Batch) -> Batch:
     """DataLoader collate for batches that ``__getitems__`` already assembled."""
     return batch
+
+
+class JointStoreDataset(Dataset):
+    """Joint scenes of one split's store: an item is a scene, a batch the flat list of its
+    candidates' rows (see :mod:`model.joint`) with ``scene``, ``cand``, ``context``, ``joint_k``."""
+
+    def __init__(self, path: Path) -> None:
+        self.rows_ds = StoreDataset(path)
+        self.rows, self.context = open_joint(path)
+        self.k = (self.rows >= 0).sum(axis=1)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: int) -> Batch:
+        return self.__getitems__([i])
+
+    def __getitems__(self, indices: list[int]) -> Batch:
+        idx = np.asarray(indices, dtype=np.int64)
+        k = self.k[idx]
+        kb = int(k.max())
+        scene = np.repeat(np.arange(len(idx)), k)
+        cand = np.concatenate([np.arange(n) for n in k])
+        rows = self.rows[idx[scene], cand]
+        context = self.context[idx[scene], cand, :kb].astype(np.int64)
+        batch = self.rows_ds.__getitems__(rows.tolist())
+        batch |= {"scene": torch.from_numpy(scene), "cand": torch.from_numpy(cand),
+                  "context": torch.from_numpy(context), "joint_k": torch.from_numpy(k.astype(np.int64)),
+                  "row": torch.from_numpy(rows.astype(np.int64))}
+        return batch

@@ -8,7 +8,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from model.baselines import cv
-from model.metrics import summarize
+from model.metrics import joint_metrics, summarize
 from pipeline.errors import InputError
 from pipeline.tensor_store import SCALARS, open_store, store_dir
 
@@ -21,14 +21,19 @@ def _split_arrays(data: Path, split: str) -> tuple[Path, dict[str, np.ndarray]]:
     return path, arrays
 
 
-def _grouped(path: Path, arrays: dict[str, np.ndarray], pred: np.ndarray) -> dict[str, dict[str, float]]:
-    """{'overall': metrics, '<dataset>/<location>': metrics, ...} of predictions for a whole split."""
-    sc = np.asarray(arrays["scalars"], dtype=np.float64)
-    gt = np.asarray(arrays["future"], dtype=np.float64) / 100.0
+def _grouped(path: Path, arrays: dict[str, np.ndarray], pred: np.ndarray, rows: np.ndarray | None = None,
+             by: str = "location") -> dict[str, dict[str, float]]:
+    """{'overall': metrics, '<dataset>/<location>': metrics, ...} of predictions for the store
+    rows ``rows`` (default: the whole split, in store order); ``by="dataset"``: {'<dataset>': ...}."""
+    rows = np.arange(len(arrays["scalars"])) if rows is None else rows
+    sc = np.asarray(arrays["scalars"][rows], dtype=np.float64)
+    gt = np.asarray(arrays["future"][rows], dtype=np.float64) / 100.0
     heading, speed = sc[:, SCALARS.index("heading_end_local")], sc[:, SCALARS.index("speed_end")]
     index = pq.read_table(path / "index.parquet", columns=["dataset", "location"])
-    groups = np.char.add(np.char.add(index["dataset"].to_numpy().astype(str), "/"),
-                         index["location"].to_numpy().astype(str))
+    groups = index["dataset"].to_numpy().astype(str)
+    if by == "location":
+        groups = np.char.add(np.char.add(groups, "/"), index["location"].to_numpy().astype(str))
+    groups = groups[rows]
     out = {"overall": summarize(pred, gt, heading, speed)}
     for g in sorted(set(groups.tolist())):
         m = groups == g
@@ -36,25 +41,56 @@ def _grouped(path: Path, arrays: dict[str, np.ndarray], pred: np.ndarray) -> dic
     return out
 
 
-def evaluate_cv(data: Path, split: str) -> dict[str, dict[str, float]]:
+def evaluate_cv(data: Path, split: str, by: str = "location") -> dict[str, dict[str, float]]:
     """Constant velocity from the dataset's velocity at t0."""
     path, arrays = _split_arrays(data, split)
     sc = np.asarray(arrays["scalars"], dtype=np.float64)
     v = np.stack([sc[:, SCALARS.index("vx0_local")], sc[:, SCALARS.index("vy0_local")]], axis=-1)
-    return _grouped(path, arrays, cv.predict(v, arrays["future"].shape[1]))
+    return _grouped(path, arrays, cv.predict(v, arrays["future"].shape[1]), by=by)
 
 
-def evaluate_run(run: Path, data: Path, split: str, device: str = "cpu") -> dict[str, dict[str, float]]:
-    """A trained run's best checkpoint on a split."""
-    from model.data import StoreDataset
+def evaluate_run(run: Path, data: Path, split: str, device: str = "cpu", by: str = "location"
+                 ) -> dict[str, dict[str, float]]:
+    """A trained run's best checkpoint on a split (joint models: on the virtual ego of every joint
+    scene, which with ``starnet sample --joint`` is every target once)."""
     from model.run import load_run
-    from model.train import predict
+    from model.train import open_split, predict, sample_rows
+
+    path, arrays = _split_arrays(data, split)
+    model, config = load_run(run, device)
+    ds = open_split(config["model"], path)
+    scenes = np.arange(len(ds))
+    pred, _ = predict(model, ds, scenes, device=device)
+    return _grouped(path, arrays, pred, sample_rows(ds, scenes), by=by)
+
+
+def evaluate_joint(run: Path, data: Path, split: str, device: str = "cpu", batch_scenes: int = 64
+                   ) -> dict[str, float]:
+    """Scene metrics of a joint run over every joint scene of a split (model.metrics.joint_metrics)."""
+    import torch
+
+    from model.data import JointStoreDataset
+    from model.run import load_run
+    from pipeline.frames import to_global
 
     path, arrays = _split_arrays(data, split)
     model, _ = load_run(run, device)
-    ds = StoreDataset(path)
-    pred, _ = predict(model, ds, np.arange(len(ds)), device=device)
-    return _grouped(path, arrays, pred)
+    ds = JointStoreDataset(path)
+    preds, rows, scenes = [], [], []
+    with torch.no_grad():
+        for start in range(0, len(ds), batch_scenes):
+            idx = list(range(start, min(start + batch_scenes, len(ds))))
+            batch = {k: v.to(device) for k, v in ds.__getitems__(idx).items()}
+            preds.append(model(batch)[0].cpu().numpy())
+            rows.append(batch["row"].cpu().numpy())
+            scenes.append(batch["scene"].cpu().numpy() + start)
+    pred, row, scene = np.concatenate(preds), np.concatenate(rows), np.concatenate(scenes)
+    origin = np.asarray(arrays["origin"][row])
+    r, m, f, _ = pred.shape
+    pred_map = to_global(pred.reshape(r, m * f, 2), origin[:, :2], origin[:, 2]).reshape(pred.shape)
+    gt = np.asarray(arrays["future"][row], dtype=np.float64) / 100.0
+    width = np.asarray(arrays["scalars"][row, SCALARS.index("width")], dtype=np.float64)
+    return joint_metrics(pred, gt, scene, pred_map, width)
 
 
 def format_table(split: str, results: dict[str, dict[str, dict[str, float]]]) -> str:
@@ -68,3 +104,55 @@ def format_table(split: str, results: dict[str, dict[str, dict[str, float]]]) ->
             r = results[name][g]
             lines.append(f"  {name:28s} {r['minADE']:7.3f} {r['minFDE']:7.3f} {r['MR']:7.3f}")
     return "\n".join(lines)
+
+
+def evaluate_table(runs: list[Path], split: str, data: Path | None = None, device: str = "cpu") -> list[dict]:
+    """The paper's Table I as rows: cv on every data folder involved, then each run on its own data
+    (``data`` overrides), with minADE/minFDE/MR per dataset and the joint metrics of joint runs."""
+    import json
+
+    from model.registry import JOINT
+
+    configs = []
+    for run in runs:
+        cfg_file = Path(run) / "config.json"
+        if not cfg_file.is_file():
+            raise InputError(cfg_file, "missing: not a 'starnet fit' run folder")
+        configs.append(json.loads(cfg_file.read_text()))
+    folders = [Path(data or c["data"]) for c in configs]
+    table = []
+    for folder in dict.fromkeys(folders):
+        table.append({"model": "cv", "run": "", "data": str(folder), **_flat(evaluate_cv(folder, split, "dataset"))})
+    for run, cfg, folder in zip(runs, configs, folders, strict=True):
+        row = {"model": cfg["model"], "run": Path(run).name, "data": str(folder),
+               **_flat(evaluate_run(run, folder, split, device, "dataset"))}
+        if cfg["model"] in JOINT:
+            row |= evaluate_joint(run, folder, split, device)
+        table.append(row)
+    return table
+
+
+def _flat(results: dict[str, dict[str, float]]) -> dict[str, float]:
+    return {f"{g} {k}": v for g, r in results.items() if g != "overall" for k, v in r.items()}
+
+
+def table_markdown(split: str, table: list[dict]) -> str:
+    """Markdown of :func:`evaluate_table`: one row per model, ADE / FDE / MR per dataset (m = 3)."""
+    datasets = sorted({c.rsplit(" ", 1)[0] for row in table for c in row if c.endswith(" minADE")})
+    joint = ("minJointADE", "minJointFDE", "cross_collision")
+    has_joint = any(j in row for row in table for j in joint)
+    head = ["model", "run"] + [f"{d} {m}" for d in datasets for m in ("ADE", "FDE", "MR")]
+    head += list(joint) if has_joint else []
+    lines = [f"Table I on split {split} (best of m = 3 modes; cv has one)", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in table:
+        cells = [row["model"], row["run"]]
+        for d in datasets:
+            cells += [_cell(row.get(f"{d} {m}")) for m in ("minADE", "minFDE", "MR")]
+        cells += [_cell(row.get(j)) for j in joint] if has_joint else []
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _cell(v: float | None) -> str:
+    return "" if v is None else f"{v:.3f}"

@@ -19,20 +19,17 @@ def bound_actions(raw: torch.Tensor, max_accel: float, max_steer: float) -> torc
 def rollout(v0: torch.Tensor, actions: torch.Tensor, lr: torch.Tensor, dt: float = DT) -> torch.Tensor:
     """Positions (..., T, 2) after each of the T actions (..., T, 2) from (0, 0, 0, v0).
 
-    ``v0`` and ``lr`` broadcast against ``actions[..., 0, 0]``.
+    ``v0`` and ``lr`` broadcast against ``actions[..., 0, 0]``. Explicit Euler makes every state
+    a prefix sum of the previous ones' increments (speed of the accelerations, yaw of the yaw
+    rates, position of the velocities), so the rollout is three cumulative sums instead of a
+    30-step Python loop: about 10 operations forward and backward instead of 300.
     """
-    x = torch.zeros_like(actions[..., 0, 0])
-    y = torch.zeros_like(x)
-    psi = torch.zeros_like(x)
-    v = v0.expand_as(x)
-    lr = lr.expand_as(x)
-    out = []
-    for t in range(actions.shape[-2]):
-        a, steer = actions[..., t, 0], actions[..., t, 1]
-        beta = torch.atan(0.5 * torch.tan(steer))  # lr / (lf + lr) = 1/2
-        x = x + v * torch.cos(psi + beta) * dt
-        y = y + v * torch.sin(psi + beta) * dt
-        psi = psi + v / lr * torch.sin(beta) * dt
-        v = v + a * dt
-        out.append(torch.stack([x, y], dim=-1))
-    return torch.stack(out, dim=-2)
+    a, steer = actions[..., 0], actions[..., 1]
+    beta = torch.atan(0.5 * torch.tan(steer))  # lr / (lf + lr) = 1/2
+    # The state *before* step t: exclusive prefix sums.
+    v = v0[..., None] + dt * (torch.cumsum(a, dim=-1) - a)
+    yaw_rate = v / lr[..., None] * torch.sin(beta) * dt
+    psi = torch.cumsum(yaw_rate, dim=-1) - yaw_rate
+    heading = psi + beta
+    vel = torch.stack([v * torch.cos(heading), v * torch.sin(heading)], dim=-1) * dt
+    return torch.cumsum(vel, dim=-2)

@@ -35,3 +35,35 @@ def summarize(pred: np.ndarray, gt: np.ndarray, heading_end: np.ndarray, speed_e
     ade, fde = min_ade_fde(pred, gt)
     return {"samples": len(gt), "minADE": float(ade.mean()), "minFDE": float(fde.mean()),
             "MR": float(miss(pred, gt, heading_end, speed_end).mean())}
+
+
+def joint_metrics(pred: np.ndarray, gt: np.ndarray, scene: np.ndarray, pred_map: np.ndarray, width: np.ndarray
+                  ) -> dict[str, float]:
+    """Scene-level metrics of joint predictions, one mode index for all agents of a scene.
+
+    ``pred`` (R, M, F, 2) and ``gt`` (R, F, 2) per candidate row in its own frame, ``scene`` (R,)
+    the scene of each row, ``pred_map`` (R, M, F, 2) the same predictions in the map frame and
+    ``width`` (R,) the agents' widths. minJointADE/FDE: per scene the best mode index of the
+    agents' mean error, averaged over scenes. Cross-collision rate: over (scene, mode) pairs of
+    scenes with K >= 2, the share where two predicted agents come closer than half their widths
+    summed at the same step (an overlap whatever their headings: a conservative count).
+    """
+    d = displacement(pred, gt)  # (R, M, F)
+    scenes, inverse, counts = np.unique(scene, return_inverse=True, return_counts=True)
+    ade = np.zeros((len(scenes), d.shape[1]))
+    fde = np.zeros_like(ade)
+    np.add.at(ade, inverse, d.mean(axis=-1))
+    np.add.at(fde, inverse, d[..., -1])
+    ade, fde = ade / counts[:, None], fde / counts[:, None]
+    collided, pairs_scenes = 0, 0
+    for s in np.flatnonzero(counts >= 2):
+        rows = np.flatnonzero(inverse == s)
+        p = pred_map[rows]  # (K, M, F, 2)
+        dist = np.linalg.norm(p[:, None] - p[None, :], axis=-1)  # (K, K, M, F)
+        limit = (width[rows][:, None] + width[rows][None, :]) / 2
+        close = (dist < limit[..., None, None]) & ~np.eye(len(rows), dtype=bool)[..., None, None]
+        collided += int(close.any(axis=(0, 1, 3)).sum())
+        pairs_scenes += p.shape[1]
+    return {"scenes": len(scenes), "minJointADE": float(ade.min(axis=1).mean()),
+            "minJointFDE": float(fde.min(axis=1).mean()),
+            "cross_collision": float(collided / pairs_scenes) if pairs_scenes else 0.0}

@@ -14,20 +14,42 @@ from model.stargraph import StarGraph
 from pipeline.tensor_store import SCALARS
 
 V0, LENGTH = SCALARS.index("v0"), SCALARS.index("length")
+#: Metres -> network units for absolute coordinates (tracks reach ~40 m, map vectors 50 m):
+#: keeps first-layer pre-activations O(1) next to the 0/1 flags and one-hot types.
+POS_SCALE = 0.1
+
+
+def track_features(tracks: torch.Tensor) -> torch.Tensor:
+    """(..., 3, H) [x, y, present] -> (..., 5, H) [x, y scaled, step displacement dx, dy, present].
+
+    The encoder still sees positions (the track's place in the target's frame); the per-step
+    displacements (0 where a step or its predecessor is absent) hand it the velocity directly,
+    which it would otherwise have to learn to difference out of the positions.
+    """
+    xy, present = tracks[..., :2, :], tracks[..., 2:, :]
+    both = present[..., 1:] * present[..., :-1]
+    step = torch.nn.functional.pad((xy[..., 1:] - xy[..., :-1]) * both, (1, 0))
+    return torch.cat([xy * POS_SCALE, step, present], dim=-2)
 
 
 class StarNet(nn.Module):
     def __init__(self, cfg: ModelConfig, vector_dim: int = 6) -> None:
         super().__init__()
         self.cfg = cfg
-        self.tracks = TrackEncoder(3, cfg.d_track)
+        self.tracks = TrackEncoder(5, cfg.d_track)
         self.actions = TrackEncoder(2, cfg.d_action)
         self.star = StarGraph(vector_dim, cfg.d_track, cfg.heads, cfg.gat_layers)
         self.mha = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
         self.decoder = ActionDecoder(cfg)
 
-    def encode(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, D) target embedding after map-dependent interaction, (B, d_action) action embedding."""
+    def encode(self, batch: dict[str, torch.Tensor], queries: torch.Tensor | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Agent embeddings after map-dependent interaction and the target's action embedding.
+
+        ``queries`` (B, K) are rows of the track list whose MHA outputs are wanted (default: the
+        target's row 0 only); returns (B, K, D) and (B, d_action). Joint-StarNet asks for every
+        joint candidate's row of each candidate's frame.
+        """
         tracks = batch["tracks"]  # (B, N, 3, H)
         b, n, _c, _h = tracks.shape
         agents = batch["agent_mask"].clone()
@@ -36,20 +58,29 @@ class StarNet(nn.Module):
             agents[:, 1:] = False
         # Only present agents are encoded: padding costs nothing and cannot change any output.
         z = tracks.new_zeros(b, n, self.cfg.d_track)
-        z[agents] = self.tracks(tracks[agents])
+        z[agents] = self.tracks(track_features(tracks[agents]))
         vec_valid = batch["map_mask"] & self.cfg.use_map
-        q = self.star(batch["map"], vec_valid, z[:, 0])
+        vectors = batch["map"]
+        vectors = torch.cat([vectors[..., :4] * POS_SCALE, vectors[..., 4:]], dim=-1)
+        q = self.star(vectors, vec_valid, z[:, 0])
         tokens = torch.cat([z, q], dim=1)
         keep = torch.cat([agents, vec_valid.any(dim=-1)], dim=1)
         keep[:, 0] = True
-        out, _ = self.mha(tokens[:, :1], tokens, tokens, key_padding_mask=~keep, need_weights=False)
+        rows = tokens[:, :1] if queries is None else tokens.gather(
+            1, queries[..., None].expand(-1, -1, tokens.shape[-1]))
+        out, _ = self.mha(rows, tokens, tokens, key_padding_mask=~keep, need_weights=False)
         w = self.actions(batch["actions"].transpose(1, 2))
-        return out[:, 0], w
+        return out, w
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Predicted positions (B, m, F, 2), mode logits (B, m) and actions (B, m, F, 2)."""
-        z, w = self.encode(batch)
+    def decode(self, z: torch.Tensor, w: torch.Tensor, batch: dict[str, torch.Tensor]
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Positions (B, m, F, 2), mode logits (B, m), actions (B, m, F, 2) of each row's target."""
         actions, logits = self.decoder(z, w)
         v0 = batch["scalars"][:, V0][:, None]
         lr = (batch["scalars"][:, LENGTH] / 2).clamp(min=0.5)[:, None]
         return rollout(v0, actions, lr), logits, actions
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Predicted positions (B, m, F, 2), mode logits (B, m) and actions (B, m, F, 2)."""
+        z, w = self.encode(batch)
+        return self.decode(z[:, 0], w, batch)

@@ -10,19 +10,20 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import BatchSampler, DataLoader, RandomSampler
+from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler
 
 from model.config import ModelConfig, TrainConfig
-from model.data import StoreDataset, identity_collate
+from model.data import JointStoreDataset, StoreDataset, identity_collate
 from model.losses import wta_loss
 from model.metrics import summarize
-from model.registry import build_model
+from model.registry import JOINT, build_model
 from pipeline.errors import InputError
 from pipeline.progress import console, progress_bar
 from pipeline.tensor_store import SCALARS, store_dir
@@ -37,24 +38,42 @@ class FitReport:
     stopped_by_budget: bool
 
 
-def predict(model: torch.nn.Module, ds: StoreDataset, indices: np.ndarray, batch_size: int = 256,
+def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size: int = 256,
             device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
-    """Positions (S, m, F, 2) and mode probabilities (S, m) for the given samples."""
+    """Positions (S, m, F, 2) and mode probabilities (S, m) for the given samples, or for the
+    virtual ego of the given joint scenes (a JointStoreDataset: one prediction per scene)."""
     model.eval()
+    if isinstance(ds, JointStoreDataset):
+        batch_size = max(1, batch_size // 4)  # about four candidate rows per scene
     preds, probs = [], []
     with torch.no_grad():
         for start in range(0, len(indices), batch_size):
             batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + batch_size].tolist()).items()}
             pos, logits, _ = model(batch)
+            if "cand" in batch:
+                ego = batch["cand"] == 0
+                pos, logits = pos[ego], logits[ego]
             preds.append(pos.cpu().numpy())
             probs.append(torch.softmax(logits, dim=-1).cpu().numpy())
     return np.concatenate(preds), np.concatenate(probs)
 
 
-def validate(model: torch.nn.Module, ds: StoreDataset, indices: np.ndarray, device: str) -> dict[str, float]:
+def sample_rows(ds: Dataset, indices: np.ndarray) -> np.ndarray:
+    """Store rows whose labels :func:`predict` answers for ``indices``."""
+    return ds.rows[indices, 0] if isinstance(ds, JointStoreDataset) else indices
+
+
+def open_split(model_name: str, path: Path) -> Dataset:
+    """The dataset a model trains on: joint scenes for joint models, single samples otherwise."""
+    return JointStoreDataset(path) if model_name in JOINT else StoreDataset(path)
+
+
+def validate(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, device: str) -> dict[str, float]:
     pred, _ = predict(model, ds, indices, device=device)
-    sc = np.asarray(ds.arrays["scalars"][indices], dtype=np.float64)
-    gt = np.asarray(ds.arrays["future"][indices], dtype=np.float64) / 100.0
+    rows = sample_rows(ds, indices)
+    arrays = ds.rows_ds.arrays if isinstance(ds, JointStoreDataset) else ds.arrays
+    sc = np.asarray(arrays["scalars"][rows], dtype=np.float64)
+    gt = np.asarray(arrays["future"][rows], dtype=np.float64) / 100.0
     return summarize(pred, gt, sc[:, SCALARS.index("heading_end_local")], sc[:, SCALARS.index("speed_end")])
 
 
@@ -71,17 +90,20 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
     out = Path(out)
     if device == "cuda" and not torch.cuda.is_available():
         raise InputError("--device cuda", "no CUDA device is available")
-    train_ds = StoreDataset(store_dir(data, "train"))
+    train_ds = open_split(model_name, store_dir(data, "train"))
     val_path = store_dir(data, "val")
-    val_ds = StoreDataset(val_path) if (val_path / "meta.json").is_file() else None
+    val_ds = open_split(model_name, val_path) if (val_path / "meta.json").is_file() else None
     if len(train_ds) < train_cfg.batch_size:
         raise InputError(store_dir(data, "train"), f"only {len(train_ds)} samples, fewer than one batch")
+    if train_cfg.schedule not in ("plateau", "cosine"):
+        raise InputError("--schedule", f"unknown schedule {train_cfg.schedule!r}: plateau or cosine")
     torch.manual_seed(train_cfg.seed)
     model = build_model(model_name, model_cfg).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=train_cfg.lr_factor,
                                                        patience=train_cfg.patience - 1, threshold=1e-3)
-    start_epoch, best, best_epoch = 0, float("inf"), -1
+    # spent, cpu_spent: wall and CPU seconds used before a resume (CPU: this process, all threads)
+    start_epoch, best, best_epoch, spent, cpu_spent = 0, float("inf"), -1, 0.0, 0.0
     out.mkdir(parents=True, exist_ok=True)
     last = out / "last.pt"
     if resume and last.is_file():
@@ -90,6 +112,7 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         start_epoch, best, best_epoch = state["epoch"] + 1, state["best"], state["best_epoch"]
+        spent, cpu_spent = state["spent_s"], state["cpu_s"]
         torch.set_rng_state(state["rng"])
         console.print(f"resuming {out} after epoch {state['epoch']}")
     else:
@@ -103,9 +126,13 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
     }, indent=1))
     val_idx = _val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
     board = _tensorboard(out)
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     budget = train_cfg.time_budget_min * 60.0
     seen, train_time, by_budget, epoch = 0, 0.0, False, start_epoch - 1
+    steps_per_epoch = len(train_ds) // train_cfg.batch_size
+    total_steps = steps_per_epoch * train_cfg.epochs
+    done_steps = start_epoch * steps_per_epoch
+    unit = "scenes" if model_name in JOINT else "samples"
     for epoch in range(start_epoch, train_cfg.epochs):
         gen = torch.Generator().manual_seed(train_cfg.seed * 1000 + epoch)
         sampler = BatchSampler(RandomSampler(train_ds, generator=gen), train_cfg.batch_size, drop_last=True)
@@ -118,27 +145,37 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
             task = bar.add_task(f"epoch {epoch + 1}/{train_cfg.epochs}", total=len(sampler), rate="")
             for batch in loader:
                 batch = {k: v.to(device) for k, v in batch.items()}
+                if train_cfg.schedule == "cosine":
+                    progress = done_steps / total_steps
+                    if budget:
+                        progress = max(progress, (spent + time.perf_counter() - t_start) / budget)
+                    for group in opt.param_groups:
+                        group["lr"] = train_cfg.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
                 pred, logits, _ = model(batch)
                 loss, info = wta_loss(pred, logits, batch["future"], train_cfg.beta)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
                 steps += 1
+                done_steps += 1
                 seen += len(batch["future"])
                 for k in sums:
                     sums[k] += info[k]
                 rate = steps * train_cfg.batch_size / (time.perf_counter() - t_epoch)
-                bar.update(task, advance=1, rate=f"loss {info['loss']:.3f}, {rate:.0f} samples/s")
-                if budget and time.perf_counter() - t_start > budget:
+                bar.update(task, advance=1, rate=f"loss {info['loss']:.3f}, {rate:.0f} {unit}/s")
+                if budget and spent + time.perf_counter() - t_start > budget:
                     by_budget = True
                     break
         train_time += time.perf_counter() - t_epoch
         row = {"epoch": epoch + 1, "steps": steps, "lr": opt.param_groups[0]["lr"],
+               "wall_s": round(spent + time.perf_counter() - t_start, 1),
+               "cpu_s": round(cpu_spent + time.process_time() - cpu_start, 1),
                **{f"train_{k}": v / max(steps, 1) for k, v in sums.items()}}
         if val_ds is not None:
             val = validate(model, val_ds, val_idx, device)
             row |= {f"val_{k}": v for k, v in val.items()}
-            sched.step(val["minFDE"])
+            if train_cfg.schedule == "plateau":
+                sched.step(val["minFDE"])
             if val["minFDE"] < best:
                 best, best_epoch = val["minFDE"], epoch + 1
                 torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
@@ -146,7 +183,9 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
             torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
             best_epoch = epoch + 1
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                    "epoch": epoch, "best": best, "best_epoch": best_epoch, "rng": torch.get_rng_state()}, last)
+                    "epoch": epoch, "best": best, "best_epoch": best_epoch, "rng": torch.get_rng_state(),
+                    "spent_s": spent + time.perf_counter() - t_start,
+                    "cpu_s": cpu_spent + time.process_time() - cpu_start}, last)
         _append_csv(out / "metrics.csv", row)
         if board is not None:
             for k, v in row.items():

@@ -10,7 +10,10 @@ it was built from, so a stale store is detected and rebuilt.
 Layout of ``store/<split>/``: tracks_xy (S, N, H, 2), tracks_mask (S, N, H), actions (S, H-1, 2),
 future (S, F, 2), map_xy (S, Q, L, 4), map_kind (S, Q) (-1: padding), map_len (S, Q),
 scalars (S, len(SCALARS)), origin (S, 3) (x0, y0, psi0, float64), index.parquet (ids; not read
-while training), meta.json.
+while training), meta.json. With joint samples (``starnet sample --joint``) also joint_rows
+(J, K_max) (the store row of each candidate's own sample, -1: padding), joint_context
+(J, K_max, K_max) (row of candidate j in candidate k's track list, -1: padding) and
+joint_index.parquet (joint_id, k): a joint scene is then K rows of the single-agent arrays.
 """
 
 from __future__ import annotations
@@ -35,8 +38,12 @@ INDEX_COLUMNS = ("sample_id", "recording", "track_id", "t0_step", "agent_class",
 STORE_VERSION = 1
 
 
-def shard_paths(data: Path, split: str) -> list[Path]:
-    return sorted((data / "samples").glob(f"dataset=*/location=*/split={split}/*.parquet"))
+def shard_paths(data: Path, split: str, table: str = "samples") -> list[Path]:
+    return sorted((data / table).glob(f"dataset=*/location=*/split={split}/*.parquet"))
+
+
+def _all_shards(data: Path, split: str) -> list[Path]:
+    return shard_paths(data, split) + shard_paths(data, split, "joint_samples")
 
 
 def shards_fingerprint(paths: list[Path], root: Path, cfg: SampleConfig) -> str:
@@ -55,7 +62,7 @@ def is_current(data: Path, split: str, cfg: SampleConfig) -> bool:
     meta = store_dir(data, split) / "meta.json"
     if not meta.is_file():
         return False
-    fp = shards_fingerprint(shard_paths(data, split), data, cfg)
+    fp = shards_fingerprint(_all_shards(data, split), data, cfg)
     return json.loads(meta.read_text()).get("fingerprint") == fp
 
 
@@ -75,7 +82,7 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
     """(Re)build the store of one split unless current; returns its number of samples."""
     data = Path(data)
     paths = shard_paths(data, split)
-    fp = shards_fingerprint(paths, data, cfg)
+    fp = shards_fingerprint(_all_shards(data, split), data, cfg)
     target = store_dir(data, split)
     if is_current(data, split, cfg):
         return int(json.loads((target / "meta.json").read_text())["count"])
@@ -124,10 +131,14 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
         for arr in arrays.values():
             arr.flush()
         del arrays
+        joints = 0
         if index_parts:
-            pq.write_table(pa.concat_tables(index_parts), tmp / "index.parquet")
+            index = pa.concat_tables(index_parts)
+            pq.write_table(index, tmp / "index.parquet")
+            joints = _build_joint_index(shard_paths(data, split, "joint_samples"), index, cfg.joint_max_agents, tmp)
         (tmp / "meta.json").write_text(json.dumps({
-            "fingerprint": fp, "count": total, "version": STORE_VERSION, "scalars": list(SCALARS),
+            "fingerprint": fp, "count": total, "joint_count": joints, "version": STORE_VERSION,
+            "scalars": list(SCALARS),
             "kinds": list(KINDS), "centimetres": True, "config": {k: getattr(cfg, k) for k in (
                 "history", "future", "max_agents", "max_chunks", "chunk_vectors")},
         }, indent=1))
@@ -137,6 +148,39 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return total
+
+
+def _build_joint_index(paths: list[Path], index: pa.Table, k_max: int, out: Path) -> int:
+    """Write joint_rows / joint_context / joint_index.parquet for the joint shards; their count."""
+    if not paths:
+        return 0
+    table = pa.concat_tables([pq.read_table(p, columns=["joint_id", "k", "candidate_sample_ids", "context_index"])
+                              for p in paths])
+    j = table.num_rows
+    row_of = {sid: r for r, sid in enumerate(index.column("sample_id").to_pylist())}
+    rows = np.full((j, k_max), -1, dtype=np.int32)
+    context = np.full((j, k_max, k_max), -1, dtype=np.int16)
+    columns = (table.column(c).to_pylist() for c in table.column_names)
+    for n, (jid, k, sids, ctx) in enumerate(zip(*columns, strict=True)):
+        missing = [s for s in sids if s not in row_of]
+        if missing or k > k_max:
+            problem = f"candidate sample {missing[0]} is not in the split's samples" if missing else \
+                f"K = {k} exceeds joint_max_agents = {k_max}"
+            raise InputError(f"joint sample {jid}", problem)
+        rows[n, :k] = [row_of[s] for s in sids]
+        context[n, :k, :k] = np.asarray(ctx, dtype=np.int16).reshape(k, k)
+    np.save(out / "joint_rows.npy", rows)
+    np.save(out / "joint_context.npy", context)
+    pq.write_table(table.select(["joint_id", "k"]), out / "joint_index.parquet")
+    return j
+
+
+def open_joint(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(joint_rows (J, K_max), joint_context (J, K_max, K_max)) of a store built with joint samples."""
+    path = Path(path)
+    if not (path / "joint_rows.npy").is_file():
+        raise InputError(path, "this store has no joint samples (run 'starnet sample --joint')")
+    return np.load(path / "joint_rows.npy"), np.load(path / "joint_context.npy")
 
 
 def open_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:

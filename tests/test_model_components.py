@@ -7,17 +7,31 @@ import torch
 from torch_geometric.nn import GATConv
 
 from model.kinematics import bound_actions, rollout
-from model.stargraph import DenseGAT, star_adjacency
+from model.stargraph import StarGAT
+from model.starnet import POS_SCALE, track_features
 from pipeline import kinematics
 
 
-def test_dense_gat_equals_torch_geometric_gatconv() -> None:
+def star_edges(valid: torch.Tensor) -> torch.Tensor:
+    """Block-diagonal torch_geometric edge_index (source, target) of the padded star graphs:
+    centre <-> each valid vector, plus self-loops of the centre and the valid vectors."""
+    g, l_ = valid.shape
+    edges = []
+    for k in range(g):
+        off = k * (l_ + 1)
+        edges.append((off, off))
+        for i in torch.nonzero(valid[k]).flatten().tolist():
+            edges += [(off, off + 1 + i), (off + 1 + i, off), (off + 1 + i, off + 1 + i)]
+    return torch.tensor(edges).T
+
+
+def test_star_gat_equals_torch_geometric_gatconv() -> None:
     torch.manual_seed(0)
     g, l_, d, heads = 5, 6, 32, 8
     valid = torch.rand(g, l_) > 0.3
     valid[0] = False  # a graph with no vectors: only the centre's self-loop
     x = torch.randn(g, l_ + 1, d)
-    ours = DenseGAT(d, heads)
+    ours = StarGAT(d, heads)
     ref = GATConv(d, d // heads, heads=heads, concat=True, add_self_loops=False, negative_slope=0.2)
     with torch.no_grad():
         ours.bias.copy_(torch.randn(d))
@@ -25,13 +39,8 @@ def test_dense_gat_equals_torch_geometric_gatconv() -> None:
         ref.att_src.copy_(ours.att_src)
         ref.att_dst.copy_(ours.att_dst)
         ref.bias.copy_(ours.bias)
-    adj = star_adjacency(valid)
-    out = ours(x, adj)
-    # The same graphs as one block-diagonal torch_geometric graph: edge j -> i where adj[g, i, j].
-    gi, i, j = torch.nonzero(adj, as_tuple=True)
-    offset = gi * (l_ + 1)
-    edge_index = torch.stack([offset + j, offset + i])
-    expected = ref(x.reshape(-1, d), edge_index).reshape(g, l_ + 1, d)
+    out = ours(x, valid)
+    expected = ref(x.reshape(-1, d), star_edges(valid)).reshape(g, l_ + 1, d)
     present = torch.cat([torch.ones(g, 1, dtype=torch.bool), valid], dim=1)
     torch.testing.assert_close(out[present], expected[present], atol=1e-5, rtol=1e-5)
 
@@ -51,3 +60,14 @@ def test_bounded_actions_never_leave_their_bounds() -> None:
     raw = torch.randn(1000, 30, 2) * 100
     act = bound_actions(raw, 8.0, np.pi / 4)
     assert act[..., 0].abs().max() <= 8.0 and act[..., 1].abs().max() <= np.pi / 4
+
+
+def test_track_features_difference_only_present_steps() -> None:
+    tracks = torch.zeros(1, 3, 5)
+    tracks[0, 0] = torch.tensor([0.0, -4.0, -3.0, -1.0, 0.0])  # x; step 0 absent
+    tracks[0, 2] = torch.tensor([0.0, 1.0, 1.0, 1.0, 1.0])
+    feats = track_features(tracks)
+    assert feats.shape == (1, 5, 5)
+    torch.testing.assert_close(feats[0, 2], torch.tensor([0.0, 0.0, 1.0, 2.0, 1.0]))  # no step into a gap
+    torch.testing.assert_close(feats[0, 0], tracks[0, 0] * POS_SCALE)
+    torch.testing.assert_close(feats[0, 4], tracks[0, 2])

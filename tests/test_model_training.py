@@ -18,6 +18,7 @@ from model.losses import wta_loss
 from model.run import load_run
 from model.starnet import StarNet
 from model.train import fit, predict
+from pipeline.errors import InputError
 from pipeline.prepare import prepare
 from pipeline.sampler import sample
 from pipeline.simulate.run import simulate
@@ -93,8 +94,23 @@ def test_small_model_overfits_32_real_samples(sampled_interaction: Path) -> None
 
 
 def _fit(data: Path, out: Path, **kw) -> None:
-    cfg = TrainConfig(epochs=kw.pop("epochs", 1), batch_size=16, lr=1e-3, seed=kw.pop("seed", 0))
+    cfg = TrainConfig(epochs=kw.pop("epochs", 1), batch_size=16, lr=1e-3, seed=kw.pop("seed", 0),
+                      schedule=kw.pop("schedule", "plateau"))
     fit(data, out, "starnet", SMALL, cfg, **kw)
+
+
+def test_cosine_schedule_anneals_over_the_epochs(sim_data: Path, tmp_path: Path) -> None:
+    _fit(sim_data, tmp_path / "cos", epochs=2, schedule="cosine")
+    with (tmp_path / "cos" / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    steps = int(rows[0]["steps"])
+    # The lr logged after an epoch is the one its last step used: step s of 2 * steps.
+    for epoch, row in enumerate(rows, start=1):
+        s = epoch * steps - 1
+        assert float(row["lr"]) == pytest.approx(1e-3 * 0.5 * (1 + np.cos(np.pi * s / (2 * steps))), rel=1e-6)
+        assert float(row["cpu_s"]) > 0 and float(row["wall_s"]) > 0
+    with pytest.raises(InputError, match="schedule"):
+        _fit(sim_data, tmp_path / "bad", schedule="linear")
 
 
 def _losses(run: Path) -> list[float]:

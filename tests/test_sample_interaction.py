@@ -14,7 +14,7 @@ from pipeline import kinematics
 from pipeline.config import SampleConfig
 from pipeline.frames import to_global
 from pipeline.query import connect
-from pipeline.tensor_store import open_store
+from pipeline.tensor_store import open_joint, open_store
 
 REPO = Path(__file__).resolve().parents[1]
 CFG = SampleConfig()
@@ -101,3 +101,26 @@ def test_joint_candidates_are_in_every_context(sampled_interaction: Path) -> Non
             assert index[a, a] == 0  # each context's own target is row 0
             for b, agent in enumerate(row["candidates"]):
                 assert ctx[index[a, b]] == agent
+
+
+def test_joint_store_index_places_every_candidate_in_every_frame(sampled_interaction: Path) -> None:
+    """A joint scene in the store is K rows of the single-agent arrays: agent j's t0 position in
+    candidate k's frame (row context[k, j] of k's tracks), mapped to the map frame, is j's origin."""
+    path = sampled_interaction / "store" / "val"
+    meta, arrays = open_store(path)
+    rows, context = open_joint(path)
+    assert meta["joint_count"] == meta["count"] == 36_443
+    # Every target is the virtual ego of exactly one scene; K histogram as in the shards.
+    np.testing.assert_array_equal(np.sort(rows[:, 0]), np.arange(meta["count"]))
+    assert np.bincount((rows >= 0).sum(1))[1:].tolist() == JOINT_K["val"]
+    origin = np.asarray(arrays["origin"])
+    for s in np.random.default_rng(0).choice(len(rows), 300, replace=False):
+        k = int((rows[s] >= 0).sum())
+        for a in range(k):
+            slots = context[s, a, :k]
+            assert slots[a] == 0 and (slots >= 0).all()
+            own = rows[s, a]
+            local = np.asarray(arrays["tracks_xy"][own, slots, -1], dtype=np.float64)[None] / 100.0
+            assert arrays["tracks_mask"][own, slots, -1].all()
+            where = to_global(local, origin[own, None, :2], origin[own, 2:3])[0]
+            np.testing.assert_allclose(where, origin[rows[s, :k], :2], atol=0.01)

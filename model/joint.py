@@ -1,0 +1,60 @@
+"""joint-StarNet (DESIGN 9): StarNet's local steps in every candidate's frame, then one Joint MHA
+over the K^2 features z^k_j that builds an implicit global frame.
+
+A batch is the flat list of the R = sum(K) candidate rows of S scenes (each row a normal
+single-agent sample in that candidate's frame) plus the scene structure: ``scene`` (R,),
+``cand`` (R,) and ``context`` (R, K') (row of candidate j in this frame's track list). Scenes
+with different K share one padded (S, K'^2, K'^2) attention mask instead of a loop over scenes:
+the single-agent part costs R rows (linear in K), only the Joint MHA is quadratic.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from model.config import ModelConfig
+from model.starnet import StarNet
+
+
+def joint_attention_mask(agent_of: torch.Tensor, valid: torch.Tensor, masked: bool = True) -> torch.Tensor:
+    """Allowed attention (S, K^2, K^2) between the tokens (frame k, position p), index k * K + p.
+
+    ``agent_of`` (S, K, K) names the agent at position p of frame k; ``valid`` (S, K, K) marks
+    real tokens. With ``masked`` a token attends only to the same agent's tokens in every frame
+    (the paper's Figure 4); without, to every real token of its scene. Padding tokens attend to
+    themselves only, so no softmax row is empty.
+    """
+    s, k, _ = agent_of.shape
+    agent = agent_of.reshape(s, k * k)
+    real = valid.reshape(s, k * k)
+    allowed = real[:, :, None] & real[:, None, :]
+    if masked:
+        allowed &= agent[:, :, None] == agent[:, None, :]
+    eye = torch.eye(k * k, dtype=torch.bool, device=agent_of.device)
+    return allowed | (eye & ~real[:, :, None])
+
+
+class JointStarNet(StarNet):
+    """Per-row outputs like StarNet: each candidate's modes in its own frame."""
+
+    def __init__(self, cfg: ModelConfig, vector_dim: int = 6) -> None:
+        super().__init__(cfg, vector_dim)
+        self.joint = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        context, scene, cand = batch["context"], batch["scene"], batch["cand"]
+        k = context.shape[1]
+        s = int(batch["joint_k"].shape[0])
+        z, w = self.encode(batch, context.clamp(min=0))  # (R, K', D): z^k_j for this row's frame k
+        tokens = z.new_zeros(s, k, k, z.shape[-1])
+        tokens[scene, cand] = z
+        valid = torch.zeros(s, k, k, dtype=torch.bool, device=z.device)
+        valid[scene, cand] = context >= 0
+        agent_of = torch.arange(k, device=z.device).expand(s, k, k)  # frame-independent agent order
+        allowed = joint_attention_mask(agent_of, valid, self.cfg.joint_mask)
+        flat = tokens.reshape(s, k * k, -1)
+        mask = (~allowed).repeat_interleave(self.cfg.heads, dim=0)  # True: not allowed
+        out, _ = self.joint(flat, flat, flat, attn_mask=mask, need_weights=False)
+        own = out.reshape(s, k, k, -1)[scene, cand, cand]  # z^k_k of each row
+        return self.decode(own, w, batch)

@@ -1,0 +1,150 @@
+"""joint-StarNet: the Figure 4 mask, equivariance to renumbering, mixed-K batching, training."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model.config import ModelConfig, TrainConfig
+from model.data import JointStoreDataset
+from model.evaluate import evaluate_run
+from model.joint import JointStarNet, joint_attention_mask
+from model.metrics import joint_metrics
+from model.train import fit
+from pipeline.prepare import prepare
+from pipeline.sampler import sample
+from pipeline.simulate.run import simulate
+from pipeline.tensor_store import open_store
+
+REPO = Path(__file__).resolve().parents[1]
+SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
+
+
+@pytest.fixture(scope="module")
+def joint_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("joint")
+    simulate(root / "raw", "intersection", minutes=1.5, recordings=2, seed=3)
+    prepare("inD", root / "raw", root / "staged", workers=1)
+    sample(root / "staged", joint=True, workers=1)
+    return root / "staged"
+
+
+def test_mask_for_three_agents_in_cyclic_order_is_figure_4() -> None:
+    k = 3
+    agent_of = torch.tensor([[(f + p) % k for p in range(k)] for f in range(k)])[None]  # frame f: f, f+1, ...
+    allowed = joint_attention_mask(agent_of, torch.ones(1, k, k, dtype=torch.bool))[0].int().numpy()
+    # Figure 4: block (0, 0) is the identity; each block is its left neighbour shifted left by one.
+    for row in range(k):
+        block = [allowed[row * k:(row + 1) * k, c * k:(c + 1) * k] for c in range(k)]
+        if row == 0:
+            np.testing.assert_array_equal(block[0], np.eye(k, dtype=int))
+        for c in range(1, k):
+            np.testing.assert_array_equal(block[c], np.roll(block[c - 1], -1, axis=1))
+    assert allowed.sum() == k * k * k  # every token sees the same agent in each of the K frames
+    no_mask = joint_attention_mask(agent_of, torch.ones(1, k, k, dtype=torch.bool), masked=False)
+    assert bool(no_mask.all())
+
+
+def test_padding_tokens_attend_only_to_themselves() -> None:
+    valid = torch.zeros(1, 3, 3, dtype=torch.bool)
+    valid[0, :2, :2] = True  # a K = 2 scene padded to 3
+    allowed = joint_attention_mask(torch.arange(3).expand(1, 3, 3), valid)[0]
+    real = valid.reshape(9)
+    assert not allowed[real][:, ~real].any() and not allowed[~real][:, real].any()
+    assert torch.equal(allowed[~real][:, ~real], torch.eye(int((~real).sum()), dtype=torch.bool))
+
+
+def _scenes(ds: JointStoreDataset, ks: list[int]) -> list[int]:
+    """One scene index per wanted K."""
+    return [int(np.flatnonzero(ds.k == k)[0]) for k in ks]
+
+
+def _model(masked: bool = True) -> JointStarNet:
+    torch.manual_seed(0)
+    return JointStarNet(replace(SMALL, joint_mask=masked)).eval()
+
+
+def test_joint_outputs_are_equivariant_to_renumbering_the_agents(joint_data: Path) -> None:
+    ds = JointStoreDataset(joint_data / "store" / "train")
+    k = int(ds.k.max())
+    assert k >= 3, "the simulated scene should have joint sets of at least 3 agents"
+    scene = _scenes(ds, [k])
+    batch = ds.__getitems__(scene)
+    perm = torch.roll(torch.arange(k), 1).flip(0)  # new candidate c is old candidate perm[c]
+    renum = {key: (v[perm] if v.shape[:1] == (k,) and key not in ("joint_k",) else v) for key, v in batch.items()}
+    renum["cand"] = batch["cand"]
+    renum["scene"] = batch["scene"]
+    renum["context"] = batch["context"][perm][:, perm]
+    for masked in (True, False):
+        model = _model(masked)
+        with torch.no_grad():
+            pos, logits, _ = model(batch)
+            pos2, logits2, _ = model(renum)
+        torch.testing.assert_close(pos2, pos[perm], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(logits2, logits[perm], atol=1e-5, rtol=1e-5)
+
+
+def test_a_batch_of_mixed_k_equals_the_scenes_one_by_one(joint_data: Path) -> None:
+    ds = JointStoreDataset(joint_data / "store" / "train")
+    ks = sorted(set(ds.k.tolist()))
+    assert len(ks) >= 3
+    scenes = _scenes(ds, ks[::-1])
+    model = _model()
+    with torch.no_grad():
+        together, lt, _ = model(ds.__getitems__(scenes))
+        alone = [model(ds.__getitems__([s])) for s in scenes]
+    torch.testing.assert_close(together, torch.cat([a[0] for a in alone]), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(lt, torch.cat([a[1] for a in alone]), atol=1e-5, rtol=1e-5)
+
+
+def test_the_mask_changes_what_a_candidate_sees(joint_data: Path) -> None:
+    ds = JointStoreDataset(joint_data / "store" / "train")
+    batch = ds.__getitems__(_scenes(ds, [int(ds.k.max())]))
+    masked, unmasked = _model(True), _model(False)
+    unmasked.load_state_dict(masked.state_dict())
+    with torch.no_grad():
+        assert not torch.allclose(masked(batch)[0], unmasked(batch)[0])
+
+
+def test_fit_and_evaluate_joint_starnet(joint_data: Path, tmp_path: Path) -> None:
+    report = fit(joint_data, tmp_path / "run", "joint-starnet", SMALL, TrainConfig(epochs=1, batch_size=8, lr=1e-3))
+    assert report.epochs_run == 1 and np.isfinite(report.best_val["val_minADE"])
+    results = evaluate_run(tmp_path / "run", joint_data, "val")
+    meta, _ = open_store(joint_data / "store" / "val")
+    # With --joint every target is the virtual ego of exactly one scene: one prediction each.
+    assert results["overall"]["samples"] == meta["count"] == meta["joint_count"]
+    md, csv_file = tmp_path / "t.md", tmp_path / "t.csv"
+    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "evaluate", "--table", str(tmp_path / "run"),
+                           "--markdown", str(md), "--csv", str(csv_file)], capture_output=True, text=True, cwd=REPO,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    lines = md.read_text().splitlines()
+    assert lines[2].startswith("| model | run | inD ADE | inD FDE | inD MR | minJointADE")
+    assert [line.split("|")[1].strip() for line in lines[4:]] == ["cv", "joint-starnet"]
+    rows = list(csv.DictReader(csv_file.open()))
+    assert rows[1]["model"] == "joint-starnet" and float(rows[1]["scenes"]) == meta["joint_count"]
+    assert float(rows[1]["inD minADE"]) == pytest.approx(results["overall"]["minADE"])
+    # A joint prediction's mean agent error can only be at least the per-agent best.
+    assert float(rows[1]["minJointADE"]) >= float(rows[1]["inD minADE"]) - 1e-9
+
+
+def test_joint_metrics_on_a_hand_built_scene() -> None:
+    f = 30
+    t = np.arange(1, f + 1)[:, None] * 0.1
+    # Scene 0: two agents 1 m apart side by side (width 1.8: they overlap) in mode 0, 5 m apart in mode 1.
+    a = np.concatenate([t * [10, 0], t * [10, 0] + [0, 5]])
+    pred = np.zeros((2, 2, f, 2))
+    pred[0, 0] = pred[0, 1] = t * [10, 0]
+    pred[1, 0] = t * [10, 0] + [0, 1]
+    pred[1, 1] = t * [10, 0] + [0, 5]
+    gt = np.stack([a[:f], a[f:]])  # mode 1 is exact for both agents
+    out = joint_metrics(pred, gt, np.array([0, 0]), pred, np.array([1.8, 1.8]))
+    assert out["scenes"] == 1 and out["minJointADE"] == pytest.approx(0.0) and out["minJointFDE"] == pytest.approx(0)
+    assert out["cross_collision"] == pytest.approx(0.5)  # one of the two modes collides
