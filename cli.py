@@ -156,7 +156,8 @@ def sample_show(
 @app.command()
 def fit(
     data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder with tensor stores (train, val)."),
-    model: str = typer.Option("starnet", "--model", help="Model to train: starnet."),
+    model: str = typer.Option("starnet", "--model", help="starnet, joint-starnet, joint-starnet-no-mask, vectornet "
+                              "or ffw-asp (joint models train on joint scenes: sample with --joint)."),
     out: Path = typer.Option(..., "--out", help="Run folder (config, checkpoints, metrics.csv)."),
     epochs: int = typer.Option(10, "--epochs"),
     batch_size: int = typer.Option(8, "--batch-size", help="8 as in the paper; CPU runs train faster with 32-64."),

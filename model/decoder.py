@@ -7,7 +7,10 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.kinematics import bound_actions
+from model.kinematics import bound_actions, rollout
+from pipeline.tensor_store import SCALARS
+
+V0, LENGTH = SCALARS.index("v0"), SCALARS.index("length")
 
 
 class ActionDecoder(nn.Module):
@@ -29,3 +32,10 @@ class ActionDecoder(nn.Module):
         raw = self.head(out)  # (B, m, 2F + 1)
         actions = raw[..., :-1].reshape(*raw.shape[:2], self.cfg.future, 2)
         return bound_actions(actions, self.cfg.max_accel, self.cfg.max_steer), raw[..., -1]
+
+
+def to_positions(actions: torch.Tensor, scalars: torch.Tensor) -> torch.Tensor:
+    """The kinematic layer: (B, m, F, 2) actions -> positions from each target's v0, lr = length / 2."""
+    v0 = scalars[:, V0][:, None]
+    lr = (scalars[:, LENGTH] / 2).clamp(min=0.5)[:, None]
+    return rollout(v0, actions, lr)

@@ -7,11 +7,14 @@ from dataclasses import replace
 from torch import nn
 
 from model.config import ModelConfig
+from model.ffw_asp import FFWASP
 from model.joint import JointStarNet
 from model.starnet import StarNet
+from model.vectornet import VectorNet
 from pipeline.errors import InputError
 
-MODELS = {"starnet": StarNet, "joint-starnet": JointStarNet, "joint-starnet-no-mask": JointStarNet}
+MODELS = {"starnet": StarNet, "joint-starnet": JointStarNet, "joint-starnet-no-mask": JointStarNet,
+          "vectornet": VectorNet, "ffw-asp": FFWASP}
 #: Models trained and evaluated on joint scenes (batches of candidate rows) instead of single samples.
 JOINT = {"joint-starnet", "joint-starnet-no-mask"}
 

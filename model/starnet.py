@@ -7,13 +7,10 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.decoder import ActionDecoder
+from model.decoder import ActionDecoder, to_positions
 from model.encoders import TrackEncoder
-from model.kinematics import rollout
 from model.stargraph import StarGraph
-from pipeline.tensor_store import SCALARS
 
-V0, LENGTH = SCALARS.index("v0"), SCALARS.index("length")
 #: Metres -> network units for absolute coordinates (tracks reach ~40 m, map vectors 50 m):
 #: keeps first-layer pre-activations O(1) next to the 0/1 flags and one-hot types.
 POS_SCALE = 0.1
@@ -76,9 +73,7 @@ class StarNet(nn.Module):
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Positions (B, m, F, 2), mode logits (B, m), actions (B, m, F, 2) of each row's target."""
         actions, logits = self.decoder(z, w)
-        v0 = batch["scalars"][:, V0][:, None]
-        lr = (batch["scalars"][:, LENGTH] / 2).clamp(min=0.5)[:, None]
-        return rollout(v0, actions, lr), logits, actions
+        return to_positions(actions, batch["scalars"]), logits, actions
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Predicted positions (B, m, F, 2), mode logits (B, m) and actions (B, m, F, 2)."""

@@ -17,10 +17,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader, Dataset
 
 from model.config import ModelConfig, TrainConfig
 from model.data import JointStoreDataset, StoreDataset, identity_collate
+from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
 from model.losses import wta_loss
 from model.metrics import summarize
 from model.registry import JOINT, build_model
@@ -58,6 +60,35 @@ def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size
     return np.concatenate(preds), np.concatenate(probs)
 
 
+def refresh_batchnorm(model: torch.nn.Module, ds: Dataset, batch_size: int, batches: int = 100, seed: int = 0
+                      ) -> None:
+    """Re-estimate every BatchNorm's running statistics on ``batches`` random training batches with
+    the current weights (precise BN), leaving the weights untouched.
+
+    Why: the running averages collected during an epoch describe weights that kept moving; with
+    the decoder's BN after unnormalised embeddings they lag far enough behind that eval-mode
+    predictions were measured 60 % worse than the same weights with fresh statistics (minADE
+    0.47 vs 0.29 m). An exact average over fixed weights costs about 3 % of an epoch.
+    """
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    if not norms:
+        return
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average over the refresh batches
+    device = next(model.parameters()).device
+    rng = np.random.default_rng(seed)
+    model.train()
+    with torch.no_grad():
+        for _ in range(batches):
+            idx = rng.integers(0, len(ds), batch_size).tolist()
+            model({k: v.to(device) for k, v in ds.__getitems__(idx).items()})
+    for m, momentum in zip(norms, momenta, strict=True):
+        m.momentum = momentum
+    model.eval()
+
+
 def sample_rows(ds: Dataset, indices: np.ndarray) -> np.ndarray:
     """Store rows whose labels :func:`predict` answers for ``indices``."""
     return ds.rows[indices, 0] if isinstance(ds, JointStoreDataset) else indices
@@ -90,6 +121,16 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
     out = Path(out)
     if device == "cuda" and not torch.cuda.is_available():
         raise InputError("--device cuda", "no CUDA device is available")
+    world = join(device)
+    device = world.device
+    try:
+        return _fit(data, out, model_name, model_cfg, train_cfg, device, resume, world)
+    finally:
+        leave(world)
+
+
+def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,
+         resume: bool, world: World) -> FitReport:
     train_ds = open_split(model_name, store_dir(data, "train"))
     val_path = store_dir(data, "val")
     val_ds = open_split(model_name, val_path) if (val_path / "meta.json").is_file() else None
@@ -97,8 +138,9 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
         raise InputError(store_dir(data, "train"), f"only {len(train_ds)} samples, fewer than one batch")
     if train_cfg.schedule not in ("plateau", "cosine"):
         raise InputError("--schedule", f"unknown schedule {train_cfg.schedule!r}: plateau or cosine")
-    torch.manual_seed(train_cfg.seed)
+    torch.manual_seed(train_cfg.seed)  # the same initial weights on every rank
     model = build_model(model_name, model_cfg).to(device)
+    net = DistributedDataParallel(model) if world.distributed else model
     opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=train_cfg.lr_factor,
                                                        patience=train_cfg.patience - 1, threshold=1e-3)
@@ -114,34 +156,36 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
         start_epoch, best, best_epoch = state["epoch"] + 1, state["best"], state["best_epoch"]
         spent, cpu_spent = state["spent_s"], state["cpu_s"]
         torch.set_rng_state(state["rng"])
-        console.print(f"resuming {out} after epoch {state['epoch']}")
-    else:
+        if world.main:
+            console.print(f"resuming {out} after epoch {state['epoch']}")
+    elif world.main:
         if resume:
             console.print(f"[yellow]warning:[/] nothing to resume in {out}; starting fresh")
         for old in ("metrics.csv", "last.pt", "best.pt"):
             (out / old).unlink(missing_ok=True)
-    (out / "config.json").write_text(json.dumps({
-        "model": model_name, "model_config": dataclasses.asdict(model_cfg),
-        "train_config": dataclasses.asdict(train_cfg), "data": str(Path(data).resolve()), "device": device,
-    }, indent=1))
+    if world.main:
+        (out / "config.json").write_text(json.dumps({
+            "model": model_name, "model_config": dataclasses.asdict(model_cfg),
+            "train_config": dataclasses.asdict(train_cfg), "data": str(Path(data).resolve()), "device": device,
+            "world_size": world.size,
+        }, indent=1))
     val_idx = _val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
-    board = _tensorboard(out)
+    board = _tensorboard(out) if world.main else None
     t_start, cpu_start = time.perf_counter(), time.process_time()
     budget = train_cfg.time_budget_min * 60.0
     seen, train_time, by_budget, epoch = 0, 0.0, False, start_epoch - 1
-    steps_per_epoch = len(train_ds) // train_cfg.batch_size
+    steps_per_epoch = len(train_ds) // world.size // train_cfg.batch_size
     total_steps = steps_per_epoch * train_cfg.epochs
     done_steps = start_epoch * steps_per_epoch
     unit = "scenes" if model_name in JOINT else "samples"
     for epoch in range(start_epoch, train_cfg.epochs):
-        gen = torch.Generator().manual_seed(train_cfg.seed * 1000 + epoch)
-        sampler = BatchSampler(RandomSampler(train_ds, generator=gen), train_cfg.batch_size, drop_last=True)
+        sampler = epoch_batches(train_ds, train_cfg.batch_size, train_cfg.seed, epoch, world)
         loader = DataLoader(train_ds, batch_sampler=sampler, collate_fn=identity_collate)
         model.train()
         sums = {"loss": 0.0, "reg": 0.0, "cls": 0.0}
         steps = 0
         t_epoch = time.perf_counter()
-        with progress_bar() as bar:
+        with progress_bar(disable=not world.main) as bar:
             task = bar.add_task(f"epoch {epoch + 1}/{train_cfg.epochs}", total=len(sampler), rate="")
             for batch in loader:
                 batch = {k: v.to(device) for k, v in batch.items()}
@@ -151,7 +195,7 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
                         progress = max(progress, (spent + time.perf_counter() - t_start) / budget)
                     for group in opt.param_groups:
                         group["lr"] = train_cfg.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
-                pred, logits, _ = model(batch)
+                pred, logits, _ = net(batch)
                 loss, info = wta_loss(pred, logits, batch["future"], train_cfg.beta)
                 opt.zero_grad()
                 loss.backward()
@@ -163,14 +207,16 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
                     sums[k] += info[k]
                 rate = steps * train_cfg.batch_size / (time.perf_counter() - t_epoch)
                 bar.update(task, advance=1, rate=f"loss {info['loss']:.3f}, {rate:.0f} {unit}/s")
-                if budget and spent + time.perf_counter() - t_start > budget:
+                if any_rank(bool(budget) and spent + time.perf_counter() - t_start > budget, world):
                     by_budget = True
                     break
         train_time += time.perf_counter() - t_epoch
+        refresh_batchnorm(model, train_ds, max(train_cfg.batch_size, 32), seed=train_cfg.seed * 1000 + epoch)
         row = {"epoch": epoch + 1, "steps": steps, "lr": opt.param_groups[0]["lr"],
                "wall_s": round(spent + time.perf_counter() - t_start, 1),
                "cpu_s": round(cpu_spent + time.process_time() - cpu_start, 1),
                **{f"train_{k}": v / max(steps, 1) for k, v in sums.items()}}
+        # Every rank validates the same subset with the same weights, so plateau decisions agree.
         if val_ds is not None:
             val = validate(model, val_ds, val_idx, device)
             row |= {f"val_{k}": v for k, v in val.items()}
@@ -178,10 +224,16 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
                 sched.step(val["minFDE"])
             if val["minFDE"] < best:
                 best, best_epoch = val["minFDE"], epoch + 1
-                torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
+                if world.main:
+                    torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
         else:
-            torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
+            if world.main:
+                torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
             best_epoch = epoch + 1
+        if not world.main:
+            if by_budget:
+                break
+            continue
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                     "epoch": epoch, "best": best, "best_epoch": best_epoch, "rng": torch.get_rng_state(),
                     "spent_s": spent + time.perf_counter() - t_start,
@@ -196,6 +248,7 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
         if by_budget:
             console.print(f"time budget of {train_cfg.time_budget_min:g} min reached")
             break
+    barrier(world)  # rank 0's files are complete before any rank returns
     best_row = _best_row(out / "metrics.csv", best_epoch)
     return FitReport(epoch + 1, best_epoch, best_row, seen / max(train_time, 1e-9), by_budget)
 

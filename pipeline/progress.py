@@ -16,8 +16,9 @@ from rich.progress import (
 console = Console(stderr=True, soft_wrap=True)
 
 
-def progress_bar(transient: bool = False) -> Progress:
-    """A bar showing done/total, a free ``rate`` field (e.g. '812k rows/s'), elapsed and ETA."""
+def progress_bar(transient: bool = False, disable: bool = False) -> Progress:
+    """A bar showing done/total, a free ``rate`` field (e.g. '812k rows/s'), elapsed and ETA
+    (``disable``: draw nothing, e.g. on the ranks other than 0 of a distributed run)."""
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -27,6 +28,7 @@ def progress_bar(transient: bool = False) -> Progress:
         TimeRemainingColumn(),
         console=console,
         transient=transient,
+        disable=disable,
     )
 
 

@@ -54,3 +54,17 @@ def sampled_interaction(staged_interaction: Path) -> Path:
 
     sample(staged_interaction, joint=True, workers=2)
     return staged_interaction
+
+
+@pytest.fixture(scope="session")
+def sim_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small simulated inD-format intersection (2 x 1.5 min), staged and sampled with --joint."""
+    from pipeline.prepare import prepare
+    from pipeline.sampler import sample
+    from pipeline.simulate.run import simulate
+
+    root = tmp_path_factory.mktemp("sim")
+    simulate(root / "raw", "intersection", minutes=1.5, recordings=2, seed=3)
+    prepare("inD", root / "raw", root / "staged", workers=1)
+    sample(root / "staged", joint=True, workers=1)
+    return root / "staged"

@@ -18,22 +18,10 @@ from model.evaluate import evaluate_run
 from model.joint import JointStarNet, joint_attention_mask
 from model.metrics import joint_metrics
 from model.train import fit
-from pipeline.prepare import prepare
-from pipeline.sampler import sample
-from pipeline.simulate.run import simulate
 from pipeline.tensor_store import open_store
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
-
-
-@pytest.fixture(scope="module")
-def joint_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("joint")
-    simulate(root / "raw", "intersection", minutes=1.5, recordings=2, seed=3)
-    prepare("inD", root / "raw", root / "staged", workers=1)
-    sample(root / "staged", joint=True, workers=1)
-    return root / "staged"
 
 
 def test_mask_for_three_agents_in_cyclic_order_is_figure_4() -> None:
@@ -71,8 +59,8 @@ def _model(masked: bool = True) -> JointStarNet:
     return JointStarNet(replace(SMALL, joint_mask=masked)).eval()
 
 
-def test_joint_outputs_are_equivariant_to_renumbering_the_agents(joint_data: Path) -> None:
-    ds = JointStoreDataset(joint_data / "store" / "train")
+def test_joint_outputs_are_equivariant_to_renumbering_the_agents(sim_data: Path) -> None:
+    ds = JointStoreDataset(sim_data / "store" / "train")
     k = int(ds.k.max())
     assert k >= 3, "the simulated scene should have joint sets of at least 3 agents"
     scene = _scenes(ds, [k])
@@ -91,8 +79,8 @@ def test_joint_outputs_are_equivariant_to_renumbering_the_agents(joint_data: Pat
         torch.testing.assert_close(logits2, logits[perm], atol=1e-5, rtol=1e-5)
 
 
-def test_a_batch_of_mixed_k_equals_the_scenes_one_by_one(joint_data: Path) -> None:
-    ds = JointStoreDataset(joint_data / "store" / "train")
+def test_a_batch_of_mixed_k_equals_the_scenes_one_by_one(sim_data: Path) -> None:
+    ds = JointStoreDataset(sim_data / "store" / "train")
     ks = sorted(set(ds.k.tolist()))
     assert len(ks) >= 3
     scenes = _scenes(ds, ks[::-1])
@@ -104,8 +92,8 @@ def test_a_batch_of_mixed_k_equals_the_scenes_one_by_one(joint_data: Path) -> No
     torch.testing.assert_close(lt, torch.cat([a[1] for a in alone]), atol=1e-5, rtol=1e-5)
 
 
-def test_the_mask_changes_what_a_candidate_sees(joint_data: Path) -> None:
-    ds = JointStoreDataset(joint_data / "store" / "train")
+def test_the_mask_changes_what_a_candidate_sees(sim_data: Path) -> None:
+    ds = JointStoreDataset(sim_data / "store" / "train")
     batch = ds.__getitems__(_scenes(ds, [int(ds.k.max())]))
     masked, unmasked = _model(True), _model(False)
     unmasked.load_state_dict(masked.state_dict())
@@ -113,11 +101,11 @@ def test_the_mask_changes_what_a_candidate_sees(joint_data: Path) -> None:
         assert not torch.allclose(masked(batch)[0], unmasked(batch)[0])
 
 
-def test_fit_and_evaluate_joint_starnet(joint_data: Path, tmp_path: Path) -> None:
-    report = fit(joint_data, tmp_path / "run", "joint-starnet", SMALL, TrainConfig(epochs=1, batch_size=8, lr=1e-3))
+def test_fit_and_evaluate_joint_starnet(sim_data: Path, tmp_path: Path) -> None:
+    report = fit(sim_data, tmp_path / "run", "joint-starnet", SMALL, TrainConfig(epochs=1, batch_size=8, lr=1e-3))
     assert report.epochs_run == 1 and np.isfinite(report.best_val["val_minADE"])
-    results = evaluate_run(tmp_path / "run", joint_data, "val")
-    meta, _ = open_store(joint_data / "store" / "val")
+    results = evaluate_run(tmp_path / "run", sim_data, "val")
+    meta, _ = open_store(sim_data / "store" / "val")
     # With --joint every target is the virtual ego of exactly one scene: one prediction each.
     assert results["overall"]["samples"] == meta["count"] == meta["joint_count"]
     md, csv_file = tmp_path / "t.md", tmp_path / "t.csv"

@@ -19,21 +19,9 @@ from model.run import load_run
 from model.starnet import StarNet
 from model.train import fit, predict
 from pipeline.errors import InputError
-from pipeline.prepare import prepare
-from pipeline.sampler import sample
-from pipeline.simulate.run import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
-
-
-@pytest.fixture(scope="module")
-def sim_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("sim")
-    simulate(root / "raw", "intersection", minutes=1.5, recordings=2, seed=3)
-    prepare("inD", root / "raw", root / "staged", workers=1)
-    sample(root / "staged", workers=1)
-    return root / "staged"
 
 
 def _batch(data: Path, n: int = 16, split: str = "train") -> dict[str, torch.Tensor]:

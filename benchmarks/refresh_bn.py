@@ -1,0 +1,50 @@
+"""Give a run folder trained before the precise-BN fix fresh BatchNorm statistics.
+
+`starnet fit` now re-estimates BatchNorm statistics before every validation and checkpoint
+(model.train.refresh_batchnorm). Runs started earlier validated with stale running averages and
+picked best.pt by those numbers; training itself (batch statistics) was unaffected. This applies
+the same refresh to RUN/last.pt and writes it as RUN/best.pt (the old one is kept as
+best-stale-bn.pt), so that `starnet evaluate RUN` measures the final weights properly.
+
+    python benchmarks/refresh_bn.py RUN --data STAGED
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torch
+
+from model.config import ModelConfig
+from model.registry import build_model
+from model.train import open_split, refresh_batchnorm
+from pipeline.tensor_store import store_dir
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--data", type=Path, required=True)
+    args = ap.parse_args()
+    config = json.loads((args.run / "config.json").read_text())
+    mc = config["model_config"]
+    mc["decoder_widths"] = tuple(mc["decoder_widths"])
+    model = build_model(config["model"], ModelConfig(**mc))
+    state = torch.load(args.run / "last.pt", weights_only=True)
+    model.load_state_dict(state["model"])
+    refresh_batchnorm(model, open_split(config["model"], store_dir(args.data, "train")),
+                      max(config["train_config"]["batch_size"], 32))
+    best = args.run / "best.pt"
+    if best.is_file():
+        best.replace(args.run / "best-stale-bn.pt")
+    torch.save({"model": model.state_dict(), "epoch": state["epoch"]}, best)
+    print(f"{best}: weights of epoch {state['epoch'] + 1} with refreshed BatchNorm statistics")
+
+
+if __name__ == "__main__":
+    main()
