@@ -2,7 +2,9 @@
 
 Targets (issue 5): training >= 150 samples/s with the default config (else a documented
 faster CPU config); inference < 5 ms per sample at batch 1; samples/s at batch 256; peak memory
-of training. Runs on any tensor store (default: a fresh simulated one; --data for real data).
+of training. Issue 6: training throughput of all five models side by side in the same run
+(joint models per scene and per agent row). Runs on any tensor store sampled with --joint
+(default: a fresh simulated one; --data for real data).
 
     python benchmarks/model_speed.py [--data STAGED] [--threads 2]
 """
@@ -23,8 +25,9 @@ import numpy as np
 import torch
 
 from model.config import SIZES, ModelConfig
-from model.data import StoreDataset
+from model.data import JointStoreDataset, StoreDataset
 from model.losses import wta_loss
+from model.registry import JOINT, MODELS, build_model
 from model.starnet import StarNet
 
 
@@ -37,37 +40,46 @@ def _store(data: Path | None, tmp: Path) -> Path:
 
     simulate(tmp / "raw", "intersection", minutes=4, recordings=1, seed=0)
     prepare("inD", tmp / "raw", tmp / "staged", workers=1)
-    sample(tmp / "staged", workers=1)
+    sample(tmp / "staged", joint=True, workers=1)
     return tmp / "staged" / "store" / "train"
 
 
-def train_rate(ds: StoreDataset, cfg: ModelConfig, batch: int, steps: int) -> float:
+def train_rate(ds, cfg: ModelConfig, batch: int, steps: int, name: str = "starnet") -> tuple[float, float]:
+    """(items/s, agent rows/s) of training steps; items are samples, or scenes for joint models."""
     torch.manual_seed(0)
-    model = StarNet(cfg)
+    model = build_model(name, cfg)
     opt = torch.optim.Adam(model.parameters(), 1e-4)
     rng = np.random.default_rng(0)
-    t0 = 0.0
+    t0, rows = 0.0, 0
     for i in range(steps + 2):
         if i == 2:
-            t0 = time.perf_counter()  # after warm-up
+            t0, rows = time.perf_counter(), 0  # after warm-up
         b = ds.__getitems__(rng.integers(0, len(ds), batch).tolist())
         pred, logits, _ = model(b)
         loss, _ = wta_loss(pred, logits, b["future"])
         opt.zero_grad()
         loss.backward()
         opt.step()
-    return steps * batch / (time.perf_counter() - t0)
+        rows += len(b["future"])
+    dt = time.perf_counter() - t0
+    return steps * batch / dt, rows / dt
 
 
-def inference(ds: StoreDataset, cfg: ModelConfig, batch: int, reps: int) -> float:
-    """Seconds per batch."""
+def inference(ds: StoreDataset, cfg: ModelConfig, batch: int, reps: int, onednn: bool = True) -> float:
+    """Seconds per batch, over ``reps`` different batches spread over the store (prefetched)."""
     model = StarNet(cfg).eval()
-    b = ds.__getitems__(list(range(min(batch, len(ds)))))
-    with torch.no_grad():
-        model(b)
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            model(b)
+    starts = np.linspace(0, max(len(ds) - batch, 0), reps).astype(int)
+    batches = [ds.__getitems__(list(range(s, min(s + batch, len(ds))))) for s in starts]
+    before = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = onednn
+    try:
+        with torch.inference_mode():
+            model(batches[0])
+            t0 = time.perf_counter()
+            for b in batches:
+                model(b)
+    finally:
+        torch.backends.mkldnn.enabled = before
     return (time.perf_counter() - t0) / reps
 
 
@@ -79,14 +91,25 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"machine: {platform.machine()}, torch {torch.__version__}, {args.threads} threads")
     with tempfile.TemporaryDirectory() as tmp:
-        ds = StoreDataset(_store(args.data, Path(tmp)))
+        store = _store(args.data, Path(tmp))
+        ds = StoreDataset(store)
         for name, cfg in (("default (paper sizes)", SIZES["paper"]), ("fast CPU config (--size fast)", SIZES["fast"])):
             for batch in (32, 64):
-                print(f"train {name}, batch {batch}: {train_rate(ds, cfg, batch, 20):.0f} samples/s")
-            one = inference(ds, cfg, 1, 50)
+                print(f"train {name}, batch {batch}: {train_rate(ds, cfg, batch, 20)[0]:.0f} samples/s")
+            one = inference(ds, cfg, 1, 100)
+            plain = inference(ds, cfg, 1, 100, onednn=False)
             big = inference(ds, cfg, 256, 3)
-            print(f"inference {name}: {one * 1000:.1f} ms per sample at batch 1, {256 / big:.0f} samples/s at "
-                  f"batch 256")
+            print(f"inference {name}: {one * 1000:.1f} ms per sample at batch 1 ({plain * 1000:.1f} ms with oneDNN "
+                  f"off), {256 / big:.0f} samples/s at batch 256")
+        joint = JointStoreDataset(store.parent / store.name)
+        print("all five models, paper sizes, one after another in this process (joint: 8 scenes per batch):")
+        for model_name in MODELS:
+            if model_name in JOINT:
+                scenes, rows = train_rate(joint, SIZES["paper"], 8, 10, model_name)
+                print(f"  train {model_name}: {scenes:.0f} scenes/s = {rows:.0f} agent rows/s")
+            else:
+                print(f"  train {model_name}, batch 32: {train_rate(ds, SIZES['paper'], 32, 10, model_name)[0]:.0f} "
+                      "samples/s")
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
         print(f"peak RSS of this process (training + inference above): {peak:.2f} GiB")
 

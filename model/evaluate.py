@@ -77,7 +77,7 @@ def evaluate_joint(run: Path, data: Path, split: str, device: str = "cpu", batch
     model, _ = load_run(run, device)
     ds = JointStoreDataset(path)
     preds, rows, scenes = [], [], []
-    with torch.no_grad():
+    with torch.inference_mode():
         for start in range(0, len(ds), batch_scenes):
             idx = list(range(start, min(start + batch_scenes, len(ds))))
             batch = {k: v.to(device) for k, v in ds.__getitems__(idx).items()}

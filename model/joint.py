@@ -43,10 +43,14 @@ class JointStarNet(StarNet):
         self.joint = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        z, w = self.encode(batch, batch["context"].clamp(min=0))  # (R, K', D): z^k_j of row r's frame k
+        return self.decode(self.mix(z, batch), w, batch)
+
+    def mix(self, z: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The Joint MHA: (R, K', D) local features -> (R, D) z^k_k in the implicit global frame."""
         context, scene, cand = batch["context"], batch["scene"], batch["cand"]
         k = context.shape[1]
         s = int(batch["joint_k"].shape[0])
-        z, w = self.encode(batch, context.clamp(min=0))  # (R, K', D): z^k_j for this row's frame k
         tokens = z.new_zeros(s, k, k, z.shape[-1])
         tokens[scene, cand] = z
         valid = torch.zeros(s, k, k, dtype=torch.bool, device=z.device)
@@ -56,5 +60,4 @@ class JointStarNet(StarNet):
         flat = tokens.reshape(s, k * k, -1)
         mask = (~allowed).repeat_interleave(self.cfg.heads, dim=0)  # True: not allowed
         out, _ = self.joint(flat, flat, flat, attn_mask=mask, need_weights=False)
-        own = out.reshape(s, k, k, -1)[scene, cand, cand]  # z^k_k of each row
-        return self.decode(own, w, batch)
+        return out.reshape(s, k, k, -1)[scene, cand, cand]

@@ -48,7 +48,7 @@ def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size
     if isinstance(ds, JointStoreDataset):
         batch_size = max(1, batch_size // 4)  # about four candidate rows per scene
     preds, probs = [], []
-    with torch.no_grad():
+    with torch.inference_mode():
         for start in range(0, len(indices), batch_size):
             batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + batch_size].tolist()).items()}
             pos, logits, _ = model(batch)

@@ -1,0 +1,92 @@
+"""Benchmark: cost of joint-StarNet per scene as K grows from 1 to 8 (issue 6).
+
+For one real scene of each K: inference time of the whole model at batch 1 (target < 50 ms at
+K = 8), split into the single-agent part (track encoders, star graphs and MHA of the K frames,
+linear in K) and the Joint MHA over K^2 tokens (quadratic), and the activation memory a training
+step keeps for backward (bytes of the tensors autograd saves), split the same way.
+
+    python benchmarks/joint_cost.py --data STAGED [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+import torch
+
+from model.config import ModelConfig
+from model.data import JointStoreDataset
+from model.joint import JointStarNet
+
+
+@contextmanager
+def saved_bytes(counter: list[int]):
+    """Adds up the bytes of every tensor autograd saves for backward inside the block."""
+    def pack(t: torch.Tensor) -> torch.Tensor:
+        counter[0] += t.numel() * t.element_size()
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        yield
+
+
+def timed(fn, reps: int) -> float:
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        fn()
+    return (time.perf_counter() - t0) / reps
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, required=True, help="staged folder sampled with --joint")
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--reps", type=int, default=20)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"machine: {platform.machine()}, torch {torch.__version__}, {args.threads} threads, paper sizes")
+    ds = JointStoreDataset(args.data / "store" / args.split)
+    torch.manual_seed(0)
+    model = JointStarNet(ModelConfig()).eval()
+    print("K | inference ms, whole model | single-agent part (K frames) ms | Joint MHA ms | decoder ms | "
+          "saved for backward: single-agent part KiB | Joint MHA KiB")
+    for k in range(1, 9):
+        scenes = np.flatnonzero(ds.k == k)
+        if not len(scenes):
+            print(f"{k} | no scene with K = {k} in this split")
+            continue
+        total, local, mix, dec, local_mem, mix_mem = measure(model, ds.__getitems__([int(scenes[0])]), args.reps)
+        print(f"{k} | {total * 1e3:.1f} | {local * 1e3:.1f} | {mix * 1e3:.2f} | {dec * 1e3:.1f} | "
+              f"{local_mem / 1024:.0f} | {mix_mem / 1024:.1f}")
+
+
+def measure(model: JointStarNet, b: dict[str, torch.Tensor], reps: int) -> tuple[float, ...]:
+    """Seconds: whole model, single-agent part, Joint MHA, decoder; bytes saved for backward: single-agent
+    part, Joint MHA."""
+    queries = b["context"].clamp(min=0)
+    with torch.inference_mode():
+        z, w = model.encode(b, queries)
+        own = model.mix(z, b)
+        times = (timed(lambda: model(b), reps), timed(lambda: model.encode(b, queries), reps),
+                 timed(lambda: model.mix(z, b), reps), timed(lambda: model.decode(own, w, b), reps))
+    model.train()
+    local_mem, mix_mem = [0], [0]
+    with saved_bytes(local_mem):
+        z_train, _ = model.encode(b, queries)
+    with saved_bytes(mix_mem):
+        model.mix(z_train, b)
+    model.eval()
+    return (*times, local_mem[0], mix_mem[0])
+
+if __name__ == "__main__":
+    main()
