@@ -56,5 +56,5 @@ def test_fit_under_torchrun_writes_one_run_and_resumes(sim_data: Path, tmp_path:
     assert len(rows) == 1 and int(rows[0]["steps"]) == n // 2 // 16  # each rank: half of the epoch
     proc = _torchrun(script, sim_data, run, 2)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "resuming" in proc.stdout
+    assert "resuming" in proc.stdout + proc.stderr
     assert [r["epoch"] for r in csv.DictReader((run / "metrics.csv").open())] == ["1", "2"]
