@@ -1,4 +1,4 @@
-"""Small raw datasets written by the tests themselves, in the official layouts."""
+"""Small raw datasets written by the tests themselves, in the official layouts, and a small model."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from model.config import ModelConfig
 from pipeline.datasets.ind_format import IndRecordingMeta, IndTrack, write_ind_recording
 
 #: A straight two-lane road along +x near lat = lon = 0 (INTERACTION's projection origin).
@@ -94,3 +95,6 @@ def killed_at_rename(n: int, call: str) -> str:
         f"{call}\n"
     )
 
+
+#: A model small enough for tests to train in seconds (the real sizes are tested for shape only).
+SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)

@@ -9,14 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from model.config import ModelConfig, TrainConfig
+from model.config import TrainConfig
 from model.data import StoreDataset
 from model.ffw_asp import CELL, X_RANGE, Y_RANGE, rasterize
 from model.registry import build_model
 from model.train import fit
 from model.vectornet import track_vectors
-
-SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
+from tests.fakes import SMALL
 
 
 def _batch(data: Path, n: int = 16) -> dict[str, torch.Tensor]:

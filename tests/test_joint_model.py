@@ -12,16 +12,16 @@ import numpy as np
 import pytest
 import torch
 
-from model.config import ModelConfig, TrainConfig
+from model.config import TrainConfig
 from model.data import JointStoreDataset
 from model.evaluate import evaluate_run
 from model.joint import JointStarNet, joint_attention_mask
 from model.metrics import joint_metrics
 from model.train import fit
 from pipeline.tensor_store import open_store
+from tests.fakes import SMALL
 
 REPO = Path(__file__).resolve().parents[1]
-SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
 
 
 def test_mask_for_three_agents_in_cyclic_order_is_figure_4() -> None:

@@ -12,16 +12,16 @@ import numpy as np
 import pytest
 import torch
 
-from model.config import ModelConfig, TrainConfig
+from model.config import TrainConfig
 from model.data import StoreDataset
 from model.losses import wta_loss
 from model.run import load_run
 from model.starnet import StarNet
 from model.train import fit, predict
 from pipeline.errors import InputError
+from tests.fakes import SMALL
 
 REPO = Path(__file__).resolve().parents[1]
-SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
 
 
 def _batch(data: Path, n: int = 16, split: str = "train") -> dict[str, torch.Tensor]:
