@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from model.data import StoreDataset
+from model.data import JointStoreDataset, StoreDataset
 from model.run import load_run
-from model.train import predict
+from model.train import open_split, predict
 from pipeline.errors import InputError
 from pipeline.plot import draw_local, finish_axes
 
@@ -38,7 +38,14 @@ def plot_prediction(run: Path, data: Path, sample_id: str, png: Path) -> None:
     model, config = load_run(run)
     ds = StoreDataset(store)
     batch = ds.__getitems__([row])
-    pred, prob = predict(model, ds, np.array([row]))
+    source = open_split(config["model"], store)
+    if isinstance(source, JointStoreDataset):  # the scene whose virtual ego this sample is
+        scenes = np.flatnonzero(source.rows[:, 0] == row)
+        if not len(scenes):
+            raise InputError(sample_id, "is no joint scene's virtual ego (sample with --joint)")
+        pred, prob = predict(model, source, scenes[:1])
+    else:
+        pred, prob = predict(model, ds, np.array([row]))
     fig, ax = plt.subplots(figsize=(8, 8))
     draw_local(ax, batch["tracks"][0].numpy(), batch["future"][0].numpy(), batch["map"][0].numpy(), "#1f77b4",
                "target")

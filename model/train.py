@@ -140,7 +140,8 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
         raise InputError("--schedule", f"unknown schedule {train_cfg.schedule!r}: plateau or cosine")
     torch.manual_seed(train_cfg.seed)  # the same initial weights on every rank
     model = build_model(model_name, model_cfg).to(device)
-    net = DistributedDataParallel(model) if world.distributed else model
+    # --no-map leaves the star graph unused, which DDP must be told about.
+    net = DistributedDataParallel(model, find_unused_parameters=not model_cfg.use_map) if world.distributed else model
     opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=train_cfg.lr_factor,
                                                        patience=train_cfg.patience - 1, threshold=1e-3)

@@ -9,6 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 import torch
 
@@ -17,6 +18,7 @@ from model.data import JointStoreDataset
 from model.evaluate import evaluate_run
 from model.joint import JointStarNet, joint_attention_mask
 from model.metrics import joint_metrics
+from model.plot import plot_prediction
 from model.train import fit
 from pipeline.tensor_store import open_store
 from tests.fakes import SMALL
@@ -121,6 +123,9 @@ def test_fit_and_evaluate_joint_starnet(sim_data: Path, tmp_path: Path) -> None:
     assert float(rows[1]["inD minADE"]) == pytest.approx(results["overall"]["minADE"])
     # A joint prediction's mean agent error can only be at least the per-agent best.
     assert float(rows[1]["minJointADE"]) >= float(rows[1]["inD minADE"]) - 1e-9
+    sid = pq.read_table(sim_data / "store" / "val" / "index.parquet")["sample_id"][3].as_py()
+    plot_prediction(tmp_path / "run", sim_data, sid, tmp_path / "p.png")
+    assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_joint_metrics_on_a_hand_built_scene() -> None:
