@@ -101,7 +101,7 @@ def main() -> None:
             big = inference(ds, cfg, 256, 3)
             print(f"inference {name}: {one * 1000:.1f} ms per sample at batch 1 ({plain * 1000:.1f} ms with oneDNN "
                   f"off), {256 / big:.0f} samples/s at batch 256")
-        joint = JointStoreDataset(store.parent / store.name)
+        joint = JointStoreDataset(store)
         print("all five models, paper sizes, one after another in this process (joint: 8 scenes per batch):")
         for model_name in MODELS:
             if model_name in JOINT:
