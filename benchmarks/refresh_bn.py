@@ -20,8 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 
-from model.config import ModelConfig
-from model.registry import build_model
+from model.run import model_from_config
 from model.train import open_split, refresh_batchnorm
 from pipeline.tensor_store import store_dir
 
@@ -32,9 +31,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, required=True)
     args = ap.parse_args()
     config = json.loads((args.run / "config.json").read_text())
-    mc = config["model_config"]
-    mc["decoder_widths"] = tuple(mc["decoder_widths"])
-    model = build_model(config["model"], ModelConfig(**mc))
+    model = model_from_config(config)
     state = torch.load(args.run / "last.pt", weights_only=True)
     model.load_state_dict(state["model"])
     refresh_batchnorm(model, open_split(config["model"], store_dir(args.data, "train")),

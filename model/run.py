@@ -20,9 +20,14 @@ def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, dict]:
         if not f.is_file():
             raise InputError(f, "missing: not a finished 'starnet fit' run folder")
     config = json.loads(cfg_file.read_text())
-    mc = config["model_config"]
-    mc["decoder_widths"] = tuple(mc["decoder_widths"])
-    model = build_model(config["model"], ModelConfig(**mc)).to(device)
+    model = model_from_config(config).to(device)
     model.load_state_dict(torch.load(weights, weights_only=True, map_location=device)["model"])
     model.eval()
     return model, config
+
+
+def model_from_config(config: dict) -> nn.Module:
+    """A fresh (untrained) model of a run's config.json."""
+    mc = dict(config["model_config"])
+    mc["decoder_widths"] = tuple(mc["decoder_widths"])
+    return build_model(config["model"], ModelConfig(**mc))
