@@ -163,6 +163,8 @@ def fit(
     batch_size: int = typer.Option(8, "--batch-size", help="8 as in the paper; CPU runs train faster with 32-64."),
     lr: float = typer.Option(1e-4, "--lr"),
     time_budget: float = typer.Option(0.0, "--time-budget", help="Stop after this many minutes (0: no limit)."),
+    cpu_budget: float = typer.Option(0.0, "--cpu-budget",
+                                     help="Stop after this many CPU minutes of the process, all threads (0: none)."),
     seed: int = typer.Option(0, "--seed"),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
     resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.pt."),
@@ -193,7 +195,7 @@ def fit(
     if threads > 0:
         torch.set_num_threads(threads)
     tc = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, time_budget_min=time_budget,
-                     max_val_samples=max_val_samples, schedule=schedule)
+                     cpu_budget_min=cpu_budget, max_val_samples=max_val_samples, schedule=schedule)
     if size not in SIZES:
         raise InputError("--size", f"unknown size {size!r}: one of {', '.join(SIZES)}")
     mc = dataclasses.replace(SIZES[size], use_map=not no_map, use_neighbours=not no_neighbours)

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 class ModelConfig:
     d_track: int = 128  # z: position-track embeddings, graph nodes
     d_action: int = 64  # w: action-track embedding
+    #: channels of the track encoders' three temporal scales (LaneGCN's ActorNet: 32, 64, 128)
+    track_widths: tuple[int, int, int] = (32, 64, 128)
     heads: int = 8  # GAT and MHA heads
     gat_layers: int = 2
     decoder_widths: tuple[int, int] = (512, 256)
@@ -37,13 +39,18 @@ class TrainConfig:
     schedule: str = "plateau"
     beta: float = 1.0  # weight of the mode classification loss
     seed: int = 0
-    time_budget_min: float = 0.0  # 0: no limit
+    time_budget_min: float = 0.0  # wall-clock minutes; 0: no limit
+    #: CPU minutes of this process (all its threads); 0: no limit. Unlike wall time it does not
+    #: shrink when other work shares the machine, so budgets compare across runs.
+    cpu_budget_min: float = 0.0
     max_val_samples: int = 0  # 0: the whole validation split each epoch
 
 
 #: Named sizes for ``starnet fit --size``: the paper's, and a faster CPU configuration
-#: (half-width embeddings and decoder, one GRU layer; see benchmarks/README.md for speeds).
+#: (half-width track encoders, embeddings and decoder, one GRU layer; see benchmarks/README.md
+#: for speeds: the track encoders over every neighbour are most of a training step).
 SIZES = {
     "paper": ModelConfig(),
-    "fast": ModelConfig(d_track=64, d_action=32, decoder_widths=(256, 128), gru_hidden=256, gru_layers=1),
+    "fast": ModelConfig(d_track=64, d_action=32, track_widths=(16, 32, 64), decoder_widths=(256, 128),
+                        gru_hidden=256, gru_layers=1),
 }

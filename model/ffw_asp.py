@@ -70,7 +70,7 @@ class FFWASP(nn.Module):
             layers += [nn.Conv2d(c, width, 3, stride=2, padding=1), nn.GroupNorm(1, width), nn.ReLU()]
             c = width
         self.cnn = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(c, cfg.d_track))
-        self.actions = TrackEncoder(2, cfg.d_action)
+        self.actions = TrackEncoder(2, cfg.d_action, cfg.track_widths)
         self.decoder = ActionDecoder(cfg)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

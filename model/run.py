@@ -30,4 +30,6 @@ def model_from_config(config: dict) -> nn.Module:
     """A fresh (untrained) model of a run's config.json."""
     mc = dict(config["model_config"])
     mc["decoder_widths"] = tuple(mc["decoder_widths"])
+    if "track_widths" in mc:  # runs from before track_widths was a setting used the default
+        mc["track_widths"] = tuple(mc["track_widths"])
     return build_model(config["model"], ModelConfig(**mc))

@@ -33,8 +33,8 @@ class StarNet(nn.Module):
     def __init__(self, cfg: ModelConfig, vector_dim: int = 6) -> None:
         super().__init__()
         self.cfg = cfg
-        self.tracks = TrackEncoder(5, cfg.d_track)
-        self.actions = TrackEncoder(2, cfg.d_action)
+        self.tracks = TrackEncoder(5, cfg.d_track, cfg.track_widths)
+        self.actions = TrackEncoder(2, cfg.d_action, cfg.track_widths)
         self.star = StarGraph(vector_dim, cfg.d_track, cfg.heads, cfg.gat_layers)
         self.mha = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
         self.decoder = ActionDecoder(cfg)
@@ -54,8 +54,9 @@ class StarNet(nn.Module):
         if not self.cfg.use_neighbours:
             agents[:, 1:] = False
         # Only present agents are encoded: padding costs nothing and cannot change any output.
-        z = tracks.new_zeros(b, n, self.cfg.d_track)
-        z[agents] = self.tracks(track_features(tracks[agents]))
+        encoded = self.tracks(track_features(tracks[agents]))
+        z = encoded.new_zeros(b, n, self.cfg.d_track)
+        z[agents] = encoded
         vec_valid = batch["map_mask"] & self.cfg.use_map
         vectors = batch["map"]
         vectors = torch.cat([vectors[..., :4] * POS_SCALE, vectors[..., 4:]], dim=-1)

@@ -173,7 +173,14 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
     val_idx = _val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
     board = _tensorboard(out) if world.main else None
     t_start, cpu_start = time.perf_counter(), time.process_time()
-    budget = train_cfg.time_budget_min * 60.0
+    budget, cpu_budget = train_cfg.time_budget_min * 60.0, train_cfg.cpu_budget_min * 60.0
+
+    def budget_used() -> float:
+        """Share of the tighter of the wall and CPU budgets used so far (0 without budgets)."""
+        wall = (spent + time.perf_counter() - t_start) / budget if budget else 0.0
+        cpu = (cpu_spent + time.process_time() - cpu_start) / cpu_budget if cpu_budget else 0.0
+        return max(wall, cpu)
+
     seen, train_time, by_budget, epoch = 0, 0.0, False, start_epoch - 1
     steps_per_epoch = len(train_ds) // world.size // train_cfg.batch_size
     total_steps = steps_per_epoch * train_cfg.epochs
@@ -191,9 +198,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
             for batch in loader:
                 batch = {k: v.to(device) for k, v in batch.items()}
                 if train_cfg.schedule == "cosine":
-                    progress = done_steps / total_steps
-                    if budget:
-                        progress = max(progress, (spent + time.perf_counter() - t_start) / budget)
+                    progress = max(done_steps / total_steps, budget_used())
                     for group in opt.param_groups:
                         group["lr"] = train_cfg.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
                 pred, logits, _ = net(batch)
@@ -208,7 +213,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
                     sums[k] += info[k]
                 rate = steps * train_cfg.batch_size / (time.perf_counter() - t_epoch)
                 bar.update(task, advance=1, rate=f"loss {info['loss']:.3f}, {rate:.0f} {unit}/s")
-                if any_rank(bool(budget) and spent + time.perf_counter() - t_start > budget, world):
+                if any_rank(budget_used() > 1.0, world):
                     by_budget = True
                     break
         train_time += time.perf_counter() - t_epoch
@@ -247,7 +252,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
             board.flush()
         console.print("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
         if by_budget:
-            console.print(f"time budget of {train_cfg.time_budget_min:g} min reached")
+            console.print("time budget reached")
             break
     barrier(world)  # rank 0's files are complete before any rank returns
     best_row = _best_row(out / "metrics.csv", best_epoch)

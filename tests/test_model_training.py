@@ -83,7 +83,7 @@ def test_small_model_overfits_32_real_samples(sampled_interaction: Path) -> None
 
 def _fit(data: Path, out: Path, **kw) -> None:
     cfg = TrainConfig(epochs=kw.pop("epochs", 1), batch_size=16, lr=1e-3, seed=kw.pop("seed", 0),
-                      schedule=kw.pop("schedule", "plateau"))
+                      schedule=kw.pop("schedule", "plateau"), cpu_budget_min=kw.pop("cpu_budget_min", 0.0))
     fit(data, out, "starnet", SMALL, cfg, **kw)
 
 
@@ -99,6 +99,19 @@ def test_cosine_schedule_anneals_over_the_epochs(sim_data: Path, tmp_path: Path)
         assert float(row["cpu_s"]) > 0 and float(row["wall_s"]) > 0
     with pytest.raises(InputError, match="schedule"):
         _fit(sim_data, tmp_path / "bad", schedule="linear")
+
+
+def test_cpu_budget_stops_training_and_ends_the_cosine(sim_data: Path, tmp_path: Path) -> None:
+    budget_s = 3.0
+    _fit(sim_data, tmp_path / "cpu", epochs=1000, schedule="cosine", cpu_budget_min=budget_s / 60)
+    with (tmp_path / "cpu" / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    # It stopped on the budget, long before 1000 epochs, after the step that crossed it, where
+    # the cosine has annealed to (almost) zero rather than to where 1000 epochs would put it.
+    assert len(rows) < 1000
+    last = rows[-1]
+    assert float(last["cpu_s"]) >= budget_s
+    assert float(last["lr"]) < 1e-3 * 0.01
 
 
 def _losses(run: Path) -> list[float]:
