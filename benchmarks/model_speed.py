@@ -1,9 +1,10 @@
 """Benchmark: StarNet training throughput, inference latency and peak memory on this CPU.
 
 Targets (issue 5): training >= 150 samples/s with the default config (else a documented
-faster CPU config); inference < 5 ms per sample at batch 1; samples/s at batch 256; peak memory
-of training. Issue 6: training throughput of all five models side by side in the same run
-(joint models per scene and per agent row). Runs on any tensor store sampled with --joint
+faster CPU config); inference < 5 ms per sample at batch 1 (with the kernels of
+model.cpu_kernels); samples/s at batch 256; peak memory of training. Issue 6: training
+throughput of all five models side by side in the same run (joint models per scene and per
+agent row). Runs on any tensor store sampled with --joint
 (default: a fresh simulated one; --data for real data).
 
     python benchmarks/model_speed.py [--data STAGED] [--threads 2]
@@ -12,6 +13,7 @@ of training. Issue 6: training throughput of all five models side by side in the
 from __future__ import annotations
 
 import argparse
+import contextlib
 import platform
 import resource
 import sys
@@ -25,6 +27,7 @@ import numpy as np
 import torch
 
 from model.config import SIZES, ModelConfig
+from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset
 from model.losses import wta_loss
 from model.registry import JOINT, MODELS, build_model
@@ -65,21 +68,20 @@ def train_rate(ds, cfg: ModelConfig, batch: int, steps: int, name: str = "starne
     return steps * batch / dt, rows / dt
 
 
-def inference(ds: StoreDataset, cfg: ModelConfig, batch: int, reps: int, onednn: bool = True) -> float:
-    """Seconds per batch, over ``reps`` different batches spread over the store (prefetched)."""
+def inference(ds: StoreDataset, cfg: ModelConfig, batch: int, reps: int, chosen: bool = True) -> float:
+    """Seconds per batch, over ``reps`` different batches spread over the store (prefetched).
+
+    ``chosen``: the kernels `starnet evaluate` / `predict` use (model.cpu_kernels); else torch's
+    defaults (oneDNN, NNPACK where torch picks it).
+    """
     model = StarNet(cfg).eval()
     starts = np.linspace(0, max(len(ds) - batch, 0), reps).astype(int)
     batches = [ds.__getitems__(list(range(s, min(s + batch, len(ds))))) for s in starts]
-    before = torch.backends.mkldnn.enabled
-    torch.backends.mkldnn.enabled = onednn
-    try:
-        with torch.inference_mode():
-            model(batches[0])
-            t0 = time.perf_counter()
-            for b in batches:
-                model(b)
-    finally:
-        torch.backends.mkldnn.enabled = before
+    with torch.inference_mode(), (inference_kernels(batch) if chosen else contextlib.nullcontext()):
+        model(batches[0])
+        t0 = time.perf_counter()
+        for b in batches:
+            model(b)
     return (time.perf_counter() - t0) / reps
 
 
@@ -96,11 +98,11 @@ def main() -> None:
         for name, cfg in (("default (paper sizes)", SIZES["paper"]), ("fast CPU config (--size fast)", SIZES["fast"])):
             for batch in (32, 64):
                 print(f"train {name}, batch {batch}: {train_rate(ds, cfg, batch, 20)[0]:.0f} samples/s")
-            one = inference(ds, cfg, 1, 100)
-            plain = inference(ds, cfg, 1, 100, onednn=False)
+            one = inference(ds, cfg, 1, 200)
+            default = inference(ds, cfg, 1, 200, chosen=False)
             big = inference(ds, cfg, 256, 3)
-            print(f"inference {name}: {one * 1000:.1f} ms per sample at batch 1 ({plain * 1000:.1f} ms with oneDNN "
-                  f"off), {256 / big:.0f} samples/s at batch 256")
+            print(f"inference {name}: {one * 1000:.2f} ms per sample at batch 1 ({default * 1000:.2f} ms with torch's "
+                  f"default kernels), {256 / big:.0f} samples/s at batch 256")
         joint = JointStoreDataset(store)
         print("all five models, paper sizes, one after another in this process (joint: 8 scenes per batch):")
         for model_name in MODELS:

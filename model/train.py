@@ -21,6 +21,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 
 from model.config import ModelConfig, TrainConfig
+from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset, identity_collate
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
 from model.losses import wta_loss
@@ -51,7 +52,8 @@ def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size
     with torch.inference_mode():
         for start in range(0, len(indices), batch_size):
             batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + batch_size].tolist()).items()}
-            pos, logits, _ = model(batch)
+            with inference_kernels(len(batch["future"]), device):
+                pos, logits, _ = model(batch)
             if "cand" in batch:
                 ego = batch["cand"] == 0
                 pos, logits = pos[ego], logits[ego]

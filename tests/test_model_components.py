@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from torch_geometric.nn import GATConv
 
+from model.config import SIZES
+from model.cpu_kernels import inference_kernels
 from model.kinematics import bound_actions, rollout
 from model.stargraph import StarGAT
-from model.starnet import POS_SCALE, track_features
+from model.starnet import POS_SCALE, StarNet, track_features
 from pipeline import kinematics
 
 
@@ -71,3 +75,21 @@ def test_track_features_difference_only_present_steps() -> None:
     torch.testing.assert_close(feats[0, 2], torch.tensor([0.0, 0.0, 1.0, 2.0, 1.0]))  # no step into a gap
     torch.testing.assert_close(feats[0, 0], tracks[0, 0] * POS_SCALE)
     torch.testing.assert_close(feats[0, 4], tracks[0, 2])
+
+
+def test_inference_kernels_predict_what_the_default_kernels_do(sim_data: Path) -> None:
+    from model.data import StoreDataset
+
+    ds = StoreDataset(sim_data / "store" / "val")
+    torch.manual_seed(0)
+    model = StarNet(SIZES["fast"]).eval()
+    before = torch.backends.mkldnn.enabled, torch._C._get_nnpack_enabled()
+    for n in (1, 64):
+        batch = ds.__getitems__(list(range(n)))
+        with torch.inference_mode():
+            reference = model(batch)[0]
+            with inference_kernels(n):
+                assert torch.backends.mkldnn.enabled == (n >= 8) and not torch._C._get_nnpack_enabled()
+                chosen = model(batch)[0]
+        torch.testing.assert_close(chosen, reference, atol=1e-4, rtol=1e-4)  # metres
+    assert (torch.backends.mkldnn.enabled, torch._C._get_nnpack_enabled()) == before
