@@ -183,12 +183,14 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
         cpu = (cpu_spent + time.process_time() - cpu_start) / cpu_budget if cpu_budget else 0.0
         return max(wall, cpu)
 
-    seen, train_time, by_budget, epoch = 0, 0.0, False, start_epoch - 1
+    # A run resumed after its budget was spent has nothing left to do (and must not train a step).
+    spent_already = start_epoch > 0 and budget_used() >= 1.0
+    seen, train_time, by_budget, epoch = 0, 0.0, spent_already, start_epoch - 1
     steps_per_epoch = len(train_ds) // world.size // train_cfg.batch_size
     total_steps = steps_per_epoch * train_cfg.epochs
     done_steps = start_epoch * steps_per_epoch
     unit = "scenes" if model_name in JOINT else "samples"
-    for epoch in range(start_epoch, train_cfg.epochs):
+    for epoch in range(start_epoch, start_epoch if spent_already else train_cfg.epochs):
         sampler = epoch_batches(train_ds, train_cfg.batch_size, train_cfg.seed, epoch, world)
         loader = DataLoader(train_ds, batch_sampler=sampler, collate_fn=identity_collate)
         model.train()

@@ -101,17 +101,28 @@ def test_cosine_schedule_anneals_over_the_epochs(sim_data: Path, tmp_path: Path)
         _fit(sim_data, tmp_path / "bad", schedule="linear")
 
 
-def test_cpu_budget_stops_training_and_ends_the_cosine(sim_data: Path, tmp_path: Path) -> None:
-    budget_s = 3.0
+def test_cpu_budget_stops_training_and_ends_the_cosine(sim_data: Path, tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    # A fake CPU clock, 10 ms per reading (fit reads it twice a step), makes the budget
+    # independent of this machine's speed and load.
+    clock = iter(np.arange(1_000_000) * 0.01)
+    monkeypatch.setattr("model.train.time.process_time", lambda: float(next(clock)))
+    budget_s = 0.6
     _fit(sim_data, tmp_path / "cpu", epochs=1000, schedule="cosine", cpu_budget_min=budget_s / 60)
     with (tmp_path / "cpu" / "metrics.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    # It stopped on the budget, long before 1000 epochs, after the step that crossed it, where
-    # the cosine has annealed to (almost) zero rather than to where 1000 epochs would put it.
-    assert len(rows) < 1000
+    # It stopped on the budget after ~30 steps (not 1000 epochs), at the step that crossed it,
+    # where the cosine has annealed to (almost) zero rather than to where 1000 epochs put it.
+    assert 1 < len(rows) < 10
     last = rows[-1]
     assert float(last["cpu_s"]) >= budget_s
     assert float(last["lr"]) < 1e-3 * 0.01
+    # Resuming a run whose budget is spent trains nothing more.
+    before = (tmp_path / "cpu" / "last.pt").read_bytes()
+    _fit(sim_data, tmp_path / "cpu", epochs=1000, schedule="cosine", cpu_budget_min=budget_s / 60, resume=True)
+    assert (tmp_path / "cpu" / "last.pt").read_bytes() == before
+    with (tmp_path / "cpu" / "metrics.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == len(rows)
 
 
 def _losses(run: Path) -> list[float]:
