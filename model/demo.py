@@ -30,7 +30,7 @@ def demo(out: Path, minutes: float = 4.0, train_minutes: float = 4.0, seed: int 
     prepare("inD", out / "raw", out / "staged", workers=workers)
     console.rule("3/5 sample (single-agent and joint)")
     sample(out / "staged", joint=True, workers=workers)
-    console.rule(f"4/5 fit StarNet ({train_minutes:g} CPU-minutes)")
+    console.rule(f"4/5 fit StarNet ({train_minutes:g} minutes)")
     cfg = replace(TrainConfig(), epochs=50, batch_size=32, lr=5e-4, schedule="cosine", time_budget_min=train_minutes,
                   seed=seed)
     fit(out / "staged", out / "run", "starnet", train_cfg=cfg)
