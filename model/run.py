@@ -28,8 +28,6 @@ def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, dict]:
 
 def model_from_config(config: dict) -> nn.Module:
     """A fresh (untrained) model of a run's config.json."""
-    mc = dict(config["model_config"])
-    mc["decoder_widths"] = tuple(mc["decoder_widths"])
-    if "track_widths" in mc:  # runs from before track_widths was a setting used the default
-        mc["track_widths"] = tuple(mc["track_widths"])
+    # JSON turns the config's tuples into lists; settings a run's config lacks take their defaults.
+    mc = {k: tuple(v) if isinstance(v, list) else v for k, v in config["model_config"].items()}
     return build_model(config["model"], ModelConfig(**mc))
