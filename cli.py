@@ -175,6 +175,8 @@ def fit(
                                  help="plateau (the paper's x0.2) or cosine (anneal over epochs / time budget)."),
     size: str = typer.Option("paper", "--size", help="Model sizes: paper (DESIGN 8) or fast (half widths, CPU)."),
     threads: int = typer.Option(0, "--threads", help="torch CPU threads (0: torch's default, one per core)."),
+    decoder_state: bool = typer.Option(False, "--decoder-state",
+                                       help="Not in the paper: feed the target's v0 and length to the decoder."),
 ) -> None:
     """Train a model: Adam, lr x0.2 after two epochs without val minFDE improvement, checkpoint per epoch.
 
@@ -198,7 +200,8 @@ def fit(
                      cpu_budget_min=cpu_budget, max_val_samples=max_val_samples, schedule=schedule)
     if size not in SIZES:
         raise InputError("--size", f"unknown size {size!r}: one of {', '.join(SIZES)}")
-    mc = dataclasses.replace(SIZES[size], use_map=not no_map, use_neighbours=not no_neighbours)
+    mc = dataclasses.replace(SIZES[size], use_map=not no_map, use_neighbours=not no_neighbours,
+                             decoder_state=decoder_state)
     report = run(data, out, model, mc, tc, device, resume)
     console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "
                   f"{report.samples_per_s:.0f} samples/s -> {out}")

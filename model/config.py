@@ -24,6 +24,10 @@ class ModelConfig:
     use_map: bool = True  # ablations: False masks the polylines out
     use_neighbours: bool = True  # False masks the other agents out
     joint_mask: bool = True  # joint-StarNet: False is the no-mask ablation
+    #: Not in the paper (off by default): the decoder also sees the target's current speed and
+    #: length, the two numbers the kinematic layer integrates its actions from, instead of
+    #: having to recover them from the track embedding.
+    decoder_state: bool = False
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,6 @@
 """Multi-modal action decoder: concat(z, w) -> Linear 512 (BN, tanh) -> Linear 256 (BN, tanh)
--> a 2-layer GRU iterated once per mode, each step giving one mode's action track and score."""
+-> a 2-layer GRU iterated once per mode, each step giving one mode's action track and score.
+With ``ModelConfig.decoder_state`` the concat also holds the target's v0 and length."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from model.kinematics import bound_actions, rollout
 from pipeline.tensor_store import SCALARS
 
 V0, LENGTH = SCALARS.index("v0"), SCALARS.index("length")
+#: v0 (m/s) and length (m) -> O(1) decoder inputs.
+STATE_SCALE = (0.1, 0.2)
 
 
 class ActionDecoder(nn.Module):
@@ -19,15 +22,19 @@ class ActionDecoder(nn.Module):
         self.cfg = cfg
         w1, w2 = cfg.decoder_widths
         self.mlp = nn.Sequential(
-            nn.Linear(cfg.d_track + cfg.d_action, w1), nn.BatchNorm1d(w1), nn.Tanh(),
+            nn.Linear(cfg.d_track + cfg.d_action + 2 * cfg.decoder_state, w1), nn.BatchNorm1d(w1), nn.Tanh(),
             nn.Linear(w1, w2), nn.BatchNorm1d(w2), nn.Tanh(),
         )
         self.gru = nn.GRU(w2, cfg.gru_hidden, num_layers=cfg.gru_layers, batch_first=True)
         self.head = nn.Linear(cfg.gru_hidden, cfg.future * 2 + 1)
 
-    def forward(self, z: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, m, F, 2) bounded actions and (B, m) mode logits."""
-        feat = self.mlp(torch.cat([z, w], dim=-1))
+    def forward(self, z: torch.Tensor, w: torch.Tensor, scalars: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, m, F, 2) bounded actions and (B, m) mode logits; ``scalars`` (B, S) the store's SCALARS."""
+        parts = [z, w]
+        if self.cfg.decoder_state:
+            parts.append(scalars[:, [V0, LENGTH]] * scalars.new_tensor(STATE_SCALE))
+        feat = self.mlp(torch.cat(parts, dim=-1))
         out, _ = self.gru(feat[:, None, :].expand(-1, self.cfg.modes, -1).contiguous())
         raw = self.head(out)  # (B, m, 2F + 1)
         actions = raw[..., :-1].reshape(*raw.shape[:2], self.cfg.future, 2)

@@ -77,5 +77,5 @@ class FFWASP(nn.Module):
         raster = rasterize(batch, self.kinds, self.cfg.use_map, self.cfg.use_neighbours)
         z = self.cnn(raster)
         w = self.actions(batch["actions"].transpose(1, 2))
-        actions, logits = self.decoder(z, w)
+        actions, logits = self.decoder(z, w, batch["scalars"])
         return to_positions(actions, batch["scalars"]), logits, actions

@@ -73,7 +73,7 @@ class StarNet(nn.Module):
     def decode(self, z: torch.Tensor, w: torch.Tensor, batch: dict[str, torch.Tensor]
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Positions (B, m, F, 2), mode logits (B, m), actions (B, m, F, 2) of each row's target."""
-        actions, logits = self.decoder(z, w)
+        actions, logits = self.decoder(z, w, batch["scalars"])
         return to_positions(actions, batch["scalars"]), logits, actions
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

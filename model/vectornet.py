@@ -85,5 +85,5 @@ class VectorNet(nn.Module):
         keep = torch.cat([agents, chunks], dim=1)
         out, _ = self.glob(tokens[:, :1], tokens, tokens, key_padding_mask=~keep, need_weights=False)
         w = self.actions(batch["actions"].transpose(1, 2))
-        actions, logits = self.decoder(out[:, 0], w)
+        actions, logits = self.decoder(out[:, 0], w, batch["scalars"])
         return to_positions(actions, batch["scalars"]), logits, actions

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,10 +11,12 @@ from torch_geometric.nn import GATConv
 
 from model.config import SIZES
 from model.cpu_kernels import inference_kernels
+from model.decoder import LENGTH, V0, ActionDecoder
 from model.kinematics import bound_actions, rollout
 from model.stargraph import StarGAT
 from model.starnet import POS_SCALE, StarNet, track_features
 from pipeline import kinematics
+from tests.fakes import SMALL
 
 
 def star_edges(valid: torch.Tensor) -> torch.Tensor:
@@ -93,3 +96,24 @@ def test_inference_kernels_predict_what_the_default_kernels_do(sim_data: Path) -
                 chosen = model(batch)[0]
         torch.testing.assert_close(chosen, reference, atol=1e-4, rtol=1e-4)  # metres
     assert (torch.backends.mkldnn.enabled, torch._C._get_nnpack_enabled()) == before
+
+
+def test_decoder_state_feeds_v0_and_length_to_the_decoder_only_when_asked() -> None:
+    """The paper's decoder sees concat(z, w) only; ``decoder_state`` adds v0 and length, and
+    checkpoints of either kind load with their own config (the extra weights are its input)."""
+    torch.manual_seed(0)
+    z, w = torch.randn(6, SMALL.d_track), torch.randn(6, SMALL.d_action)
+    scalars = torch.rand(6, 9) * 10
+    faster = scalars.clone()
+    faster[:, V0] += 5.0
+    longer = scalars.clone()
+    longer[:, LENGTH] += 3.0
+    paper = ActionDecoder(SMALL).eval()
+    with torch.no_grad():
+        torch.testing.assert_close(paper(z, w, scalars), paper(z, w, faster))
+    state = ActionDecoder(replace(SMALL, decoder_state=True)).eval()
+    assert state.mlp[0].in_features == paper.mlp[0].in_features + 2
+    with torch.no_grad():
+        base = state(z, w, scalars)[0]
+        assert not torch.allclose(base, state(z, w, faster)[0])
+        assert not torch.allclose(base, state(z, w, longer)[0])
