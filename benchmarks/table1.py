@@ -10,7 +10,7 @@ RUNS/table1.md and RUNS/table1.csv.
     python benchmarks/table1.py --data STAGED --runs runs/interaction --cpu-minutes 30 --jobs 2 --threads 1
 
     # on a GPU: a wall-clock budget instead
-    python benchmarks/table1.py --data STAGED --runs runs/gpu --minutes 60 --device cuda
+    python benchmarks/table1.py --data STAGED --runs runs/gpu --minutes 60 --device cuda --size paper
 
     # simulated inD recordings over the four real inD maps, staged here first:
     python benchmarks/table1.py --simulate-ind ../shared/data/inD-maps/lanelets --data staged-ind \\
@@ -73,7 +73,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--lr", type=float, default=5e-4)
-    ap.add_argument("--size", default="paper")
+    ap.add_argument("--size", default="fast",
+                    help="fast: 30 CPU-minutes give it ~3 INTERACTION epochs, the paper size under 2; paper on a GPU")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--models", nargs="+", default=list(MODELS))
