@@ -184,8 +184,8 @@ def fit(
 
       starnet fit --data staged --model starnet --out runs/starnet --batch-size 32 --time-budget 120
 
-      starnet fit --data staged --out runs/cpu --batch-size 32 --lr 1e-3 --schedule cosine --time-budget 120 \\
-        --threads 1
+      starnet fit --data staged --out runs/cpu --size fast --decoder-state --batch-size 64 --lr 7e-4 \\
+        --schedule cosine --cpu-budget 120 --threads 1 --epochs 100
 
       starnet fit --data staged --out runs/starnet --resume
     """
