@@ -40,6 +40,13 @@ class ActionDecoder(nn.Module):
         actions = raw[..., :-1].reshape(*raw.shape[:2], self.cfg.future, 2)
         return bound_actions(actions, self.cfg.max_accel, self.cfg.max_steer), raw[..., -1]
 
+    def decode(self, z: torch.Tensor, w: torch.Tensor, scalars: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Positions (B, m, F, 2) through the kinematic layer, mode logits (B, m), actions (B, m, F, 2):
+        every model's output, from its target feature z and action embedding w."""
+        actions, logits = self(z, w, scalars)
+        return to_positions(actions, scalars), logits, actions
+
 
 def to_positions(actions: torch.Tensor, scalars: torch.Tensor) -> torch.Tensor:
     """The kinematic layer: (B, m, F, 2) actions -> positions from each target's v0, lr = length / 2."""

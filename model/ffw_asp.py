@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.decoder import ActionDecoder, to_positions
+from model.decoder import ActionDecoder
 from model.encoders import TrackEncoder
 from pipeline.vectorize import KINDS
 
@@ -77,5 +77,4 @@ class FFWASP(nn.Module):
         raster = rasterize(batch, self.kinds, self.cfg.use_map, self.cfg.use_neighbours)
         z = self.cnn(raster)
         w = self.actions(batch["actions"].transpose(1, 2))
-        actions, logits = self.decoder(z, w, batch["scalars"])
-        return to_positions(actions, batch["scalars"]), logits, actions
+        return self.decoder.decode(z, w, batch["scalars"])

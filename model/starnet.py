@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.decoder import ActionDecoder, to_positions
+from model.decoder import ActionDecoder
 from model.encoders import TrackEncoder
 from model.stargraph import StarGraph
 
@@ -73,8 +73,7 @@ class StarNet(nn.Module):
     def decode(self, z: torch.Tensor, w: torch.Tensor, batch: dict[str, torch.Tensor]
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Positions (B, m, F, 2), mode logits (B, m), actions (B, m, F, 2) of each row's target."""
-        actions, logits = self.decoder(z, w, batch["scalars"])
-        return to_positions(actions, batch["scalars"]), logits, actions
+        return self.decoder.decode(z, w, batch["scalars"])
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Predicted positions (B, m, F, 2), mode logits (B, m) and actions (B, m, F, 2)."""

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.decoder import ActionDecoder, to_positions
+from model.decoder import ActionDecoder
 from model.encoders import TrackEncoder
 from model.starnet import POS_SCALE
 
@@ -85,5 +85,4 @@ class VectorNet(nn.Module):
         keep = torch.cat([agents, chunks], dim=1)
         out, _ = self.glob(tokens[:, :1], tokens, tokens, key_padding_mask=~keep, need_weights=False)
         w = self.actions(batch["actions"].transpose(1, 2))
-        actions, logits = self.decoder(out[:, 0], w, batch["scalars"])
-        return to_positions(actions, batch["scalars"]), logits, actions
+        return self.decoder.decode(out[:, 0], w, batch["scalars"])

@@ -16,6 +16,7 @@ from model.kinematics import bound_actions, rollout
 from model.stargraph import StarGAT
 from model.starnet import POS_SCALE, StarNet, track_features
 from pipeline import kinematics
+from pipeline.tensor_store import SCALARS
 from tests.fakes import SMALL
 
 
@@ -99,11 +100,11 @@ def test_inference_kernels_predict_what_the_default_kernels_do(sim_data: Path) -
 
 
 def test_decoder_state_feeds_v0_and_length_to_the_decoder_only_when_asked() -> None:
-    """The paper's decoder sees concat(z, w) only; ``decoder_state`` adds v0 and length, and
-    checkpoints of either kind load with their own config (the extra weights are its input)."""
+    """The paper's decoder sees concat(z, w) only; ``decoder_state`` adds v0 and length as two
+    more inputs of its first layer."""
     torch.manual_seed(0)
     z, w = torch.randn(6, SMALL.d_track), torch.randn(6, SMALL.d_action)
-    scalars = torch.rand(6, 9) * 10
+    scalars = torch.rand(6, len(SCALARS)) * 10
     faster = scalars.clone()
     faster[:, V0] += 5.0
     longer = scalars.clone()
