@@ -64,33 +64,27 @@ def evaluate_run(run: Path, data: Path, split: str, device: str = "cpu", by: str
     return _grouped(path, arrays, pred, sample_rows(ds, scenes), by=by)
 
 
-def evaluate_joint(run: Path, data: Path, split: str, device: str = "cpu", batch_scenes: int = 64
-                   ) -> dict[str, float]:
-    """Scene metrics of a joint run over every joint scene of a split (model.metrics.joint_metrics)."""
-    import torch
-
+def evaluate_joint_run(run: Path, data: Path, split: str, device: str = "cpu", by: str = "location"
+                       ) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
+    """A joint run on every joint scene of a split, predicted once: the virtual egos' metrics
+    (as :func:`evaluate_run`) and the scene metrics (model.metrics.joint_metrics)."""
     from model.data import JointStoreDataset
     from model.run import load_run
+    from model.train import predict_scenes
     from pipeline.frames import to_global
 
     path, arrays = _split_arrays(data, split)
     model, _ = load_run(run, device)
     ds = JointStoreDataset(path)
-    preds, rows, scenes = [], [], []
-    with torch.inference_mode():
-        for start in range(0, len(ds), batch_scenes):
-            idx = list(range(start, min(start + batch_scenes, len(ds))))
-            batch = {k: v.to(device) for k, v in ds.__getitems__(idx).items()}
-            preds.append(model(batch)[0].cpu().numpy())
-            rows.append(batch["row"].cpu().numpy())
-            scenes.append(batch["scene"].cpu().numpy() + start)
-    pred, row, scene = np.concatenate(preds), np.concatenate(rows), np.concatenate(scenes)
-    origin = np.asarray(arrays["origin"][row])
-    r, m, f, _ = pred.shape
-    pred_map = to_global(pred.reshape(r, m * f, 2), origin[:, :2], origin[:, 2]).reshape(pred.shape)
-    gt = np.asarray(arrays["future"][row], dtype=np.float64) / 100.0
-    width = np.asarray(arrays["scalars"][row, SCALARS.index("width")], dtype=np.float64)
-    return joint_metrics(pred, gt, scene, pred_map, width)
+    out = predict_scenes(model, ds, np.arange(len(ds)), device=device)
+    ego = out.cand == 0
+    per_agent = _grouped(path, arrays, out.pos[ego], out.row[ego], by=by)
+    origin = np.asarray(arrays["origin"][out.row])
+    r, m, f, _ = out.pos.shape
+    pred_map = to_global(out.pos.reshape(r, m * f, 2), origin[:, :2], origin[:, 2]).reshape(out.pos.shape)
+    gt = np.asarray(arrays["future"][out.row], dtype=np.float64) / 100.0
+    width = np.asarray(arrays["scalars"][out.row, SCALARS.index("width")], dtype=np.float64)
+    return per_agent, joint_metrics(out.pos, gt, out.scene, pred_map, width)
 
 
 def format_table(split: str, results: dict[str, dict[str, dict[str, float]]]) -> str:
@@ -124,10 +118,12 @@ def evaluate_table(runs: list[Path], split: str, data: Path | None = None, devic
     for folder in dict.fromkeys(folders):
         table.append({"model": "cv", "run": "", "data": str(folder), **_flat(evaluate_cv(folder, split, "dataset"))})
     for run, cfg, folder in zip(runs, configs, folders, strict=True):
-        row = {"model": cfg["model"], "run": Path(run).name, "data": str(folder),
-               **_flat(evaluate_run(run, folder, split, device, "dataset"))}
+        row = {"model": cfg["model"], "run": Path(run).name, "data": str(folder)}
         if cfg["model"] in JOINT:
-            row |= evaluate_joint(run, folder, split, device)
+            per_agent, scene_metrics = evaluate_joint_run(run, folder, split, device, "dataset")
+            row |= _flat(per_agent) | scene_metrics
+        else:
+            row |= _flat(evaluate_run(run, folder, split, device, "dataset"))
         table.append(row)
     return table
 

@@ -41,22 +41,49 @@ class FitReport:
     stopped_by_budget: bool
 
 
+@dataclass
+class ScenePrediction:
+    """Every candidate row of some joint scenes: positions (R, m, F, 2), mode probabilities
+    (R, m), store row, scene (position in the scenes asked for) and candidate slot (0: the ego)."""
+
+    pos: np.ndarray
+    probs: np.ndarray
+    row: np.ndarray
+    scene: np.ndarray
+    cand: np.ndarray
+
+
+def predict_scenes(model: torch.nn.Module, ds: JointStoreDataset, scenes: np.ndarray, batch_scenes: int = 64,
+                   device: str = "cpu") -> ScenePrediction:
+    """All agents of the given joint scenes in one pass: the ego rows answer the per-agent
+    metrics and the whole scenes the joint ones, so an evaluation predicts each scene once."""
+    model.eval()
+    parts: list[tuple[np.ndarray, ...]] = []
+    with torch.inference_mode():
+        for start in range(0, len(scenes), batch_scenes):
+            batch = {k: v.to(device) for k, v in ds.__getitems__(scenes[start:start + batch_scenes].tolist()).items()}
+            with inference_kernels(len(batch["future"]), device):
+                pos, logits, _ = model(batch)
+            parts.append((pos.cpu().numpy(), torch.softmax(logits, dim=-1).cpu().numpy(), batch["row"].cpu().numpy(),
+                          batch["scene"].cpu().numpy() + start, batch["cand"].cpu().numpy()))
+    return ScenePrediction(*(np.concatenate(column) for column in zip(*parts, strict=True)))
+
+
 def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size: int = 256,
             device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
     """Positions (S, m, F, 2) and mode probabilities (S, m) for the given samples, or for the
     virtual ego of the given joint scenes (a JointStoreDataset: one prediction per scene)."""
-    model.eval()
     if isinstance(ds, JointStoreDataset):
-        batch_size = max(1, batch_size // 4)  # about four candidate rows per scene
+        out = predict_scenes(model, ds, indices, max(1, batch_size // 4), device)  # ~4 candidate rows a scene
+        ego = out.cand == 0
+        return out.pos[ego], out.probs[ego]
+    model.eval()
     preds, probs = [], []
     with torch.inference_mode():
         for start in range(0, len(indices), batch_size):
             batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + batch_size].tolist()).items()}
             with inference_kernels(len(batch["future"]), device):
                 pos, logits, _ = model(batch)
-            if "cand" in batch:
-                ego = batch["cand"] == 0
-                pos, logits = pos[ego], logits[ego]
             preds.append(pos.cpu().numpy())
             probs.append(torch.softmax(logits, dim=-1).cpu().numpy())
     return np.concatenate(preds), np.concatenate(probs)
