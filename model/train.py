@@ -187,7 +187,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
         spent, cpu_spent = state["spent_s"], state["cpu_s"]
         torch.set_rng_state(state["rng"])
         if world.main:
-            console.print(f"resuming {out} after epoch {state['epoch']}")
+            console.print(f"resuming {out} after epoch {state['epoch'] + 1}")
     elif world.main:
         if resume:
             console.print(f"[yellow]warning:[/] nothing to resume in {out}; starting fresh")
