@@ -60,7 +60,7 @@ def evaluate_run(run: Path, data: Path, split: str, device: str = "cpu", by: str
     model, config = load_run(run, device)
     ds = open_split(config["model"], path)
     scenes = np.arange(len(ds))
-    pred, _ = predict(model, ds, scenes, device=device)
+    pred, _ = predict(model, ds, scenes, device=device, label=f"predict {Path(run).name} ({split})")
     return _grouped(path, arrays, pred, sample_rows(ds, scenes), by=by)
 
 
@@ -76,7 +76,7 @@ def evaluate_joint_run(run: Path, data: Path, split: str, device: str = "cpu", b
     path, arrays = _split_arrays(data, split)
     model, _ = load_run(run, device)
     ds = JointStoreDataset(path)
-    out = predict_scenes(model, ds, np.arange(len(ds)), device=device)
+    out = predict_scenes(model, ds, np.arange(len(ds)), device=device, label=f"predict {Path(run).name} ({split})")
     ego = out.cand == 0
     per_agent = _grouped(path, arrays, out.pos[ego], out.row[ego], by=by)
     origin = np.asarray(arrays["origin"][out.row])

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from model.losses import wta_loss
 from model.metrics import summarize
 from model.registry import JOINT, build_model
 from pipeline.errors import InputError
-from pipeline.progress import console, progress_bar
+from pipeline.progress import console, human_rate, progress_bar
 from pipeline.tensor_store import SCALARS, store_dir
 
 
@@ -53,14 +54,27 @@ class ScenePrediction:
     cand: np.ndarray
 
 
+def _chunks(n: int, size: int, label: str | None, unit: str) -> Iterator[int]:
+    """Start offsets of ``size``-item chunks of ``n`` items, under a progress bar when ``label``
+    is given (a whole split's evaluation takes minutes on a CPU)."""
+    with progress_bar(transient=True, disable=label is None) as bar:
+        task = bar.add_task(label or "", total=n, rate="")
+        t0 = time.perf_counter()
+        for start in range(0, n, size):
+            yield start
+            done = min(start + size, n)
+            bar.update(task, completed=done, rate=human_rate(done, time.perf_counter() - t0, unit))
+
+
 def predict_scenes(model: torch.nn.Module, ds: JointStoreDataset, scenes: np.ndarray, batch_scenes: int = 64,
-                   device: str = "cpu") -> ScenePrediction:
+                   device: str = "cpu", label: str | None = None) -> ScenePrediction:
     """All agents of the given joint scenes in one pass: the ego rows answer the per-agent
-    metrics and the whole scenes the joint ones, so an evaluation predicts each scene once."""
+    metrics and the whole scenes the joint ones, so an evaluation predicts each scene once
+    (``label``: show a progress bar)."""
     model.eval()
     parts: list[tuple[np.ndarray, ...]] = []
     with torch.inference_mode():
-        for start in range(0, len(scenes), batch_scenes):
+        for start in _chunks(len(scenes), batch_scenes, label, "scenes"):
             batch = {k: v.to(device) for k, v in ds.__getitems__(scenes[start:start + batch_scenes].tolist()).items()}
             with inference_kernels(len(batch["future"]), device):
                 pos, logits, _ = model(batch)
@@ -70,17 +84,18 @@ def predict_scenes(model: torch.nn.Module, ds: JointStoreDataset, scenes: np.nda
 
 
 def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size: int = 256,
-            device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
+            device: str = "cpu", label: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Positions (S, m, F, 2) and mode probabilities (S, m) for the given samples, or for the
-    virtual ego of the given joint scenes (a JointStoreDataset: one prediction per scene)."""
+    virtual ego of the given joint scenes (a JointStoreDataset: one prediction per scene);
+    ``label``: show a progress bar."""
     if isinstance(ds, JointStoreDataset):
-        out = predict_scenes(model, ds, indices, max(1, batch_size // 4), device)  # ~4 candidate rows a scene
+        out = predict_scenes(model, ds, indices, max(1, batch_size // 4), device, label)  # ~4 rows a scene
         ego = out.cand == 0
         return out.pos[ego], out.probs[ego]
     model.eval()
     preds, probs = [], []
     with torch.inference_mode():
-        for start in range(0, len(indices), batch_size):
+        for start in _chunks(len(indices), batch_size, label, "samples"):
             batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + batch_size].tolist()).items()}
             with inference_kernels(len(batch["future"]), device):
                 pos, logits, _ = model(batch)
