@@ -54,15 +54,20 @@ class ScenePrediction:
     cand: np.ndarray
 
 
-def _chunks(n: int, size: int, label: str | None, unit: str) -> Iterator[int]:
-    """Start offsets of ``size``-item chunks of ``n`` items, under a progress bar when ``label``
-    is given (a whole split's evaluation takes minutes on a CPU)."""
-    with progress_bar(transient=True, disable=label is None) as bar:
-        task = bar.add_task(label or "", total=n, rate="")
+def _forward(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, size: int, device: str, label: str | None,
+             unit: str) -> Iterator[tuple[int, dict[str, torch.Tensor], torch.Tensor, torch.Tensor]]:
+    """(offset, batch, positions, mode probabilities) for ``size``-item batches of ``indices`` in
+    eval mode, under a progress bar when ``label`` is given (a whole split takes minutes on a CPU)."""
+    model.eval()
+    with torch.inference_mode(), progress_bar(transient=True, disable=label is None) as bar:
+        task = bar.add_task(label or "", total=len(indices), rate="")
         t0 = time.perf_counter()
-        for start in range(0, n, size):
-            yield start
-            done = min(start + size, n)
+        for start in range(0, len(indices), size):
+            batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + size].tolist()).items()}
+            with inference_kernels(len(batch["future"]), device):
+                pos, logits, _ = model(batch)
+            yield start, batch, pos, torch.softmax(logits, dim=-1)
+            done = min(start + size, len(indices))
             bar.update(task, completed=done, rate=human_rate(done, time.perf_counter() - t0, unit))
 
 
@@ -71,15 +76,9 @@ def predict_scenes(model: torch.nn.Module, ds: JointStoreDataset, scenes: np.nda
     """All agents of the given joint scenes in one pass: the ego rows answer the per-agent
     metrics and the whole scenes the joint ones, so an evaluation predicts each scene once
     (``label``: show a progress bar)."""
-    model.eval()
-    parts: list[tuple[np.ndarray, ...]] = []
-    with torch.inference_mode():
-        for start in _chunks(len(scenes), batch_scenes, label, "scenes"):
-            batch = {k: v.to(device) for k, v in ds.__getitems__(scenes[start:start + batch_scenes].tolist()).items()}
-            with inference_kernels(len(batch["future"]), device):
-                pos, logits, _ = model(batch)
-            parts.append((pos.cpu().numpy(), torch.softmax(logits, dim=-1).cpu().numpy(), batch["row"].cpu().numpy(),
-                          batch["scene"].cpu().numpy() + start, batch["cand"].cpu().numpy()))
+    parts = [(pos.cpu().numpy(), probs.cpu().numpy(), batch["row"].cpu().numpy(), batch["scene"].cpu().numpy() + start,
+              batch["cand"].cpu().numpy())
+             for start, batch, pos, probs in _forward(model, ds, scenes, batch_scenes, device, label, "scenes")]
     return ScenePrediction(*(np.concatenate(column) for column in zip(*parts, strict=True)))
 
 
@@ -92,16 +91,9 @@ def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size
         out = predict_scenes(model, ds, indices, max(1, batch_size // 4), device, label)  # ~4 rows a scene
         ego = out.cand == 0
         return out.pos[ego], out.probs[ego]
-    model.eval()
-    preds, probs = [], []
-    with torch.inference_mode():
-        for start in _chunks(len(indices), batch_size, label, "samples"):
-            batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + batch_size].tolist()).items()}
-            with inference_kernels(len(batch["future"]), device):
-                pos, logits, _ = model(batch)
-            preds.append(pos.cpu().numpy())
-            probs.append(torch.softmax(logits, dim=-1).cpu().numpy())
-    return np.concatenate(preds), np.concatenate(probs)
+    parts = [(pos.cpu().numpy(), probs.cpu().numpy())
+             for _, _, pos, probs in _forward(model, ds, indices, batch_size, device, label, "samples")]
+    return np.concatenate([p for p, _ in parts]), np.concatenate([q for _, q in parts])
 
 
 def refresh_batchnorm(model: torch.nn.Module, ds: Dataset, batch_size: int, batches: int = 100, seed: int = 0
