@@ -5,7 +5,7 @@ Bad input anywhere surfaces as one line ``error: <file>: <problem>`` and exit st
 
 from __future__ import annotations
 
-import dataclasses
+import contextlib
 import sys
 from enum import Enum
 from pathlib import Path
@@ -156,55 +156,89 @@ def sample_show(
 @app.command()
 def fit(
     data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder with tensor stores (train, val)."),
-    model: str = typer.Option("starnet", "--model", help="starnet, joint-starnet, joint-starnet-no-mask, vectornet "
-                              "or ffw-asp (joint models train on joint scenes: sample with --joint)."),
+    model: str = typer.Option("starnet", "--model", help="starnet, joint-starnet, joint-starnet-no-mask, vectornet, "
+                              "ffw-asp, mlp or mlp-xy (joint models train on joint scenes: sample with --joint; mlp: "
+                              "the map-less baseline, mlp-xy its direct position head)."),
     out: Path = typer.Option(..., "--out", help="Run folder (config, checkpoints, metrics.csv)."),
-    epochs: int = typer.Option(10, "--epochs"),
-    batch_size: int = typer.Option(8, "--batch-size", help="8 as in the paper; CPU runs train faster with 32-64."),
-    lr: float = typer.Option(1e-4, "--lr"),
+    recipe: str = typer.Option("cpu", "--recipe", help="cpu (the best CPU-budget recipe measured: fast sizes, decoder "
+                               "state, batch 64, cosine, 1 thread) or paper (the paper's sizes and schedule exactly). "
+                               "Every option below replaces one setting of it."),
+    epochs: int | None = typer.Option(None, "--epochs", help="Epochs at most (recipe cpu: 20, paper: 10)."),
+    batch_size: int | None = typer.Option(None, "--batch-size", help="Samples (or joint scenes) per step "
+                                          "(recipe cpu: 64, paper: 8)."),
+    lr: float | None = typer.Option(None, "--lr", help="Adam learning rate (recipe cpu: 7e-4, paper: 1e-4)."),
     time_budget: float = typer.Option(0.0, "--time-budget", help="Stop after this many minutes (0: no limit)."),
     cpu_budget: float = typer.Option(0.0, "--cpu-budget",
                                      help="Stop after this many CPU minutes of the process, all threads (0: none)."),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", help="Initial weights, batch order and validation subset."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
     resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.pt."),
-    max_val_samples: int = typer.Option(0, "--max-val-samples", help="Validate on a fixed random subset (0: all)."),
+    max_val_samples: int | None = typer.Option(None, "--max-val-samples", help="Validate each epoch on a fixed "
+                                               "random subset (0: the whole split; recipe cpu: 3000, paper: 0)."),
     no_map: bool = typer.Option(False, "--no-map", help="Ablation: mask the map out."),
     no_neighbours: bool = typer.Option(False, "--no-neighbours", help="Ablation: mask the other agents out."),
-    schedule: str = typer.Option("plateau", "--schedule",
-                                 help="plateau (the paper's x0.2) or cosine (anneal over epochs / time budget)."),
-    size: str = typer.Option("paper", "--size", help="Model sizes: paper (DESIGN 8) or fast (half widths, CPU)."),
-    threads: int = typer.Option(0, "--threads", help="torch CPU threads (0: torch's default, one per core)."),
-    decoder_state: bool = typer.Option(False, "--decoder-state",
-                                       help="Not in the paper: feed the target's v0 and length to the decoder."),
+    schedule: str | None = typer.Option(None, "--schedule", help="plateau (the paper's x0.2 after two epochs without "
+                                        "improvement) or cosine (anneal over epochs / budget; recipe cpu: cosine)."),
+    size: str | None = typer.Option(None, "--size", help="Model sizes: paper (DESIGN 8) or fast (half widths) "
+                                    "(recipe cpu: fast)."),
+    threads: int | None = typer.Option(None, "--threads", help="CPU threads of torch, its BLAS and the data loading "
+                                       "(0: one per core; recipe cpu: 1, paper: 0)."),
+    decoder_state: bool | None = typer.Option(None, "--decoder-state/--no-decoder-state",
+                                              help="Not in the paper: feed the target's v0 and length to the decoder "
+                                              "(recipe cpu: on, paper: off)."),
+    map_chunks: int | None = typer.Option(None, "--map-chunks", help="StarNet reads the nearest N stored map chunks "
+                                          "(0: all)."),
+    context_warmup: float | None = typer.Option(None, "--context-warmup", help="Share of the run (epochs or "
+                                                "budget) that trains with map and neighbours masked, at a fraction "
+                                                "of the CPU (not joint models)."),
+    neighbours: int | None = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
+                                          "(0: all; joint candidates are always kept)."),
 ) -> None:
-    """Train a model: Adam, lr x0.2 after two epochs without val minFDE improvement, checkpoint per epoch.
+    """Train a model under a CPU (or wall) budget: Adam, validation every epoch, checkpoints.
 
     Examples:
 
-      starnet fit --data staged --model starnet --out runs/starnet --batch-size 32 --time-budget 120
+      starnet fit --data staged --model starnet --out runs/starnet --cpu-budget 120
 
-      starnet fit --data staged --out runs/cpu --size fast --decoder-state --batch-size 64 --lr 7e-4 \\
-        --schedule cosine --cpu-budget 120 --threads 1 --epochs 100
+      starnet fit --data staged --model mlp --out runs/mlp --cpu-budget 10
+
+      starnet fit --data staged --out runs/paper --recipe paper --device cuda
 
       starnet fit --data staged --out runs/starnet --resume
     """
-    import torch
+    from model.config import RECIPES, apply_recipe
 
-    from model.config import SIZES, TrainConfig
+    if recipe not in RECIPES:
+        raise InputError("--recipe", f"unknown recipe {recipe!r}: one of {', '.join(RECIPES)}")
+    chosen = apply_recipe(RECIPES[recipe], size=size, threads=threads,
+                          model={"use_map": not no_map, "use_neighbours": not no_neighbours,
+                                 "decoder_state": decoder_state, "map_chunks": map_chunks, "neighbours": neighbours},
+                          train={"epochs": epochs, "batch_size": batch_size, "lr": lr, "schedule": schedule,
+                                 "seed": seed, "time_budget_min": time_budget, "cpu_budget_min": cpu_budget,
+                                 "max_val_samples": max_val_samples, "context_warmup": context_warmup})
+    _use_threads(chosen.threads)
     from model.train import fit as run
+
+    report = run(data, out, model, chosen.model, chosen.train, device, resume)
+    console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "
+                  f"{report.samples_per_s:.0f} samples/s -> {out}")
+
+
+def _use_threads(threads: int) -> None:
+    """``threads`` CPU threads for torch (intra- and inter-op) and for the BLAS libraries, which
+    read their variables when first loaded, before torch or numpy is imported (0: their defaults)."""
+    import os
+
+    if threads > 0:
+        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            os.environ[var] = str(threads)
+    import torch
 
     if threads > 0:
         torch.set_num_threads(threads)
-    tc = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, time_budget_min=time_budget,
-                     cpu_budget_min=cpu_budget, max_val_samples=max_val_samples, schedule=schedule)
-    if size not in SIZES:
-        raise InputError("--size", f"unknown size {size!r}: one of {', '.join(SIZES)}")
-    mc = dataclasses.replace(SIZES[size], use_map=not no_map, use_neighbours=not no_neighbours,
-                             decoder_state=decoder_state)
-    report = run(data, out, model, mc, tc, device, resume)
-    console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "
-                  f"{report.samples_per_s:.0f} samples/s -> {out}")
+        # Fails once set, or once parallel work has started in this process: then it stays.
+        with contextlib.suppress(RuntimeError):
+            torch.set_num_interop_threads(threads)
 
 
 @app.command()

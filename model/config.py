@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+
+from pipeline.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -28,6 +30,16 @@ class ModelConfig:
     #: length, the two numbers the kinematic layer integrates its actions from, instead of
     #: having to recover them from the track embedding.
     decoder_state: bool = False
+    #: Not in the paper (0: all): StarNet (and joint-StarNet) read only the first ``map_chunks``
+    #: of a sample's stored map chunks and the first ``neighbours`` of its other agents. Both
+    #: are stored nearest first (joint candidates right after the target), so a cap drops the
+    #: farthest context, and the map's star graphs are most of a training step's CPU.
+    map_chunks: int = 0
+    neighbours: int = 0
+    #: Hidden layers of the map-less ``mlp`` baseline, and the past steps it reads (the store's
+    #: SampleConfig.history; ``fit`` sets it from the store).
+    mlp_widths: tuple[int, int] = (256, 256)
+    history: int = 25
 
 
 @dataclass(frozen=True)
@@ -48,6 +60,10 @@ class TrainConfig:
     #: shrink when other work shares the machine, so budgets compare across runs.
     cpu_budget_min: float = 0.0
     max_val_samples: int = 0  # 0: the whole validation split each epoch
+    #: Not in the paper: the first share of the run (of its epochs or budget, as the cosine
+    #: schedule counts it) trains on the target's own past, map and neighbours masked out,
+    #: at a fraction of a full step's CPU; then on whole samples.
+    context_warmup: float = 0.0
 
 
 #: Named sizes for ``starnet fit --size``: the paper's, and a faster CPU configuration
@@ -58,3 +74,43 @@ SIZES = {
     "fast": ModelConfig(d_track=64, d_action=32, track_widths=(16, 32, 64), decoder_widths=(256, 128),
                         gru_hidden=256, gru_layers=1),
 }
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """A whole ``starnet fit`` setting: model sizes, training schedule and torch threads. Every
+    option given on the command line replaces one field of the chosen recipe."""
+
+    model: ModelConfig
+    train: TrainConfig
+    threads: int  # torch intra-op threads (0: torch's default, one per core)
+
+
+#: ``starnet fit --recipe``: ``cpu`` (the default) is the best CPU-budget recipe measured
+#: (benchmarks/README.md, "Learning per CPU-second"); ``paper`` is the paper exactly (its sizes,
+#: batch 8, lr 1e-4, x0.2 after two epochs without improvement, 10 epochs).
+RECIPES = {
+    "cpu": Recipe(replace(SIZES["fast"], decoder_state=True),
+                  TrainConfig(epochs=20, batch_size=64, lr=7e-4, schedule="cosine", max_val_samples=3000),
+                  threads=1),
+    "paper": Recipe(SIZES["paper"], TrainConfig(), threads=0),
+}
+
+
+#: The fields of ModelConfig that ``--size`` sets (the rest are switches a recipe keeps).
+SIZE_FIELDS = ("d_track", "d_action", "track_widths", "heads", "gat_layers", "decoder_widths", "gru_hidden",
+               "gru_layers", "mlp_widths")
+
+
+def apply_recipe(recipe: Recipe, size: str | None = None, threads: int | None = None,
+                 model: dict[str, object] | None = None, train: dict[str, object] | None = None) -> Recipe:
+    """``recipe`` with the sizes of ``size`` and every setting in ``model`` / ``train`` that is not None
+    (the command line's explicit options)."""
+    mc = recipe.model
+    if size is not None:
+        if size not in SIZES:
+            raise InputError("--size", f"unknown size {size!r}: one of {', '.join(SIZES)}")
+        mc = replace(mc, **{f: getattr(SIZES[size], f) for f in SIZE_FIELDS})
+    mc = replace(mc, **{k: v for k, v in (model or {}).items() if v is not None})
+    tc = replace(recipe.train, **{k: v for k, v in (train or {}).items() if v is not None})
+    return Recipe(mc, tc, recipe.threads if threads is None else threads)

@@ -56,6 +56,14 @@ class StoreDataset(Dataset):
         }
 
 
+def without_context(batch: Batch) -> Batch:
+    """The batch with every other agent and every map vector masked out: the target's own past
+    only, so a model costs a fraction of a step (``TrainConfig.context_warmup``)."""
+    agents = batch["agent_mask"].clone()
+    agents[:, 1:] = False
+    return batch | {"agent_mask": agents, "map_mask": torch.zeros_like(batch["map_mask"])}
+
+
 def identity_collate(batch: Batch) -> Batch:
     """DataLoader collate for batches that ``__getitems__`` already assembled."""
     return batch

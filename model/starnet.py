@@ -29,6 +29,22 @@ def track_features(tracks: torch.Tensor) -> torch.Tensor:
     return torch.cat([xy * POS_SCALE, step, present], dim=-2)
 
 
+def nearest_context(batch: dict[str, torch.Tensor], cfg: ModelConfig, queries: torch.Tensor | None = None
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Tracks (B, N', 3, H), agent mask (B, N'), map (B, Q', L, F), map mask (B, Q', L): the first
+    ``cfg.neighbours`` other agents and ``cfg.map_chunks`` chunks of a batch (0: all; both are
+    stored nearest first). Rows that ``queries`` (B, K) ask for are always kept."""
+    tracks, agents, vectors, vec_valid = batch["tracks"], batch["agent_mask"], batch["map"], batch["map_mask"]
+    if cfg.neighbours:
+        n = 1 + cfg.neighbours
+        if queries is not None and queries.numel():
+            n = max(n, int(queries.max()) + 1)
+        tracks, agents = tracks[:, :n], agents[:, :n]
+    if cfg.map_chunks:
+        vectors, vec_valid = vectors[:, :cfg.map_chunks], vec_valid[:, :cfg.map_chunks]
+    return tracks, agents, vectors, vec_valid
+
+
 class StarNet(nn.Module):
     def __init__(self, cfg: ModelConfig, vector_dim: int = 6) -> None:
         super().__init__()
@@ -47,9 +63,9 @@ class StarNet(nn.Module):
         target's row 0 only); returns (B, K, D) and (B, d_action). Joint-StarNet asks for every
         joint candidate's row of each candidate's frame.
         """
-        tracks = batch["tracks"]  # (B, N, 3, H)
+        tracks, agents, vectors, vec_valid = nearest_context(batch, self.cfg, queries)
         b, n, _c, _h = tracks.shape
-        agents = batch["agent_mask"].clone()
+        agents = agents.clone()
         agents[:, 0] = True
         if not self.cfg.use_neighbours:
             agents[:, 1:] = False
@@ -57,8 +73,7 @@ class StarNet(nn.Module):
         encoded = self.tracks(track_features(tracks[agents]))
         z = encoded.new_zeros(b, n, self.cfg.d_track)
         z[agents] = encoded
-        vec_valid = batch["map_mask"] & self.cfg.use_map
-        vectors = batch["map"]
+        vec_valid = vec_valid & self.cfg.use_map
         vectors = torch.cat([vectors[..., :4] * POS_SCALE, vectors[..., 4:]], dim=-1)
         q = self.star(vectors, vec_valid, z[:, 0])
         tokens = torch.cat([z, q], dim=1)

@@ -23,7 +23,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from model.config import ModelConfig, TrainConfig
 from model.cpu_kernels import inference_kernels
-from model.data import JointStoreDataset, StoreDataset, identity_collate
+from model.data import JointStoreDataset, StoreDataset, identity_collate, without_context
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
 from model.losses import wta_loss
 from model.metrics import summarize
@@ -150,6 +150,20 @@ def _val_indices(n: int, cap: int, seed: int) -> np.ndarray:
     return np.sort(np.random.default_rng(seed).choice(n, cap, replace=False))
 
 
+def store_meta(ds: Dataset) -> dict:
+    """meta.json of the store a dataset reads."""
+    return (ds.rows_ds if isinstance(ds, JointStoreDataset) else ds).meta
+
+
+def make_optimizer(model: torch.nn.Module, lr: float) -> torch.optim.Optimizer:
+    """Adam with its fused kernel where this torch has one (one pass over all parameters instead
+    of ~10 small operations per tensor: 5 % of a CPU training step, benchmarks/README.md)."""
+    try:
+        return torch.optim.Adam(model.parameters(), lr=lr, fused=True)
+    except (RuntimeError, TypeError):
+        return torch.optim.Adam(model.parameters(), lr=lr)
+
+
 def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConfig | None = None,
         train_cfg: TrainConfig | None = None, device: str = "cpu", resume: bool = False) -> FitReport:
     model_cfg = model_cfg or ModelConfig()
@@ -172,13 +186,17 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
     val_ds = open_split(model_name, val_path) if (val_path / "meta.json").is_file() else None
     if len(train_ds) < train_cfg.batch_size:
         raise InputError(store_dir(data, "train"), f"only {len(train_ds)} samples, fewer than one batch")
+    if train_cfg.context_warmup > 0 and model_name in JOINT:
+        raise InputError("--context-warmup", "joint models need their context (candidates) from the first step")
     if train_cfg.schedule not in ("plateau", "cosine"):
         raise InputError("--schedule", f"unknown schedule {train_cfg.schedule!r}: plateau or cosine")
+    # The store decides how many past steps a model reads (the map-less mlp's input size).
+    model_cfg = dataclasses.replace(model_cfg, history=int(store_meta(train_ds)["config"]["history"]))
     torch.manual_seed(train_cfg.seed)  # the same initial weights on every rank
     model = build_model(model_name, model_cfg).to(device)
     # --no-map leaves the star graph unused, which DDP must be told about.
     net = DistributedDataParallel(model, find_unused_parameters=not model_cfg.use_map) if world.distributed else model
-    opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
+    opt = make_optimizer(model, train_cfg.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=train_cfg.lr_factor,
                                                        patience=train_cfg.patience - 1, threshold=1e-3)
     # spent, cpu_spent: wall and CPU seconds used before a resume (CPU: this process, all threads)
@@ -204,7 +222,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
         (out / "config.json").write_text(json.dumps({
             "model": model_name, "model_config": dataclasses.asdict(model_cfg),
             "train_config": dataclasses.asdict(train_cfg), "data": str(Path(data).resolve()), "device": device,
-            "world_size": world.size,
+            "world_size": world.size, "threads": torch.get_num_threads(),
         }, indent=1))
     val_idx = _val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
     board = _tensorboard(out) if world.main else None
@@ -235,10 +253,12 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
             task = bar.add_task(f"epoch {epoch + 1}/{train_cfg.epochs}", total=len(sampler), rate="")
             for batch in loader:
                 batch = {k: v.to(device) for k, v in batch.items()}
+                progress = max(done_steps / total_steps, budget_used())
                 if train_cfg.schedule == "cosine":
-                    progress = max(done_steps / total_steps, budget_used())
                     for group in opt.param_groups:
                         group["lr"] = train_cfg.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+                if progress < train_cfg.context_warmup:
+                    batch = without_context(batch)
                 pred, logits, _ = net(batch)
                 loss, info = wta_loss(pred, logits, batch["future"], train_cfg.beta)
                 opt.zero_grad()

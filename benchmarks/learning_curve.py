@@ -1,0 +1,151 @@
+"""Learning curves: val minFDE3 (whole val split) against CPU-minutes of training, per model.
+
+Every (model, budget) pair is its own run of the default `starnet fit` recipe with
+`--cpu-budget B --threads 1` (the cosine schedule anneals to the budget, so a 10-minute run is
+not the 10-minute point of a 120-minute run), evaluated on the whole val split by
+`starnet evaluate`. `--jobs N` trains N runs at a time; the figure counts each process's own
+CPU seconds, so sharing the machine only stretches wall time. Interrupted curves resume:
+finished runs and evaluations are kept (`fit --resume`, RUN/val.json). Prints the machine's
+fp32 matmul rate, the figure every CPU budget depends on, and writes RUNS/curve.md, curve.csv
+and the picture.
+
+    python benchmarks/learning_curve.py --data STAGED --runs runs/curve --budgets 5 10 30 120 --jobs 2 \\
+        --png docs/learning_curve.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.table1 import run_parallel
+
+#: Curve label -> `starnet fit` options (on top of the default recipe).
+ENTRIES = {
+    "starnet": ["--model", "starnet"],
+    "starnet-masked": ["--model", "starnet", "--no-map", "--no-neighbours"],
+    "mlp": ["--model", "mlp"],
+    "vectornet": ["--model", "vectornet"],
+    "ffw-asp": ["--model", "ffw-asp"],
+}
+
+
+def matmul_gflops(threads: int = 1, n: int = 1024, repeats: int = 20) -> float:
+    """fp32 matrix-multiply rate of this machine on ``threads`` torch threads (GFLOP/s)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    for _ in range(3):
+        a @ b
+    t = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    return 2 * n**3 * repeats / (time.perf_counter() - t) / 1e9
+
+
+def run_dir(runs: Path, label: str, budget: float) -> Path:
+    return runs / f"{label}-{budget:g}min"
+
+
+def fit_job(data: Path, runs: Path, label: str, budget: float, seed: int, extra: list[str]) -> list[str]:
+    return ["fit", "--data", str(data), "--out", str(run_dir(runs, label, budget)), *ENTRIES[label], *extra,
+            "--cpu-budget", str(budget), "--threads", "1", "--epochs", "1000", "--seed", str(seed), "--resume"]
+
+
+def needs_eval(run: Path) -> bool:
+    result, best = run / "val.json", run / "best.pt"
+    return not result.is_file() or result.stat().st_mtime < best.stat().st_mtime
+
+
+def overall(run: Path) -> dict[str, float]:
+    """The whole-val metrics and the run's own figures (epochs, CPU seconds) of one run."""
+    results = json.loads((run / "val.json").read_text())["results"]
+    mine = next(v for k, v in results.items() if k != "cv")["overall"]
+    with (run / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    steps = sum(int(r["steps"]) for r in rows)
+    return {"minADE3": mine["minADE"], "minFDE3": mine["minFDE"], "MR": mine["MR"], "cpu_s": float(rows[-1]["cpu_s"]),
+            "epochs": len(rows) - 1 + int(rows[-1]["steps"]) / max(int(rows[0]["steps"]), 1), "steps": steps}
+
+
+def write_outputs(runs: Path, labels: list[str], budgets: list[float], gflops: float, png: Path | None) -> str:
+    table = {(lab, b): overall(run_dir(runs, lab, b)) for lab in labels for b in budgets
+             if (run_dir(runs, lab, b) / "val.json").is_file()}
+    head = "| model | " + " | ".join(f"{b:g} CPU-min" for b in budgets) + " |"
+    lines = [f"val minFDE3 / minADE3 (whole val split), one thread per run; fp32 matmul {gflops:.0f} GFLOP/s "
+             "on one thread", "", head, "|---" * (len(budgets) + 1) + "|"]
+    for lab in labels:
+        cells = [f"{table[lab, b]['minFDE3']:.3f} / {table[lab, b]['minADE3']:.3f} ({table[lab, b]['epochs']:.1f} ep)"
+                 if (lab, b) in table else "" for b in budgets]
+        lines.append(f"| {lab} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines)
+    (runs / "curve.md").write_text(text + "\n")
+    with (runs / "curve.csv").open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["model", "cpu_minutes", "minADE3", "minFDE3", "MR", "epochs", "cpu_s"])
+        for (lab, b), m in table.items():
+            writer.writerow([lab, b, m["minADE3"], m["minFDE3"], m["MR"], round(m["epochs"], 2), m["cpu_s"]])
+    if png is not None:
+        draw(table, labels, budgets, gflops, png)
+    return text
+
+
+def draw(table: dict, labels: list[str], budgets: list[float], gflops: float, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    for lab in labels:
+        pts = [(b, table[lab, b]["minFDE3"]) for b in budgets if (lab, b) in table]
+        if pts:
+            ax.plot(*zip(*pts, strict=True), marker="o", label=lab)
+    ax.set_xscale("log")
+    ax.set_xticks(budgets, [f"{b:g}" for b in budgets])
+    ax.set_xlabel("training budget, CPU-minutes (one thread)")
+    ax.set_ylabel("val minFDE3 (m)")
+    ax.set_title(f"Learning per CPU-second (fp32 matmul {gflops:.0f} GFLOP/s per thread)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, required=True, help="staged data with tensor stores (train, val)")
+    ap.add_argument("--runs", type=Path, required=True, help="folder of the runs, one per (model, budget)")
+    ap.add_argument("--budgets", type=float, nargs="+", default=[5.0, 10.0, 30.0, 120.0], help="CPU-minutes")
+    ap.add_argument("--models", nargs="+", default=list(ENTRIES), choices=list(ENTRIES))
+    ap.add_argument("--jobs", type=int, default=2, help="runs trained (and evaluated) at the same time")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--png", type=Path, default=None, help="also draw the curves here")
+    ap.add_argument("--fit-args", nargs=argparse.REMAINDER, default=[],
+                    help="further `starnet fit` options for every run (last on the line)")
+    args = ap.parse_args()
+    gflops = matmul_gflops()
+    print(f"fp32 matmul, one thread: {gflops:.0f} GFLOP/s", flush=True)
+    args.runs.mkdir(parents=True, exist_ok=True)
+    os.environ["OMP_NUM_THREADS"] = "1"  # evaluations too: one thread per job
+    pairs = [(lab, b) for b in args.budgets for lab in args.models]
+    run_parallel([fit_job(args.data, args.runs, lab, b, args.seed, args.fit_args) for lab, b in pairs], args.jobs)
+    evals = [["evaluate", str(run_dir(args.runs, lab, b)), "--data", str(args.data), "--split", "val", "--json",
+              str(run_dir(args.runs, lab, b) / "val.json")] for lab, b in pairs
+             if needs_eval(run_dir(args.runs, lab, b))]
+    run_parallel(evals, args.jobs)
+    print(write_outputs(args.runs, args.models, args.budgets, gflops, args.png))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,163 @@
+"""Issue 14: the fit recipes, the map-less mlp baseline, the nearest-context caps and the
+context warm-up (the levers that trade context for CPU)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from model.config import RECIPES, SIZES, ModelConfig, TrainConfig, apply_recipe
+from model.data import StoreDataset, without_context
+from model.losses import wta_loss
+from model.registry import build_model
+from model.run import load_run
+from model.starnet import StarNet
+from model.train import fit
+from pipeline.errors import InputError
+from tests.fakes import SMALL
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _batch(data: Path, n: int = 16) -> dict[str, torch.Tensor]:
+    ds = StoreDataset(data / "store" / "train")
+    return ds.__getitems__(list(range(0, min(len(ds), n * 3), 3))[:n])
+
+
+def test_paper_recipe_is_the_paper_and_options_replace_single_settings() -> None:
+    paper = apply_recipe(RECIPES["paper"])
+    assert paper.model == ModelConfig() == SIZES["paper"]
+    t = paper.train
+    assert (t.batch_size, t.lr, t.schedule, t.lr_factor, t.patience, t.epochs, t.context_warmup) == \
+        (8, 1e-4, "plateau", 0.2, 2, 10, 0.0)
+    assert not paper.model.decoder_state and paper.model.map_chunks == 0 and paper.model.neighbours == 0
+    cpu = apply_recipe(RECIPES["cpu"])
+    assert cpu.threads == 1 and cpu.train.schedule == "cosine" and cpu.model.d_track == SIZES["fast"].d_track
+    # --size replaces the sizes only: the recipe's switches stay; None options leave the recipe's value.
+    big = apply_recipe(RECIPES["cpu"], size="paper", model={"decoder_state": None, "map_chunks": 5},
+                       train={"lr": 3e-3, "epochs": None})
+    assert big.model.gru_layers == 2 and big.model.d_track == 128
+    assert big.model.decoder_state == RECIPES["cpu"].model.decoder_state and big.model.map_chunks == 5
+    assert big.train.lr == 3e-3 and big.train.epochs == RECIPES["cpu"].train.epochs
+    with pytest.raises(InputError, match="size"):
+        apply_recipe(RECIPES["cpu"], size="huge")
+
+
+def test_cli_fit_recipe_errors_and_threads(sim_data: Path, tmp_path: Path) -> None:
+    cli = [sys.executable, str(REPO / "cli.py"), "fit", "--data", str(sim_data)]
+    proc = subprocess.run([*cli, "--out", str(tmp_path / "x"), "--recipe", "fastest"], capture_output=True,
+                          text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert len((proc.stdout + proc.stderr).strip().splitlines()) == 1 and "fastest" in proc.stdout + proc.stderr
+    assert not (tmp_path / "x").exists()
+    # The default recipe with one epoch and the mlp: config.json says what was trained, on how many threads.
+    run = tmp_path / "mlp"
+    proc = subprocess.run([*cli, "--out", str(run), "--model", "mlp", "--epochs", "1", "--batch-size", "16"],
+                          capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    config = json.loads((run / "config.json").read_text())
+    assert config["model"] == "mlp" and config["train_config"]["batch_size"] == 16
+    assert config["train_config"]["schedule"] == "cosine" and config["model_config"]["decoder_state"] is True
+    assert config["threads"] == 1
+    model, _ = load_run(run)
+    assert sum(p.numel() for p in model.parameters()) > 0
+
+
+@pytest.mark.parametrize("name", ["mlp", "mlp-xy"])
+def test_mlp_reads_the_targets_own_past_only(sim_data: Path, name: str) -> None:
+    torch.manual_seed(0)
+    model = build_model(name, SMALL).eval()
+    batch = _batch(sim_data)
+    other = dict(batch)
+    other["map"] = batch["map"] + 7.0
+    other["map_mask"] = torch.ones_like(batch["map_mask"])
+    other["tracks"] = batch["tracks"].clone()
+    other["tracks"][:, 1:, :2] += 5.0
+    past = dict(batch)
+    past["tracks"] = batch["tracks"].clone()
+    past["tracks"][:, 0, :2, :10] += 1.0
+    with torch.no_grad():
+        pos, logits, actions = model(batch)
+        torch.testing.assert_close(model(other)[0], pos)
+        assert (model(past)[0] - pos).abs().max() > 1e-3
+    assert pos.shape == (16, SMALL.modes, SMALL.future, 2) and logits.shape == (16, SMALL.modes)
+    assert actions.shape[2] == (0 if name == "mlp-xy" else SMALL.future)
+
+
+@pytest.mark.parametrize("name", ["mlp", "mlp-xy"])
+def test_mlp_learns_real_samples(sampled_interaction: Path, name: str) -> None:
+    torch.manual_seed(0)
+    ds = StoreDataset(sampled_interaction / "store" / "train")
+    batch = ds.__getitems__(list(range(0, 64 * 997, 997)))
+    model = build_model(name, SMALL)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = None
+    for _ in range(300):
+        pred, logits, _ = model(batch)
+        loss, _info = wta_loss(pred, logits, batch["future"])
+        first = first if first is not None else float(loss.detach())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        pred, _, _ = model(batch)
+    ade = torch.linalg.vector_norm(pred - batch["future"][:, None], dim=-1).mean(-1).min(-1).values.mean()
+    assert ade < 0.5, ade  # constant velocity on these samples: over 1 m
+
+
+def test_nearest_context_caps_drop_the_farthest_only(sim_data: Path) -> None:
+    torch.manual_seed(0)
+    full = StarNet(SMALL).eval()
+    capped = StarNet(replace(SMALL, map_chunks=4, neighbours=2)).eval()
+    capped.load_state_dict(full.state_dict())
+    batch = _batch(sim_data)
+    assert batch["map_mask"][:, 4:].any() and batch["agent_mask"][:, 3:].any()  # there is something to drop
+    far = dict(batch)
+    far["map"] = batch["map"].clone()
+    far["map"][:, 4:, :, :2] += 3.0
+    far["tracks"] = batch["tracks"].clone()
+    far["tracks"][:, 3:, :2] += 3.0
+    near = dict(batch)
+    near["map"] = batch["map"].clone()
+    near["map"][:, :4, :, :2] += 3.0
+    with torch.no_grad():
+        out = capped(batch)[0]
+        torch.testing.assert_close(capped(far)[0], out)  # beyond the caps: ignored
+        assert (capped(near)[0] - out).abs().max() > 1e-4  # within them: read
+        assert (full(far)[0] - full(batch)[0]).abs().max() > 1e-4  # the uncapped model reads everything
+        # Joint queries beyond the neighbour cap are kept (a candidate is never dropped).
+        has5 = batch["agent_mask"][:, 5]
+        assert has5.any()
+        z, _ = capped.encode(batch, torch.tensor([[0, 5]] * 16))
+        moved = dict(batch)
+        moved["tracks"] = batch["tracks"].clone()
+        moved["tracks"][:, 5, :2] += 3.0
+        z_moved, _ = capped.encode(moved, torch.tensor([[0, 5]] * 16))
+    assert z.shape == (16, 2, SMALL.d_track)
+    assert (z_moved[has5, 1] - z[has5, 1]).abs().max() > 1e-4
+
+
+def test_without_context_is_the_masked_model(sim_data: Path) -> None:
+    torch.manual_seed(0)
+    model = StarNet(SMALL).eval()
+    masked = StarNet(replace(SMALL, use_map=False, use_neighbours=False)).eval()
+    masked.load_state_dict(model.state_dict())
+    batch = _batch(sim_data)
+    with torch.no_grad():
+        torch.testing.assert_close(model(without_context(batch))[0], masked(batch)[0])
+        assert (model(batch)[0] - masked(batch)[0]).abs().max() > 1e-4
+
+
+def test_context_warmup_trains_and_refuses_joint_models(sim_data: Path, tmp_path: Path) -> None:
+    cfg = TrainConfig(epochs=2, batch_size=16, lr=1e-3, schedule="cosine", context_warmup=0.5)
+    report = fit(sim_data, tmp_path / "warm", "starnet", SMALL, cfg)
+    assert report.epochs_run == 2
+    with pytest.raises(InputError, match="context-warmup"):
+        fit(sim_data, tmp_path / "joint", "joint-starnet", SMALL, cfg)
