@@ -6,6 +6,7 @@ Bad input anywhere surfaces as one line ``error: <file>: <problem>`` and exit st
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import sys
 from enum import Enum
 from pathlib import Path
@@ -218,6 +219,10 @@ def fit(
                                  "max_val_samples": max_val_samples, "context_warmup": context_warmup})
     _use_threads(chosen.threads)
     from model.train import fit as run
+
+    if model != "starnet" and context_warmup is None:
+        # The recipe's warm-up is a StarNet lever (measured there); other models train as given.
+        chosen = dataclasses.replace(chosen, train=dataclasses.replace(chosen.train, context_warmup=0.0))
 
     report = run(data, out, model, chosen.model, chosen.train, device, resume)
     console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "

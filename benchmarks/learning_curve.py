@@ -32,6 +32,7 @@ ENTRIES = {
     "starnet": ["--model", "starnet"],
     "starnet-masked": ["--model", "starnet", "--no-map", "--no-neighbours"],
     "mlp": ["--model", "mlp"],
+    "mlp-xy": ["--model", "mlp-xy"],
     "vectornet": ["--model", "vectornet"],
     "ffw-asp": ["--model", "ffw-asp"],
 }
@@ -127,7 +128,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, required=True, help="staged data with tensor stores (train, val)")
     ap.add_argument("--runs", type=Path, required=True, help="folder of the runs, one per (model, budget)")
     ap.add_argument("--budgets", type=float, nargs="+", default=[5.0, 10.0, 30.0, 120.0], help="CPU-minutes")
-    ap.add_argument("--models", nargs="+", default=list(ENTRIES), choices=list(ENTRIES))
+    ap.add_argument("--models", nargs="+", default=[e for e in ENTRIES if e != "mlp-xy"], choices=list(ENTRIES))
     ap.add_argument("--jobs", type=int, default=2, help="runs trained (and evaluated) at the same time")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--png", type=Path, default=None, help="also draw the curves here")

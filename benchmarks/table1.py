@@ -1,21 +1,21 @@
 """The paper's Table I, end to end: train all five models under one budget, then evaluate them.
 
-Every model gets the same command line (`starnet fit ... --cpu-budget MINUTES --threads T`,
-cosine schedule, batch 64, lr 7e-4 as in the README's StarNet recipe): the same CPU-minutes each,
+Every model gets the same command line (`starnet fit ... --cpu-budget MINUTES --threads T`, the
+default `--recipe cpu` unless told otherwise): the same CPU-minutes each,
 whatever else shares the machine. `--jobs N` trains N models at a time (give each `--threads 1`
 on a machine of N cores); an interrupted table resumes its runs (a finished run is left as it
 is). Then `starnet evaluate --table` writes RUNS/table1.md and RUNS/table1.csv.
 
     # the shared INTERACTION data (staged and sampled with --joint), two models at a time:
-    python benchmarks/table1.py --data STAGED --runs runs/interaction --cpu-minutes 30 --jobs 2 --threads 1 \\
-        --decoder-state
+    python benchmarks/table1.py --data STAGED --runs runs/interaction --cpu-minutes 30 --jobs 2 --threads 1
 
     # on a GPU: a wall-clock budget instead
-    python benchmarks/table1.py --data STAGED --runs runs/gpu --minutes 60 --device cuda --size paper
+    python benchmarks/table1.py --data STAGED --runs runs/gpu --minutes 60 --device cuda --recipe paper \
+        --batch-size 32
 
     # simulated inD recordings over the four real inD maps, staged here first:
     python benchmarks/table1.py --simulate-ind ../shared/data/inD-maps/lanelets --data staged-ind \\
-        --runs runs/ind --cpu-minutes 30 --jobs 2 --threads 1 --decoder-state
+        --runs runs/ind --cpu-minutes 30 --jobs 2 --threads 1
 """
 
 from __future__ import annotations
@@ -71,13 +71,11 @@ def main() -> None:
     ap.add_argument("--cpu-minutes", type=float, default=30.0, help="training budget per model (CPU minutes)")
     ap.add_argument("--minutes", type=float, default=0.0, help="wall-clock budget per model instead (GPU runs)")
     ap.add_argument("--jobs", type=int, default=1, help="models trained at the same time")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--batch-size", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=7e-4)
-    ap.add_argument("--decoder-state", action="store_true",
-                    help="every model's action decoder also sees v0 and length (the README's StarNet recipe)")
-    ap.add_argument("--size", default="fast",
-                    help="fast: 30 CPU-minutes give it ~3 INTERACTION epochs, the paper size under 2; paper on a GPU")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--recipe", default="cpu", help="`starnet fit --recipe` (cpu, or paper for GPU runs)")
+    ap.add_argument("--batch-size", type=int, default=None, help="default: the recipe's")
+    ap.add_argument("--lr", type=float, default=None, help="default: the recipe's")
+    ap.add_argument("--size", default=None, help="default: the recipe's (cpu: fast)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--models", nargs="+", default=list(MODELS))
@@ -87,10 +85,11 @@ def main() -> None:
     if args.simulate_ind is not None:
         simulate_ind(args.simulate_ind, args.data, args.sim_minutes, args.seed)
     budget = ["--time-budget", str(args.minutes)] if args.minutes else ["--cpu-budget", str(args.cpu_minutes)]
-    jobs = [["fit", "--data", str(args.data), "--model", name, "--out", str(args.runs / name), "--epochs", "100",
-             "--batch-size", str(args.batch_size), "--lr", str(args.lr), "--schedule", "cosine", *budget,
-             "--threads", str(args.threads), "--size", args.size, "--seed", str(args.seed), "--device", args.device,
-             "--max-val-samples", "3000", "--resume", *(["--decoder-state"] if args.decoder_state else [])]
+    chosen = [(flag, value) for flag, value in (("--batch-size", args.batch_size), ("--lr", args.lr),
+                                                 ("--size", args.size)) if value is not None]
+    jobs = [["fit", "--data", str(args.data), "--model", name, "--out", str(args.runs / name), "--recipe", args.recipe,
+             "--epochs", "100", *budget, "--threads", str(args.threads), "--seed", str(args.seed), "--device",
+             args.device, "--resume", *[str(x) for pair in chosen for x in pair]]
             for name in args.models]
     run_parallel(jobs, args.jobs)
     run("evaluate", "--table", *[str(args.runs / n) for n in args.models], "--markdown",

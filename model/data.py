@@ -61,7 +61,9 @@ def without_context(batch: Batch) -> Batch:
     only, so a model costs a fraction of a step (``TrainConfig.context_warmup``)."""
     agents = batch["agent_mask"].clone()
     agents[:, 1:] = False
-    return batch | {"agent_mask": agents, "map_mask": torch.zeros_like(batch["map_mask"])}
+    tracks = batch["tracks"].clone()
+    tracks[:, 1:, 2] = 0.0  # models that read presence from the tracks (VectorNet, FFW-ASP) see no one either
+    return batch | {"agent_mask": agents, "tracks": tracks, "map_mask": torch.zeros_like(batch["map_mask"])}
 
 
 def identity_collate(batch: Batch) -> Batch:

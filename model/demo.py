@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from model.config import TrainConfig
+from model.config import RECIPES
 from model.evaluate import evaluate_cv, evaluate_run, format_table
 from model.plot import plot_prediction
 from model.train import fit
@@ -31,9 +31,9 @@ def demo(out: Path, minutes: float = 4.0, train_minutes: float = 4.0, seed: int 
     console.rule("3/5 sample (single-agent and joint)")
     sample(out / "staged", joint=True, workers=workers)
     console.rule(f"4/5 fit StarNet ({train_minutes:g} minutes)")
-    cfg = replace(TrainConfig(), epochs=50, batch_size=32, lr=5e-4, schedule="cosine", time_budget_min=train_minutes,
-                  seed=seed)
-    fit(out / "staged", out / "run", "starnet", train_cfg=cfg)
+    recipe = RECIPES["cpu"]  # `starnet fit`'s default, on a wall-clock budget and every core
+    cfg = replace(recipe.train, epochs=50, time_budget_min=train_minutes, seed=seed)
+    fit(out / "staged", out / "run", "starnet", model_cfg=recipe.model, train_cfg=cfg)
     console.rule("5/5 evaluate against constant velocity, and a picture")
     results = {"starnet": evaluate_run(out / "run", out / "staged", "val"), "cv": evaluate_cv(out / "staged", "val")}
     table = format_table("val", results)

@@ -144,10 +144,11 @@ def test_nearest_context_caps_drop_the_farthest_only(sim_data: Path) -> None:
     assert (z_moved[has5, 1] - z[has5, 1]).abs().max() > 1e-4
 
 
-def test_without_context_is_the_masked_model(sim_data: Path) -> None:
+@pytest.mark.parametrize("name", ["starnet", "vectornet", "ffw-asp"])
+def test_without_context_is_the_masked_model(sim_data: Path, name: str) -> None:
     torch.manual_seed(0)
-    model = StarNet(SMALL).eval()
-    masked = StarNet(replace(SMALL, use_map=False, use_neighbours=False)).eval()
+    model = build_model(name, SMALL).eval()
+    masked = build_model(name, replace(SMALL, use_map=False, use_neighbours=False)).eval()
     masked.load_state_dict(model.state_dict())
     batch = _batch(sim_data)
     with torch.no_grad():
