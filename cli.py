@@ -192,6 +192,8 @@ def fit(
     context_warmup: float | None = typer.Option(None, "--context-warmup", help="Share of the run (epochs or "
                                                 "budget) that trains with map and neighbours masked, at a fraction "
                                                 "of the CPU (not joint models)."),
+    track_encoder: str | None = typer.Option(None, "--track-encoder", help="actornet (the paper's 1D CNN) or mlp "
+                                             "(not in the paper: a fraction of the CPU per track)."),
     neighbours: int | None = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
                                           "(0: all; joint candidates are always kept)."),
 ) -> None:
@@ -213,15 +215,20 @@ def fit(
         raise InputError("--recipe", f"unknown recipe {recipe!r}: one of {', '.join(RECIPES)}")
     chosen = apply_recipe(RECIPES[recipe], size=size, threads=threads,
                           model={"use_map": not no_map, "use_neighbours": not no_neighbours,
-                                 "decoder_state": decoder_state, "map_chunks": map_chunks, "neighbours": neighbours},
+                                 "decoder_state": decoder_state, "map_chunks": map_chunks, "neighbours": neighbours,
+                                 "track_encoder": track_encoder},
                           train={"epochs": epochs, "batch_size": batch_size, "lr": lr, "schedule": schedule,
                                  "seed": seed, "time_budget_min": time_budget, "cpu_budget_min": cpu_budget,
                                  "max_val_samples": max_val_samples, "context_warmup": context_warmup})
     _use_threads(chosen.threads)
+    from model.registry import JOINT
     from model.train import fit as run
 
+    # The recipe's StarNet levers were measured on StarNet: other models keep the paper's track
+    # encoder, and only single-agent StarNet warms up without context, unless told otherwise.
+    if model not in JOINT | {"starnet"} and track_encoder is None:
+        chosen = dataclasses.replace(chosen, model=dataclasses.replace(chosen.model, track_encoder="actornet"))
     if model != "starnet" and context_warmup is None:
-        # The recipe's warm-up is a StarNet lever (measured there); other models train as given.
         chosen = dataclasses.replace(chosen, train=dataclasses.replace(chosen.train, context_warmup=0.0))
 
     report = run(data, out, model, chosen.model, chosen.train, device, resume)

@@ -40,6 +40,9 @@ class ModelConfig:
     #: SampleConfig.history; ``fit`` sets it from the store).
     mlp_widths: tuple[int, int] = (256, 256)
     history: int = 25
+    #: "actornet" (the paper's 1D CNN) or "mlp" (not in the paper: one hidden layer of twice the
+    #: widest track channel over the flattened track; a fraction of the CPU per track).
+    track_encoder: str = "actornet"
 
 
 @dataclass(frozen=True)
@@ -90,7 +93,7 @@ class Recipe:
 #: (benchmarks/README.md, "Learning per CPU-second"); ``paper`` is the paper exactly (its sizes,
 #: batch 8, lr 1e-4, x0.2 after two epochs without improvement, 10 epochs).
 RECIPES = {
-    "cpu": Recipe(replace(SIZES["fast"], decoder_state=True, map_chunks=16, neighbours=8),
+    "cpu": Recipe(replace(SIZES["fast"], decoder_state=True, map_chunks=16, neighbours=8, track_encoder="mlp"),
                   TrainConfig(epochs=20, batch_size=64, lr=7e-4, schedule="cosine", max_val_samples=3000,
                               context_warmup=0.5),
                   threads=1),

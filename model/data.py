@@ -57,13 +57,12 @@ class StoreDataset(Dataset):
 
 
 def without_context(batch: Batch) -> Batch:
-    """The batch with every other agent and every map vector masked out: the target's own past
-    only, so a model costs a fraction of a step (``TrainConfig.context_warmup``)."""
-    agents = batch["agent_mask"].clone()
-    agents[:, 1:] = False
-    tracks = batch["tracks"].clone()
-    tracks[:, 1:, 2] = 0.0  # models that read presence from the tracks (VectorNet, FFW-ASP) see no one either
-    return batch | {"agent_mask": agents, "tracks": tracks, "map_mask": torch.zeros_like(batch["map_mask"])}
+    """The batch cut to the target's own past: its track alone and one empty map chunk, so a
+    model costs a fraction of a step (``TrainConfig.context_warmup``). Models are invariant to
+    padding, so this equals masking every other agent and map vector out."""
+    map_mask = batch["map_mask"][:, :1]
+    return batch | {"tracks": batch["tracks"][:, :1], "agent_mask": batch["agent_mask"][:, :1],
+                    "map": batch["map"][:, :1], "map_mask": torch.zeros_like(map_mask)}
 
 
 def identity_collate(batch: Batch) -> Batch:

@@ -1,11 +1,16 @@
-"""Track encoder after LaneGCN's ActorNet: 1D residual convolutions at three temporal scales,
-merged top-down, read out at the last (current) time step."""
+"""Track encoders. The paper's, after LaneGCN's ActorNet: 1D residual convolutions at three
+temporal scales, merged top-down, read out at the last (current) time step. Not in the paper
+(``ModelConfig.track_encoder = "mlp"``): a two-layer MLP over the whole flattened track, a
+fraction of the CPU per track (benchmarks/README.md)."""
 
 from __future__ import annotations
 
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from model.config import ModelConfig
+from pipeline.errors import InputError
 
 
 class Res1d(nn.Module):
@@ -46,3 +51,24 @@ class TrackEncoder(nn.Module):
             out = F.interpolate(out, size=feats[i].shape[-1], mode="linear", align_corners=False)
             out = out + self.lateral[i](feats[i])
         return self.out(out)[:, :, -1]
+
+
+class FlatTrackEncoder(nn.Module):
+    """(B, C, T) tracks -> (B, d_out): Linear(C * T, width), LayerNorm, ReLU, Linear(width, d_out)."""
+
+    def __init__(self, c_in: int, steps: int, d_out: int, width: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(c_in * steps, width), nn.LayerNorm(width), nn.ReLU(),
+                                 nn.Linear(width, d_out))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x.flatten(1))
+
+
+def track_encoder(cfg: ModelConfig, c_in: int, steps: int, d_out: int) -> nn.Module:
+    """The track encoder ``cfg.track_encoder`` names, for ``c_in`` channels over ``steps`` steps."""
+    if cfg.track_encoder == "mlp":
+        return FlatTrackEncoder(c_in, steps, d_out, cfg.track_widths[-1] * 2)
+    if cfg.track_encoder != "actornet":
+        raise InputError("--track-encoder", f"unknown track encoder {cfg.track_encoder!r}: actornet or mlp")
+    return TrackEncoder(c_in, d_out, cfg.track_widths)

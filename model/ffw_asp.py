@@ -14,7 +14,7 @@ from torch import nn
 
 from model.config import ModelConfig
 from model.decoder import ActionDecoder
-from model.encoders import TrackEncoder
+from model.encoders import track_encoder
 from pipeline.vectorize import KINDS
 
 #: Raster window in the target's frame (metres) and cell size: 24 m behind to 40 m ahead, +-32 m.
@@ -70,7 +70,7 @@ class FFWASP(nn.Module):
             layers += [nn.Conv2d(c, width, 3, stride=2, padding=1), nn.GroupNorm(1, width), nn.ReLU()]
             c = width
         self.cnn = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(c, cfg.d_track))
-        self.actions = TrackEncoder(2, cfg.d_action, cfg.track_widths)
+        self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
         self.decoder = ActionDecoder(cfg)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

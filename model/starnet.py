@@ -8,7 +8,7 @@ from torch import nn
 
 from model.config import ModelConfig
 from model.decoder import ActionDecoder
-from model.encoders import TrackEncoder
+from model.encoders import track_encoder
 from model.stargraph import StarGraph
 
 #: Metres -> network units for absolute coordinates (tracks reach ~40 m, map vectors 50 m):
@@ -49,8 +49,8 @@ class StarNet(nn.Module):
     def __init__(self, cfg: ModelConfig, vector_dim: int = 6) -> None:
         super().__init__()
         self.cfg = cfg
-        self.tracks = TrackEncoder(5, cfg.d_track, cfg.track_widths)
-        self.actions = TrackEncoder(2, cfg.d_action, cfg.track_widths)
+        self.tracks = track_encoder(cfg, 5, cfg.history, cfg.d_track)
+        self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
         self.star = StarGraph(vector_dim, cfg.d_track, cfg.heads, cfg.gat_layers)
         self.mha = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
         self.decoder = ActionDecoder(cfg)

@@ -12,7 +12,7 @@ from torch import nn
 
 from model.config import ModelConfig
 from model.decoder import ActionDecoder
-from model.encoders import TrackEncoder
+from model.encoders import track_encoder
 from model.starnet import POS_SCALE
 
 
@@ -61,7 +61,7 @@ class VectorNet(nn.Module):
         self.agent_graph = PolylineSubgraph(6, cfg.d_track)
         self.map_graph = PolylineSubgraph(vector_dim, cfg.d_track)
         self.glob = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
-        self.actions = TrackEncoder(2, cfg.d_action, cfg.track_widths)
+        self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
         self.decoder = ActionDecoder(cfg)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

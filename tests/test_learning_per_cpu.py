@@ -162,3 +162,25 @@ def test_context_warmup_trains_and_refuses_joint_models(sim_data: Path, tmp_path
     assert report.epochs_run == 2
     with pytest.raises(InputError, match="context-warmup"):
         fit(sim_data, tmp_path / "joint", "joint-starnet", SMALL, cfg)
+
+
+def test_flat_track_encoder_reads_present_agents_only(sim_data: Path) -> None:
+    cfg = replace(SMALL, track_encoder="mlp")
+    torch.manual_seed(0)
+    model = StarNet(cfg).eval()
+    assert not any(isinstance(m, torch.nn.Conv1d) for m in model.modules())
+    batch = _batch(sim_data)
+    padded = dict(batch)
+    tracks = batch["tracks"].clone()
+    tracks[~batch["agent_mask"]] = torch.randn_like(tracks[~batch["agent_mask"]]) * 50
+    padded["tracks"] = tracks
+    moved = dict(batch)
+    moved["tracks"] = batch["tracks"].clone()
+    moved["tracks"][:, 1, :2] += 2.0
+    with torch.no_grad():
+        out = model(batch)[0]
+        torch.testing.assert_close(model(padded)[0], out)
+        has1 = batch["agent_mask"][:, 1]
+        assert (model(moved)[0][has1] - out[has1]).abs().max() > 1e-4  # a neighbour's track is read
+    with pytest.raises(InputError, match="track encoder"):
+        StarNet(replace(SMALL, track_encoder="lstm"))
