@@ -1,0 +1,96 @@
+"""CPU cost of one StarNet training step per variant: where the CPU goes, what each lever buys.
+
+Forward, backward and Adam on shuffled batches of a real tensor store, one torch thread, process
+CPU time per step. Variants: the track encoder (the paper's ActorNet CNN or the flat MLP), how
+many of the stored map chunks and neighbours are read, the map and neighbours masked, the
+context warm-up's cut batch, and the map-less `mlp` baseline.
+
+    python benchmarks/step_cost.py --data STAGED                 # the shared INTERACTION store
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+import torch
+
+from model.config import SIZES
+from model.data import StoreDataset, without_context
+from model.losses import wta_loss
+from model.registry import build_model
+from model.train import make_optimizer
+
+BASE = replace(SIZES["fast"], decoder_state=True)
+#: label -> (model name, config, batch transform)
+VARIANTS = {
+    "ActorNet, all context": ("starnet", BASE, None),
+    "ActorNet, nearest 32 chunks / 8 neighbours": ("starnet", replace(BASE, map_chunks=32, neighbours=8), None),
+    "ActorNet, nearest 16 chunks / 8 neighbours": ("starnet", replace(BASE, map_chunks=16, neighbours=8), None),
+    "ActorNet, nearest 8 chunks / 8 neighbours": ("starnet", replace(BASE, map_chunks=8, neighbours=8), None),
+    "ActorNet, no map": ("starnet", replace(BASE, use_map=False), None),
+    "ActorNet, no neighbours": ("starnet", replace(BASE, use_neighbours=False), None),
+    "ActorNet, map and neighbours masked": ("starnet", replace(BASE, use_map=False, use_neighbours=False), None),
+    "MLP track encoders, all context": ("starnet", replace(BASE, track_encoder="mlp"), None),
+    "MLP track encoders, nearest 32 chunks": ("starnet", replace(BASE, track_encoder="mlp", map_chunks=32), None),
+    "MLP track encoders, nearest 16 chunks / 8 neighbours": (
+        "starnet", replace(BASE, track_encoder="mlp", map_chunks=16, neighbours=8), None),
+    "the same, warm-up step (batch cut to the target)": (
+        "starnet", replace(BASE, track_encoder="mlp", map_chunks=16, neighbours=8), without_context),
+    "MLP track encoders, map and neighbours masked": (
+        "starnet", replace(BASE, track_encoder="mlp", use_map=False, use_neighbours=False), None),
+    "mlp (the map-less baseline)": ("mlp", BASE, None),
+}
+
+
+def step_ms(name: str, cfg, cut, batches: list[dict]) -> float:
+    torch.manual_seed(0)
+    model = build_model(name, cfg)
+    opt = make_optimizer(model, 7e-4)
+    model.train()
+
+    def step(batch: dict) -> None:
+        batch = cut(batch) if cut else batch
+        pred, logits, _ = model(batch)
+        loss, _ = wta_loss(pred, logits, batch["future"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    step(batches[0])
+    t = time.process_time()
+    for b in batches[1:]:
+        step(b)
+    return 1000 * (time.process_time() - t) / (len(batches) - 1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, required=True, help="staged data with a train tensor store")
+    ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--steps", type=int, default=6, help="timed steps per variant (after one warm-up step)")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    ds = StoreDataset(args.data / "store" / "train")
+    rng = np.random.default_rng(0)
+    batches = [ds.__getitems__(sorted(rng.integers(0, len(ds), args.batch_size).tolist()))
+               for _ in range(args.steps + 1)]
+    b = batches[0]
+    print(f"per sample: {float(b['agent_mask'].sum(1).float().mean()):.1f} agents, "
+          f"{float(b['map_mask'].any(-1).sum(1).float().mean()):.1f} chunks, "
+          f"{float(b['map_mask'].sum((1, 2)).float().mean()):.0f} vectors; batch {args.batch_size}, one thread")
+    print("| variant | CPU ms / step | samples / CPU-s |")
+    print("|---|---|---|")
+    for label, (name, cfg, cut) in VARIANTS.items():
+        ms = step_ms(name, cfg, cut, batches)
+        print(f"| {label} | {ms:.0f} | {args.batch_size / ms * 1000:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
