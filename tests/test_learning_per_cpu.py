@@ -3,6 +3,7 @@ context warm-up (the levers that trade context for CPU)."""
 
 from __future__ import annotations
 
+import csv
 import json
 import subprocess
 import sys
@@ -184,3 +185,31 @@ def test_flat_track_encoder_reads_present_agents_only(sim_data: Path) -> None:
         assert (model(moved)[0][has1] - out[has1]).abs().max() > 1e-4  # a neighbour's track is read
     with pytest.raises(InputError, match="track encoder"):
         StarNet(replace(SMALL, track_encoder="lstm"))
+
+
+def test_learning_curve_tables_every_finished_run(tmp_path: Path) -> None:
+    """benchmarks/learning_curve.py reads each run's whole-val JSON and metrics.csv; runs without
+    an evaluation are left blank, not invented."""
+    from benchmarks import learning_curve as lc
+
+    def finished(label: str, budget: float, fde: float, steps: list[int]) -> None:
+        run = lc.run_dir(tmp_path, label, budget)
+        run.mkdir()
+        (run / "best.pt").write_bytes(b"")
+        rows = "\n".join(f"{i + 1},{s},{60.0 * budget * (i + 1) / len(steps)}" for i, s in enumerate(steps))
+        (run / "metrics.csv").write_text("epoch,steps,cpu_s\n" + rows + "\n")
+        (run / "val.json").write_text(json.dumps({"split": "val", "results": {
+            f"starnet ({run.name})": {"overall": {"minADE": fde / 3, "minFDE": fde, "MR": 0.1}},
+            "cv": {"overall": {"minADE": 1.3, "minFDE": 3.7, "MR": 0.7}}}}))
+
+    finished("starnet", 5, 0.9, [100, 100, 50])
+    finished("mlp", 5, 0.8, [100])
+    lc.run_dir(tmp_path, "starnet", 10).mkdir()  # trained, not evaluated
+    text = lc.write_outputs(tmp_path, ["starnet", "mlp"], [5.0, 10.0], 58.0, tmp_path / "c.png")
+    assert "| starnet | 0.900 / 0.300 (2.5 ep) |  |" in text and "| mlp | 0.800 / 0.267 (1.0 ep) |  |" in text
+    assert "58 GFLOP/s" in text
+    with (tmp_path / "curve.csv").open() as fh:
+        rows = {(r["model"], r["cpu_minutes"]): r for r in csv.DictReader(fh)}
+    assert set(rows) == {("starnet", "5.0"), ("mlp", "5.0")} and float(rows["mlp", "5.0"]["minFDE3"]) == 0.8
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+    assert lc.needs_eval(lc.run_dir(tmp_path, "mlp", 5)) is False
