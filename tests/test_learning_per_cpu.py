@@ -66,8 +66,17 @@ def test_cli_fit_recipe_errors_and_threads(sim_data: Path, tmp_path: Path) -> No
     assert config["model"] == "mlp" and config["train_config"]["batch_size"] == 16
     assert config["train_config"]["schedule"] == "cosine" and config["model_config"]["decoder_state"] is True
     assert config["threads"] == 1
+    assert config["model_config"]["track_encoder"] == "actornet"  # the StarNet levers stay StarNet's
     model, _ = load_run(run)
     assert sum(p.numel() for p in model.parameters()) > 0
+    # joint-StarNet under the default recipe: the StarNet encoder and caps, no context warm-up.
+    run = tmp_path / "joint"
+    proc = subprocess.run([*cli, "--out", str(run), "--model", "joint-starnet", "--epochs", "1", "--batch-size", "8",
+                           "--max-val-samples", "40"], capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    config = json.loads((run / "config.json").read_text())
+    assert config["train_config"]["context_warmup"] == 0.0 and config["model_config"]["track_encoder"] == "mlp"
+    assert config["model_config"]["map_chunks"] == RECIPES["cpu"].model.map_chunks
 
 
 @pytest.mark.parametrize("name", ["mlp", "mlp-xy"])
