@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
+import torch
 
 from model.config import RECIPES
 from model.evaluate import evaluate_cv, evaluate_run, format_table
@@ -30,10 +31,16 @@ def demo(out: Path, minutes: float = 4.0, train_minutes: float = 4.0, seed: int 
     prepare("inD", out / "raw", out / "staged", workers=workers)
     console.rule("3/5 sample (single-agent and joint)")
     sample(out / "staged", joint=True, workers=workers)
-    console.rule(f"4/5 fit StarNet ({train_minutes:g} minutes)")
-    recipe = RECIPES["cpu"]  # `starnet fit`'s default, on a wall-clock budget and every core
-    cfg = replace(recipe.train, epochs=50, time_budget_min=train_minutes, seed=seed)
-    fit(out / "staged", out / "run", "starnet", model_cfg=recipe.model, train_cfg=cfg)
+    console.rule(f"4/5 fit StarNet ({train_minutes:g} CPU-minutes, one thread)")
+    # `starnet fit`'s default recipe on a CPU budget: the same result however busy the machine is.
+    recipe = RECIPES["cpu"]
+    cfg = replace(recipe.train, epochs=50, cpu_budget_min=train_minutes, seed=seed)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(recipe.threads)
+    try:
+        fit(out / "staged", out / "run", "starnet", model_cfg=recipe.model, train_cfg=cfg)
+    finally:
+        torch.set_num_threads(threads)
     console.rule("5/5 evaluate against constant velocity, and a picture")
     results = {"starnet": evaluate_run(out / "run", out / "staged", "val"), "cv": evaluate_cv(out / "staged", "val")}
     table = format_table("val", results)
