@@ -98,3 +98,22 @@ def killed_at_rename(n: int, call: str) -> str:
 
 #: A model small enough for tests to train in seconds (the real sizes are tested for shape only).
 SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
+
+
+def fit_batch(model, batch: dict, steps: int, lr: float = 3e-3) -> float:
+    """Train ``model`` on one fixed batch for ``steps`` Adam steps; its best-mode ADE (m) after, in eval mode."""
+    import torch
+
+    from model.losses import wta_loss
+
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    for _ in range(steps):
+        pred, logits, _ = model(batch)
+        loss, _info = wta_loss(pred, logits, batch["future"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        pred = model(batch)[0]
+    return float(torch.linalg.vector_norm(pred - batch["future"][:, None], dim=-1).mean(-1).min(-1).values.mean())

@@ -15,13 +15,12 @@ import torch
 
 from model.config import RECIPES, SIZES, ModelConfig, TrainConfig, apply_recipe
 from model.data import StoreDataset, without_context
-from model.losses import wta_loss
 from model.registry import build_model
 from model.run import load_run
 from model.starnet import StarNet
 from model.train import fit
 from pipeline.errors import InputError
-from tests.fakes import SMALL
+from tests.fakes import SMALL, fit_batch
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -105,20 +104,7 @@ def test_mlp_learns_real_samples(sampled_interaction: Path, name: str) -> None:
     torch.manual_seed(0)
     ds = StoreDataset(sampled_interaction / "store" / "train")
     batch = ds.__getitems__(list(range(0, 64 * 997, 997)))
-    model = build_model(name, SMALL)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    first = None
-    for _ in range(300):
-        pred, logits, _ = model(batch)
-        loss, _info = wta_loss(pred, logits, batch["future"])
-        first = first if first is not None else float(loss.detach())
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    model.eval()
-    with torch.no_grad():
-        pred, _, _ = model(batch)
-    ade = torch.linalg.vector_norm(pred - batch["future"][:, None], dim=-1).mean(-1).min(-1).values.mean()
+    ade = fit_batch(build_model(name, SMALL), batch, 300)
     assert ade < 0.5, ade  # constant velocity on these samples: over 1 m
 
 

@@ -14,12 +14,11 @@ import torch
 
 from model.config import TrainConfig
 from model.data import StoreDataset
-from model.losses import wta_loss
 from model.run import load_run
 from model.starnet import StarNet
 from model.train import fit, predict
 from pipeline.errors import InputError
-from tests.fakes import SMALL
+from tests.fakes import SMALL, fit_batch
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -66,18 +65,10 @@ def test_small_model_overfits_32_real_samples(sampled_interaction: Path) -> None
     ds = StoreDataset(sampled_interaction / "store" / "train")
     batch = ds.__getitems__(list(range(0, 32 * 997, 997)))
     model = StarNet(SMALL)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    for _ in range(600):
-        pred, logits, _ = model(batch)
-        loss, _info = wta_loss(pred, logits, batch["future"])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    model.eval()
+    ade = fit_batch(model, batch, 600)
+    assert ade < 0.15, ade  # from about 1.3 m at the start
     with torch.no_grad():
-        pred, _, actions = model(batch)
-    ade = torch.linalg.vector_norm(pred - batch["future"][:, None], dim=-1).mean(-1).min(-1).values
-    assert ade.mean() < 0.15, ade.mean()  # from about 1.3 m at the start
+        _, _, actions = model(batch)
     assert actions[..., 1].abs().max() <= np.pi / 4 and actions[..., 0].abs().max() <= SMALL.max_accel
 
 
