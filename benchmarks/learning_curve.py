@@ -74,7 +74,15 @@ def overall(run: Path) -> dict[str, float]:
         rows = list(csv.DictReader(fh))
     steps = sum(int(r["steps"]) for r in rows)
     return {"minADE3": mine["minADE"], "minFDE3": mine["minFDE"], "MR": mine["MR"], "cpu_s": float(rows[-1]["cpu_s"]),
-            "epochs": len(rows) - 1 + int(rows[-1]["steps"]) / max(int(rows[0]["steps"]), 1), "steps": steps}
+            "epochs": steps / steps_per_epoch(run), "steps": steps}
+
+
+def steps_per_epoch(run: Path) -> int:
+    """Training steps in one epoch of a run: its train store's samples (or scenes) over its batch size."""
+    config = json.loads((run / "config.json").read_text())
+    meta = json.loads((Path(config["data"]) / "store" / "train" / "meta.json").read_text())
+    count = meta["joint_count"] if config["model"].startswith("joint-") else meta["count"]
+    return max(int(count) // int(config["train_config"]["batch_size"]), 1)
 
 
 def write_outputs(runs: Path, labels: list[str], budgets: list[float], gflops: float, png: Path | None) -> str:

@@ -191,12 +191,16 @@ def test_learning_curve_tables_every_finished_run(tmp_path: Path) -> None:
         run = lc.run_dir(tmp_path, label, budget)
         run.mkdir()
         (run / "best.pt").write_bytes(b"")
+        (run / "config.json").write_text(json.dumps({"model": label, "data": str(tmp_path / "staged"),
+                                                     "train_config": {"batch_size": 10}}))
         rows = "\n".join(f"{i + 1},{s},{60.0 * budget * (i + 1) / len(steps)}" for i, s in enumerate(steps))
         (run / "metrics.csv").write_text("epoch,steps,cpu_s\n" + rows + "\n")
         (run / "val.json").write_text(json.dumps({"split": "val", "results": {
             f"starnet ({run.name})": {"overall": {"minADE": fde / 3, "minFDE": fde, "MR": 0.1}},
             "cv": {"overall": {"minADE": 1.3, "minFDE": 3.7, "MR": 0.7}}}}))
 
+    (tmp_path / "staged" / "store" / "train").mkdir(parents=True)
+    (tmp_path / "staged" / "store" / "train" / "meta.json").write_text(json.dumps({"count": 1000, "joint_count": 0}))
     finished("starnet", 5, 0.9, [100, 100, 50])
     finished("mlp", 5, 0.8, [100])
     lc.run_dir(tmp_path, "starnet", 10).mkdir()  # trained, not evaluated
