@@ -112,6 +112,7 @@ def draw(table: dict, labels: list[str], budgets: list[float], gflops: float, pn
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
     for lab in labels:
@@ -120,6 +121,7 @@ def draw(table: dict, labels: list[str], budgets: list[float], gflops: float, pn
             ax.plot(*zip(*pts, strict=True), marker="o", label=lab)
     ax.set_xscale("log")
     ax.set_xticks(budgets, [f"{b:g}" for b in budgets])
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("training budget, CPU-minutes (one thread)")
     ax.set_ylabel("val minFDE3 (m)")
     ax.set_title(f"Learning per CPU-second (fp32 matmul {gflops:.0f} GFLOP/s per thread)", fontsize=10)
