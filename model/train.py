@@ -179,17 +179,139 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
         leave(world)
 
 
-def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,
-         resume: bool, world: World) -> FitReport:
-    train_ds = open_split(model_name, store_dir(data, "train"))
-    val_path = store_dir(data, "val")
-    val_ds = open_split(model_name, val_path) if (val_path / "meta.json").is_file() else None
+@dataclass
+class _Clock:
+    """Wall and CPU seconds of a run, counting what it spent before a resume, against its budgets."""
+
+    spent: float = 0.0  # wall seconds before this process
+    cpu_spent: float = 0.0  # CPU seconds (this process, all threads) before this process
+    budget: float = 0.0  # wall seconds; 0: none
+    cpu_budget: float = 0.0
+    t_start: float = dataclasses.field(default_factory=time.perf_counter)
+    cpu_start: float = dataclasses.field(default_factory=time.process_time)
+
+    def wall_s(self) -> float:
+        return self.spent + time.perf_counter() - self.t_start
+
+    def cpu_s(self) -> float:
+        return self.cpu_spent + time.process_time() - self.cpu_start
+
+    def used(self) -> float:
+        """Share of the tighter of the wall and CPU budgets used so far (0 without budgets)."""
+        wall = self.wall_s() / self.budget if self.budget else 0.0
+        cpu = self.cpu_s() / self.cpu_budget if self.cpu_budget else 0.0
+        return max(wall, cpu)
+
+
+@dataclass
+class _Run:
+    """What one training process works with: model, optimiser, schedule, data, and where it stands."""
+
+    model: torch.nn.Module
+    net: torch.nn.Module  # the model, or its DistributedDataParallel wrapper
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.ReduceLROnPlateau
+    train_ds: Dataset
+    cfg: TrainConfig
+    device: str
+    world: World
+    unit: str  # "samples" or "scenes"
+    total_steps: int
+    done_steps: int = 0
+    seen: int = 0
+
+
+def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfig) -> None:
     if len(train_ds) < train_cfg.batch_size:
         raise InputError(store_dir(data, "train"), f"only {len(train_ds)} samples, fewer than one batch")
     if train_cfg.context_warmup > 0 and model_name in JOINT:
         raise InputError("--context-warmup", "joint models need their context (candidates) from the first step")
     if train_cfg.schedule not in ("plateau", "cosine"):
         raise InputError("--schedule", f"unknown schedule {train_cfg.schedule!r}: plateau or cosine")
+
+
+def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, int, _Clock]:
+    """(first epoch, best val minFDE, its epoch, clock) from RUN/last.pt, or a fresh start."""
+    last = out / "last.pt"
+    if resume and last.is_file():
+        state = torch.load(last, weights_only=True, map_location=run.device)
+        run.model.load_state_dict(state["model"])
+        run.opt.load_state_dict(state["optimizer"])
+        run.sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["rng"])
+        if run.world.main:
+            console.print(f"resuming {out} after epoch {state['epoch'] + 1}")
+        clock = _Clock(state["spent_s"], state["cpu_s"])
+        return state["epoch"] + 1, state["best"], state["best_epoch"], clock
+    if run.world.main:
+        if resume:
+            console.print(f"[yellow]warning:[/] nothing to resume in {out}; starting fresh")
+        for old in ("metrics.csv", "last.pt", "best.pt"):
+            (out / old).unlink(missing_ok=True)
+    return 0, float("inf"), -1, _Clock()
+
+
+def _learning_rate(cfg: TrainConfig, progress: float) -> float | None:
+    """The cosine schedule's lr at ``progress`` (0..1) of the run; None: the plateau rule decides."""
+    if cfg.schedule != "cosine":
+        return None
+    return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+
+def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, float], bool]:
+    """One epoch (or until the budget ends): (steps, summed losses, stopped by the budget)."""
+    cfg = run.cfg
+    sampler = epoch_batches(run.train_ds, cfg.batch_size, cfg.seed, epoch, run.world)
+    loader = DataLoader(run.train_ds, batch_sampler=sampler, collate_fn=identity_collate)
+    run.model.train()
+    sums = {"loss": 0.0, "reg": 0.0, "cls": 0.0}
+    steps = 0
+    t_epoch = time.perf_counter()
+    with progress_bar(disable=not run.world.main) as bar:
+        task = bar.add_task(f"epoch {epoch + 1}/{cfg.epochs}", total=len(sampler), rate="")
+        for batch in loader:
+            batch = {k: v.to(run.device) for k, v in batch.items()}
+            progress = max(run.done_steps / run.total_steps, clock.used())
+            lr = _learning_rate(cfg, progress)
+            if lr is not None:
+                for group in run.opt.param_groups:
+                    group["lr"] = lr
+            if progress < cfg.context_warmup:
+                batch = without_context(batch)
+            pred, logits, _ = run.net(batch)
+            loss, info = wta_loss(pred, logits, batch["future"], cfg.beta)
+            run.opt.zero_grad()
+            loss.backward()
+            run.opt.step()
+            steps += 1
+            run.done_steps += 1
+            run.seen += len(batch["future"])
+            for k in sums:
+                sums[k] += info[k]
+            rate = steps * cfg.batch_size / (time.perf_counter() - t_epoch)
+            bar.update(task, advance=1, rate=f"loss {info['loss']:.3f}, {rate:.0f} {run.unit}/s")
+            if any_rank(clock.used() > 1.0, run.world):
+                return steps, sums, True
+    return steps, sums, False
+
+
+def _log_epoch(out: Path, row: dict, board) -> None:
+    """metrics.csv, TensorBoard (when installed) and the console line of one epoch."""
+    _append_csv(out / "metrics.csv", row)
+    if board is not None:
+        for k, v in row.items():
+            if k != "epoch":
+                board.add_scalar(k, v, row["epoch"])
+        board.flush()
+    console.print("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+
+
+def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,
+         resume: bool, world: World) -> FitReport:
+    train_ds = open_split(model_name, store_dir(data, "train"))
+    val_path = store_dir(data, "val")
+    val_ds = open_split(model_name, val_path) if (val_path / "meta.json").is_file() else None
+    _check(train_ds, data, model_name, train_cfg)
     # The store decides how many past steps a model reads (the map-less mlp's input size).
     model_cfg = dataclasses.replace(model_cfg, history=int(store_meta(train_ds)["config"]["history"]))
     torch.manual_seed(train_cfg.seed)  # the same initial weights on every rank
@@ -199,25 +321,13 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
     opt = make_optimizer(model, train_cfg.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=train_cfg.lr_factor,
                                                        patience=train_cfg.patience - 1, threshold=1e-3)
-    # spent, cpu_spent: wall and CPU seconds used before a resume (CPU: this process, all threads)
-    start_epoch, best, best_epoch, spent, cpu_spent = 0, float("inf"), -1, 0.0, 0.0
+    steps_per_epoch = len(train_ds) // world.size // train_cfg.batch_size
+    run = _Run(model, net, opt, sched, train_ds, train_cfg, device, world,
+               "scenes" if model_name in JOINT else "samples", steps_per_epoch * train_cfg.epochs)
     out.mkdir(parents=True, exist_ok=True)
-    last = out / "last.pt"
-    if resume and last.is_file():
-        state = torch.load(last, weights_only=True, map_location=device)
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        start_epoch, best, best_epoch = state["epoch"] + 1, state["best"], state["best_epoch"]
-        spent, cpu_spent = state["spent_s"], state["cpu_s"]
-        torch.set_rng_state(state["rng"])
-        if world.main:
-            console.print(f"resuming {out} after epoch {state['epoch'] + 1}")
-    elif world.main:
-        if resume:
-            console.print(f"[yellow]warning:[/] nothing to resume in {out}; starting fresh")
-        for old in ("metrics.csv", "last.pt", "best.pt"):
-            (out / old).unlink(missing_ok=True)
+    start_epoch, best, best_epoch, clock = _start_or_resume(run, out, resume)
+    clock.budget, clock.cpu_budget = train_cfg.time_budget_min * 60.0, train_cfg.cpu_budget_min * 60.0
+    run.done_steps = start_epoch * steps_per_epoch
     if world.main:
         (out / "config.json").write_text(json.dumps({
             "model": model_name, "model_config": dataclasses.asdict(model_cfg),
@@ -226,95 +336,42 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
         }, indent=1))
     val_idx = _val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
     board = _tensorboard(out) if world.main else None
-    t_start, cpu_start = time.perf_counter(), time.process_time()
-    budget, cpu_budget = train_cfg.time_budget_min * 60.0, train_cfg.cpu_budget_min * 60.0
-
-    def budget_used() -> float:
-        """Share of the tighter of the wall and CPU budgets used so far (0 without budgets)."""
-        wall = (spent + time.perf_counter() - t_start) / budget if budget else 0.0
-        cpu = (cpu_spent + time.process_time() - cpu_start) / cpu_budget if cpu_budget else 0.0
-        return max(wall, cpu)
-
     # A run resumed after its budget was spent has nothing left to do (and must not train a step).
-    spent_already = start_epoch > 0 and budget_used() >= 1.0
-    seen, train_time, by_budget, epoch = 0, 0.0, spent_already, start_epoch - 1
-    steps_per_epoch = len(train_ds) // world.size // train_cfg.batch_size
-    total_steps = steps_per_epoch * train_cfg.epochs
-    done_steps = start_epoch * steps_per_epoch
-    unit = "scenes" if model_name in JOINT else "samples"
+    spent_already = start_epoch > 0 and clock.used() >= 1.0
+    train_time, by_budget, epoch = 0.0, spent_already, start_epoch - 1
     for epoch in range(start_epoch, start_epoch if spent_already else train_cfg.epochs):
-        sampler = epoch_batches(train_ds, train_cfg.batch_size, train_cfg.seed, epoch, world)
-        loader = DataLoader(train_ds, batch_sampler=sampler, collate_fn=identity_collate)
-        model.train()
-        sums = {"loss": 0.0, "reg": 0.0, "cls": 0.0}
-        steps = 0
         t_epoch = time.perf_counter()
-        with progress_bar(disable=not world.main) as bar:
-            task = bar.add_task(f"epoch {epoch + 1}/{train_cfg.epochs}", total=len(sampler), rate="")
-            for batch in loader:
-                batch = {k: v.to(device) for k, v in batch.items()}
-                progress = max(done_steps / total_steps, budget_used())
-                if train_cfg.schedule == "cosine":
-                    for group in opt.param_groups:
-                        group["lr"] = train_cfg.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
-                if progress < train_cfg.context_warmup:
-                    batch = without_context(batch)
-                pred, logits, _ = net(batch)
-                loss, info = wta_loss(pred, logits, batch["future"], train_cfg.beta)
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-                steps += 1
-                done_steps += 1
-                seen += len(batch["future"])
-                for k in sums:
-                    sums[k] += info[k]
-                rate = steps * train_cfg.batch_size / (time.perf_counter() - t_epoch)
-                bar.update(task, advance=1, rate=f"loss {info['loss']:.3f}, {rate:.0f} {unit}/s")
-                if any_rank(budget_used() > 1.0, world):
-                    by_budget = True
-                    break
+        steps, sums, by_budget = _train_epoch(run, epoch, clock)
         train_time += time.perf_counter() - t_epoch
         refresh_batchnorm(model, train_ds, max(train_cfg.batch_size, 32), seed=train_cfg.seed * 1000 + epoch)
         row = {"epoch": epoch + 1, "steps": steps, "lr": opt.param_groups[0]["lr"],
-               "wall_s": round(spent + time.perf_counter() - t_start, 1),
-               "cpu_s": round(cpu_spent + time.process_time() - cpu_start, 1),
+               "wall_s": round(clock.wall_s(), 1), "cpu_s": round(clock.cpu_s(), 1),
                **{f"train_{k}": v / max(steps, 1) for k, v in sums.items()}}
         # Every rank validates the same subset with the same weights, so plateau decisions agree.
+        improved = val_ds is None
         if val_ds is not None:
             val = validate(model, val_ds, val_idx, device)
             row |= {f"val_{k}": v for k, v in val.items()}
             if train_cfg.schedule == "plateau":
                 sched.step(val["minFDE"])
-            if val["minFDE"] < best:
-                best, best_epoch = val["minFDE"], epoch + 1
-                if world.main:
-                    torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
-        else:
+            improved = val["minFDE"] < best
+            best = min(best, val["minFDE"])
+        if improved:
+            best_epoch = epoch + 1
             if world.main:
                 torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
-            best_epoch = epoch + 1
-        if not world.main:
-            if by_budget:
-                break
-            continue
-        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                    "epoch": epoch, "best": best, "best_epoch": best_epoch, "rng": torch.get_rng_state(),
-                    "spent_s": spent + time.perf_counter() - t_start,
-                    "cpu_s": cpu_spent + time.process_time() - cpu_start}, last)
-        _append_csv(out / "metrics.csv", row)
-        if board is not None:
-            for k, v in row.items():
-                if k != "epoch":
-                    board.add_scalar(k, v, epoch + 1)
-            board.flush()
-        console.print("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+        if world.main:
+            torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                        "epoch": epoch, "best": best, "best_epoch": best_epoch, "rng": torch.get_rng_state(),
+                        "spent_s": clock.wall_s(), "cpu_s": clock.cpu_s()}, out / "last.pt")
+            _log_epoch(out, row, board)
         if by_budget:
-            console.print("time budget reached")
+            if world.main:
+                console.print("time budget reached")
             break
     barrier(world)  # rank 0's files are complete before any rank returns
     best_row = _best_row(out / "metrics.csv", best_epoch)
-    return FitReport(epoch + 1, best_epoch, best_row, seen / max(train_time, 1e-9), by_budget)
+    return FitReport(epoch + 1, best_epoch, best_row, run.seen / max(train_time, 1e-9), by_budget)
 
 
 def _tensorboard(out: Path):
