@@ -187,8 +187,9 @@ class _Clock:
     cpu_spent: float = 0.0  # CPU seconds (this process, all threads) before this process
     budget: float = 0.0  # wall seconds; 0: none
     cpu_budget: float = 0.0
-    t_start: float = dataclasses.field(default_factory=time.perf_counter)
-    cpu_start: float = dataclasses.field(default_factory=time.process_time)
+    # Looked up at each call, not bound at import, so a test's fake clock reaches the start too.
+    t_start: float = dataclasses.field(default_factory=lambda: time.perf_counter())
+    cpu_start: float = dataclasses.field(default_factory=lambda: time.process_time())
 
     def wall_s(self) -> float:
         return self.spent + time.perf_counter() - self.t_start
