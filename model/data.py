@@ -19,11 +19,16 @@ Batch = dict[str, torch.Tensor]
 
 
 class StoreDataset(Dataset):
-    """Samples of one split's store, decoded to float32 metres."""
+    """Samples of one split's store, decoded to float32 metres.
 
-    def __init__(self, path: Path) -> None:
+    A sample's rows beyond its context (its joint-only rows: joint co-candidates chosen with
+    knowledge of the future) are padding unless ``joint_rows``; only joint models read them.
+    """
+
+    def __init__(self, path: Path, joint_rows: bool = False) -> None:
         self.meta, self.arrays = open_store(path)
         self.kinds = len(self.meta["kinds"])
+        self.joint_rows = joint_rows
 
     def __len__(self) -> int:
         return int(self.meta["count"])
@@ -38,6 +43,8 @@ class StoreDataset(Dataset):
         tracks = np.empty((b, n, 3, h), dtype=np.float32)
         np.multiply(a["tracks_xy"].transpose(0, 1, 3, 2), np.float32(0.01), out=tracks[:, :, :2])
         tracks[:, :, 2] = a["tracks_mask"]
+        if not self.joint_rows:
+            tracks[np.arange(n)[None, :] >= a["context_rows"][:, None].astype(np.int64)] = 0.0
         q_len, kind = a["map_len"], a["map_kind"]
         vec_valid = np.arange(a["map_xy"].shape[2])[None, None, :] < q_len[..., None]  # (B, Q, L)
         map_t = np.empty((*a["map_xy"].shape[:3], 4 + self.kinds), dtype=np.float32)
@@ -50,7 +57,7 @@ class StoreDataset(Dataset):
             "future": torch.from_numpy(a["future"].astype(np.float32) * np.float32(0.01)),
             "map": torch.from_numpy(map_t),
             "map_mask": torch.from_numpy(vec_valid),
-            "agent_mask": torch.from_numpy(a["tracks_mask"].any(axis=-1)),
+            "agent_mask": torch.from_numpy(tracks[:, :, 2].any(axis=-1)),
             "scalars": torch.from_numpy(a["scalars"]),
             "origin": torch.from_numpy(a["origin"]),
         }
@@ -75,7 +82,7 @@ class JointStoreDataset(Dataset):
     candidates' rows (see :mod:`model.joint`) with ``scene``, ``cand``, ``context``, ``joint_k``."""
 
     def __init__(self, path: Path) -> None:
-        self.rows_ds = StoreDataset(path)
+        self.rows_ds = StoreDataset(path, joint_rows=True)
         self.rows, self.context = open_joint(path)
         self.k = (self.rows >= 0).sum(axis=1)
 

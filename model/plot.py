@@ -36,9 +36,9 @@ def plot_prediction(run: Path, data: Path, sample_id: str, png: Path) -> None:
 
     store, row = find_sample(data, sample_id)
     model, config = load_run(run)
-    ds = StoreDataset(store)
-    batch = ds.__getitems__([row])
     source = open_split(config["model"], store)
+    ds = StoreDataset(store, joint_rows=isinstance(source, JointStoreDataset))  # draw what the model reads
+    batch = ds.__getitems__([row])
     if isinstance(source, JointStoreDataset):  # the scene whose virtual ego this sample is
         scenes = np.flatnonzero(source.rows[:, 0] == row)
         if not len(scenes):

@@ -7,8 +7,11 @@ inverse bicycle model, the 3 s future of i (the label), the Q nearest map chunks
 
 A joint sample (window, virtual ego) references its K candidates' single-agent samples by id
 and carries the K x K index of agent j's row in candidate k's track list. To make that index
-always valid, every target's neighbour list starts with the candidates it shares a joint set
-with (whatever their distance), then the nearest other agents within the radius.
+always valid without telling single-agent models the future, a target's rows are: the target, its
+context (the nearest agents within the radius at t0, nearest first: all a single-agent model
+reads, ``num_neighbours``), then the joint-only rows (candidates it shares a joint set with that
+are not in its context, ``num_joint_only``). Joint candidates are chosen over the whole window,
+future included, so only joint models may read those rows.
 """
 
 from __future__ import annotations
@@ -43,12 +46,19 @@ def joint_id(info: RecordingInfo, t0_step: int, ego: int) -> str:
 
 
 def _neighbour_lists(grid: Grid, t0: int, tgt: np.ndarray, required: list[set[int]], cfg: SampleConfig
-                     ) -> np.ndarray:
-    """(T, N) agent indices per target (target first, then required, then nearest), -1 padded."""
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(T, N) agent indices per target (target, context, joint-only rows; -1 padded) and (T,) the
+    size of each context.
+
+    The context is the nearest agents within the radius at t0 (DESIGN 4). Joint-only rows are
+    the target's joint co-candidates outside it, nearest first. When both do not fit in N rows,
+    the context gives up its farthest agents, so it stays a nearest-first prefix.
+    """
     here = np.flatnonzero(grid.present[:, t0])
     pos = np.stack([grid.x[:, t0], grid.y[:, t0]], axis=-1)
     d = np.linalg.norm(pos[tgt][:, None] - pos[here][None], axis=-1)  # (T, A_t0)
     out = np.full((len(tgt), cfg.max_agents), -1, dtype=np.int64)
+    sizes = np.zeros(len(tgt), dtype=np.int64)
     for k, i in enumerate(tgt):
         forced = np.fromiter(required[k], dtype=np.int64, count=len(required[k]))
         forced = forced[np.argsort(np.hypot(*(pos[forced] - pos[i]).T), kind="stable")] if len(forced) else forced
@@ -58,17 +68,24 @@ def _neighbour_lists(grid: Grid, t0: int, tgt: np.ndarray, required: list[set[in
                              f"max_agents - 1 = {cfg.max_agents - 1}; raise max_agents or lower joint_max_agents")
         order = np.argsort(d[k], kind="stable")
         near = here[order][d[k][order] <= cfg.agent_radius_m]
-        near = near[(near != i) & ~np.isin(near, forced)]
-        row = np.concatenate([[i], forced, near])[: cfg.max_agents]
+        near = near[near != i]
+        size = min(len(near), cfg.max_agents - 1)
+        while True:  # ends: with no context, the joint-only rows are the forced ones, which fit
+            extra = forced[~np.isin(forced, near[:size])]
+            if size + len(extra) <= cfg.max_agents - 1:
+                break
+            size -= 1
+        row = np.concatenate([[i], near[:size], extra])
         out[k, : len(row)] = row
-    return out
+        sizes[k] = size
+    return out, sizes
 
 
 def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: SampleConfig
                   ) -> tuple[pa.Table | None, pa.Table | None]:
     """All single-agent samples and joint samples of one recording (None when it has none)."""
     h, f, n_agents = cfg.history, cfg.future, cfg.max_agents
-    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     joints: list[dict[str, list]] = []
     for start in window_starts(grid, cfg):
         tgt = targets(grid, start, cfg)
@@ -82,8 +99,8 @@ def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: Sampl
         for group in cands:
             for a in group:
                 required[slot[a]].update(int(b) for b in group if b != a)
-        nbr = _neighbour_lists(grid, t0, tgt, required, cfg)
-        rows.append((tgt, nbr, np.full(len(tgt), t0)))
+        nbr, context = _neighbour_lists(grid, t0, tgt, required, cfg)
+        rows.append((tgt, nbr, np.full(len(tgt), t0), context))
         row_of = {int(a): {int(b): r for r, b in enumerate(nbr[k]) if b >= 0} for k, a in enumerate(tgt)}
         for group in cands:
             ids = [int(grid.track_id[a]) for a in group]
@@ -98,6 +115,7 @@ def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: Sampl
     tgt_all = np.concatenate([r[0] for r in rows])
     nbr_all = np.concatenate([r[1] for r in rows])
     t0_all = np.concatenate([r[2] for r in rows])
+    context_all = np.concatenate([r[3] for r in rows])
     parts = [_tensors(grid, chunks, tgt_all[b:b + BATCH], nbr_all[b:b + BATCH], t0_all[b:b + BATCH], cfg)
              for b in range(0, len(tgt_all), BATCH)]
     cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
@@ -124,7 +142,8 @@ def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: Sampl
         "past_v_start": pa.array(cat["past_v_start"], f32),
         "heading_end_local": pa.array(cat["heading_end"], f32),
         "speed_end": pa.array(cat["speed_end"], f32),
-        "num_neighbours": pa.array(cat["num_neighbours"], pa.int16()),
+        "num_neighbours": pa.array(context_all, pa.int16()),
+        "num_joint_only": pa.array(cat["rows"] - 1 - context_all, pa.int16()),
         "num_polylines": pa.array(cat["num_polylines"], pa.int16()),
         "neighbour_ids": pa.FixedSizeListArray.from_arrays(pa.array(cat["neighbour_ids"].ravel(), pa.int64()),
                                                            n_agents),
@@ -182,7 +201,7 @@ def _tensors(grid: Grid, chunks: MapChunks, tgt: np.ndarray, nbr: np.ndarray, t0
         "x0": origin[:, 0], "y0": origin[:, 1], "psi0": psi0, "vel": vel,
         "past_psi_start": psi_start, "past_v_start": speed[:, 0],
         "heading_end": wrap(grid.heading[tgt, end] - psi0), "speed_end": np.hypot(grid.vx[tgt, end], grid.vy[tgt, end]),
-        "num_neighbours": (nbr >= 0).sum(axis=1) - 1, "num_polylines": n_poly,
+        "rows": (nbr >= 0).sum(axis=1), "num_polylines": n_poly,
         "neighbour_ids": np.where(nbr >= 0, grid.track_id[safe[..., 0]], -1),
         "tracks": tracks, "actions": actions, "future": fut, "map": map_t,
     }

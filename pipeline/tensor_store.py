@@ -7,7 +7,8 @@ centimetres (at most 5 mm rounding error; int32 when the map radius allows coord
 default sample instead of 25 KB of float32. ``meta.json`` carries the fingerprint of the shards
 it was built from, so a stale store is detected and rebuilt.
 
-Layout of ``store/<split>/``: tracks_xy (S, N, H, 2), tracks_mask (S, N, H), actions (S, H-1, 2),
+Layout of ``store/<split>/``: tracks_xy (S, N, H, 2), tracks_mask (S, N, H), context_rows (S,) (the
+target and its context: the rows a single-agent model reads; the rest are joint-only), actions (S, H-1, 2),
 future (S, F, 2), map_xy (S, Q, L, 4), map_kind (S, Q) (-1: padding), map_len (S, Q),
 scalars (S, len(SCALARS)), origin (S, 3) (x0, y0, psi0, float64), index.parquet (ids; not read
 while training), meta.json. With joint samples (``starnet sample --joint``) also joint_rows
@@ -34,8 +35,12 @@ from pipeline.vectorize import KINDS
 
 SCALARS = ("v0", "vx0_local", "vy0_local", "length", "width", "past_psi_start", "past_v_start",
            "heading_end_local", "speed_end")
-INDEX_COLUMNS = ("sample_id", "recording", "track_id", "t0_step", "agent_class", "num_neighbours", "num_polylines")
-STORE_VERSION = 1
+INDEX_COLUMNS = ("sample_id", "recording", "track_id", "t0_step", "agent_class", "num_neighbours", "num_joint_only",
+                 "num_polylines")
+#: 2: context_rows (the rows a single-agent model reads) apart from the joint-only rows.
+STORE_VERSION = 2
+ARRAYS = ("tracks_xy", "tracks_mask", "context_rows", "actions", "future", "map_xy", "map_kind", "map_len", "scalars",
+          "origin")
 
 
 def shard_paths(data: Path, split: str, table: str = "samples") -> list[Path]:
@@ -95,10 +100,12 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
     tmp.mkdir(parents=True)
     shapes = {
         "tracks_xy": ((total, n, h, 2), xy_t), "tracks_mask": ((total, n, h), np.uint8),
+        "context_rows": ((total,), np.uint8),
         "actions": ((total, h - 1, 2), np.float16), "future": ((total, f, 2), xy_t),
         "map_xy": ((total, q, l_, 4), xy_t), "map_kind": ((total, q), np.int8), "map_len": ((total, q), np.uint8),
         "scalars": ((total, len(SCALARS)), np.float32), "origin": ((total, 3), np.float64),
     }
+    assert set(shapes) == set(ARRAYS)
     try:
         arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", mode="w+", dtype=dt, shape=shape)
                   for k, (shape, dt) in shapes.items()}
@@ -115,6 +122,7 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
                 tracks = col("tracks").reshape(m, n, 3, h)
                 arrays["tracks_xy"][sl] = _centimetres(tracks[:, :, :2].transpose(0, 1, 3, 2), xy_t, str(path))
                 arrays["tracks_mask"][sl] = tracks[:, :, 2] > 0.5
+                arrays["context_rows"][sl] = batch.column("num_neighbours").to_numpy() + 1
                 arrays["actions"][sl] = col("actions").reshape(m, h - 1, 2)
                 arrays["future"][sl] = _centimetres(col("future").reshape(m, f, 2), xy_t, str(path))
                 mp = col("map").reshape(m, q, l_, 4 + len(KINDS))
@@ -190,5 +198,7 @@ def open_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
     if not meta_file.is_file():
         raise InputError(path, "no tensor store here (run 'starnet sample')")
     meta = json.loads(meta_file.read_text())
-    names = ("tracks_xy", "tracks_mask", "actions", "future", "map_xy", "map_kind", "map_len", "scalars", "origin")
-    return meta, {k: np.load(path / f"{k}.npy", mmap_mode="r") for k in names}
+    if meta.get("version") != STORE_VERSION:
+        raise InputError(path, f"tensor store version {meta.get('version')}, this StarNet reads {STORE_VERSION} "
+                               "(run 'starnet sample' to rebuild it)")
+    return meta, {k: np.load(path / f"{k}.npy", mmap_mode="r") for k in ARRAYS}

@@ -62,12 +62,54 @@ def test_known_windows_targets_and_joint_sets(tmp_path: Path) -> None:
     assert sets[(25, 1)] == [1, 4, 2]  # by minimum distance: D comes to 10.6 m, B stays at 15 m
     assert sets[(25, 2)] == [2, 1]  # D gets no closer to B than 25 m
     assert sets[(25, 3)] == [3]
-    # D is 70 m from A at t0 = 25 (beyond the 50 m radius), yet it is in A's context: forced.
-    nbrs = dict(con.execute("SELECT track_id, neighbour_ids FROM samples WHERE t0_step = 25").fetchall())
-    d_at_t0 = abs(tracks[4][0][24] - tracks[1][0][24])
-    assert d_at_t0 > CFG.agent_radius_m
-    assert 4 in nbrs[1] and nbrs[1][0] == 1
-    assert 3 not in nbrs[1]  # 190 m away: beyond the radius and in no joint set with A
+    # D is 66 m from A at t0 = 25, beyond the 50 m radius: not in A's context (what a single-agent
+    # model reads), but a joint-only row after it, so the joint index stays valid.
+    rows = {tid: (ids, ctx, extra) for tid, ids, ctx, extra in con.execute(
+        "SELECT track_id, neighbour_ids, num_neighbours, num_joint_only FROM samples WHERE t0_step = 25").fetchall()}
+    assert abs(tracks[4][0][24] - tracks[1][0][24]) > CFG.agent_radius_m
+    assert rows[1][0][:4] == [1, 2, 4, -1] and rows[1][1:] == (1, 1)  # C (166 m, no joint set): absent
+    # A's set {A, D, B} makes D joint-only for B (81 m) and both A (66 m) and B for D, nearest first.
+    assert rows[2][0][:4] == [2, 1, 4, -1] and rows[2][1:] == (1, 1)
+    assert rows[4][0][:4] == [4, 1, 2, -1] and rows[4][1:] == (0, 2)
+    assert con.execute("SELECT sum(num_neighbours) FROM samples").fetchone()[0] == sum(
+        len([b for b in (1, 2, 4) if b != a and abs(tracks[a][0][t] - tracks[b][0][t]) <= CFG.agent_radius_m])
+        for a in (1, 2, 4) for t in (24, 39, 54, 69))  # every context is the radius at t0, C never near
+    _single_agent_models_do_not_read_joint_only_rows(data, con)
+
+
+def _single_agent_models_do_not_read_joint_only_rows(data: Path, con) -> None:
+    """Moving A's joint-only row (D) leaves a single-agent model's prediction for A unchanged;
+    moving its context row (B) does not, and the joint dataset still serves D's row."""
+    import torch
+
+    from model.data import JointStoreDataset
+    from model.starnet import StarNet
+    from tests.fakes import SMALL
+
+    ids = pl.read_parquet(data / "store" / "train" / "index.parquet")["sample_id"].to_list()
+    row = ids.index(con.execute("SELECT sample_id FROM samples WHERE t0_step = 25 AND track_id = 1").fetchone()[0])
+    torch.manual_seed(0)
+    model = StarNet(SMALL).eval()
+    ds = StoreDataset(data / "store" / "train")
+    joint = JointStoreDataset(data / "store" / "train")
+
+    def moved(source: StoreDataset, agent_row: int) -> dict:
+        xy = np.array(source.arrays["tracks_xy"])
+        xy[row, agent_row] += 300
+        source.arrays = source.arrays | {"tracks_xy": xy}
+        return source.__getitems__([row])
+
+    base = ds.__getitems__([row])
+    assert base["agent_mask"][0].tolist()[:3] == [True, True, False]
+    with torch.no_grad():
+        out = model(base)[0]
+        torch.testing.assert_close(model(moved(StoreDataset(data / "store" / "train"), 2))[0], out)
+        assert (model(moved(StoreDataset(data / "store" / "train"), 1))[0] - out).abs().max() > 1e-4
+    as_stored = joint.rows_ds.__getitems__([row])
+    served = moved(joint.rows_ds, 2)
+    assert served["agent_mask"][0].tolist()[:3] == [True, True, True]
+    torch.testing.assert_close(served["tracks"][0, 2, :2] - as_stored["tracks"][0, 2, :2],
+                               torch.full((2, 25), 3.0), atol=1e-4, rtol=0)
 
 
 def test_store_size_precision_and_staleness(tmp_path: Path) -> None:
