@@ -99,7 +99,8 @@ def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size
 def refresh_batchnorm(model: torch.nn.Module, ds: Dataset, batch_size: int, batches: int = 100, seed: int = 0
                       ) -> None:
     """Re-estimate every BatchNorm's running statistics on ``batches`` random training batches with
-    the current weights (precise BN), leaving the weights untouched.
+    the current weights (precise BN), leaving the weights untouched; on a dataset smaller than
+    that, on as many batches as make one pass over it.
 
     Why: the running averages collected during an epoch describe weights that kept moving; with
     the decoder's BN after unnormalised embeddings they lag far enough behind that eval-mode
@@ -117,7 +118,7 @@ def refresh_batchnorm(model: torch.nn.Module, ds: Dataset, batch_size: int, batc
     rng = np.random.default_rng(seed)
     model.train()
     with torch.no_grad():
-        for _ in range(batches):
+        for _ in range(min(batches, -(-len(ds) // batch_size))):
             idx = rng.integers(0, len(ds), batch_size).tolist()
             model({k: v.to(device) for k, v in ds.__getitems__(idx).items()})
     for m, momentum in zip(norms, momenta, strict=True):

@@ -2,9 +2,25 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+# One BLAS/OpenMP thread per test process (and the CLI subprocesses it starts): the suite runs two
+# processes on two cores (pytest-xdist), where two threads each would only contend.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+#: Fixtures built once per process from the full shared data: the tests that use them run on one
+#: xdist worker (``--dist loadgroup``), so the data is staged and sampled once, not once a worker.
+SHARED_FIXTURES = {"interaction_raw", "staged_interaction", "sampled_interaction"}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if SHARED_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.xdist_group("shared_interaction"))
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"

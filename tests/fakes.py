@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,9 @@ def killed_at_rename(n: int, call: str) -> str:
 
 #: A model small enough for tests to train in seconds (the real sizes are tested for shape only).
 SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
+#: SMALL as the cpu recipe trains it (MLP track encoders, nearest 8 chunks / 4 neighbours): a tenth
+#: of the CPU, for the tests of the training loop itself (schedules, budgets, resume, seeds).
+CHEAP = dataclasses.replace(SMALL, map_chunks=8, neighbours=4, track_encoder="mlp")
 
 
 def fit_batch(model, batch: dict, steps: int, lr: float = 3e-3) -> float:

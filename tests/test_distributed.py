@@ -16,11 +16,11 @@ REPO = Path(__file__).resolve().parents[1]
 SCRIPT = """
 import sys
 from pathlib import Path
-from model.config import ModelConfig, TrainConfig
+from model.config import TrainConfig
 from model.train import fit
 
-small = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
-fit(Path(sys.argv[1]), Path(sys.argv[2]), "starnet", small,
+from tests.fakes import CHEAP
+fit(Path(sys.argv[1]), Path(sys.argv[2]), "starnet", CHEAP,
     TrainConfig(epochs=int(sys.argv[3]), batch_size=16, lr=1e-3, max_val_samples=64), resume=True)
 """
 

@@ -21,7 +21,7 @@ from model.metrics import joint_metrics
 from model.plot import plot_prediction
 from model.train import fit
 from pipeline.tensor_store import open_store
-from tests.fakes import SMALL
+from tests.fakes import CHEAP, SMALL
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -104,7 +104,7 @@ def test_the_mask_changes_what_a_candidate_sees(sim_data: Path) -> None:
 
 
 def test_fit_and_evaluate_joint_starnet(sim_data: Path, tmp_path: Path) -> None:
-    report = fit(sim_data, tmp_path / "run", "joint-starnet", SMALL, TrainConfig(epochs=1, batch_size=8, lr=1e-3))
+    report = fit(sim_data, tmp_path / "run", "joint-starnet", CHEAP, TrainConfig(epochs=1, batch_size=8, lr=1e-3))
     assert report.epochs_run == 1 and np.isfinite(report.best_val["val_minADE"])
     results = evaluate_run(tmp_path / "run", sim_data, "val")
     meta, _ = open_store(sim_data / "store" / "val")

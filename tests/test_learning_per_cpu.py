@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 from dataclasses import replace
@@ -20,7 +21,7 @@ from model.run import load_run
 from model.starnet import StarNet
 from model.train import fit
 from pipeline.errors import InputError
-from tests.fakes import SMALL, fit_batch
+from tests.fakes import CHEAP, SMALL, fit_batch
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -56,10 +57,12 @@ def test_cli_fit_recipe_errors_and_threads(sim_data: Path, tmp_path: Path) -> No
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert len((proc.stdout + proc.stderr).strip().splitlines()) == 1 and "fastest" in proc.stdout + proc.stderr
     assert not (tmp_path / "x").exists()
-    # The default recipe with one epoch and the mlp: config.json says what was trained, on how many threads.
+    # The default recipe with one epoch and the mlp: config.json says what was trained, on how many
+    # threads (the recipe's one, whatever the environment asks for).
     run = tmp_path / "mlp"
+    two = os.environ | {"OMP_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"}
     proc = subprocess.run([*cli, "--out", str(run), "--model", "mlp", "--epochs", "1", "--batch-size", "16"],
-                          capture_output=True, text=True, cwd=REPO, timeout=600)
+                          capture_output=True, text=True, cwd=REPO, timeout=600, env=two)
     assert proc.returncode == 0, proc.stderr
     config = json.loads((run / "config.json").read_text())
     assert config["model"] == "mlp" and config["train_config"]["batch_size"] == 16
@@ -154,7 +157,7 @@ def test_without_context_is_the_masked_model(sim_data: Path, name: str) -> None:
 
 def test_context_warmup_trains_and_refuses_joint_models(sim_data: Path, tmp_path: Path) -> None:
     cfg = TrainConfig(epochs=2, batch_size=16, lr=1e-3, schedule="cosine", context_warmup=0.5)
-    report = fit(sim_data, tmp_path / "warm", "starnet", SMALL, cfg)
+    report = fit(sim_data, tmp_path / "warm", "starnet", CHEAP, cfg)
     assert report.epochs_run == 2
     with pytest.raises(InputError, match="context-warmup"):
         fit(sim_data, tmp_path / "joint", "joint-starnet", SMALL, cfg)

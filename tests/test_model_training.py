@@ -18,7 +18,7 @@ from model.run import load_run
 from model.starnet import StarNet
 from model.train import fit, predict
 from pipeline.errors import InputError
-from tests.fakes import SMALL, fit_batch
+from tests.fakes import CHEAP, SMALL, fit_batch
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -64,18 +64,19 @@ def test_small_model_overfits_32_real_samples(sampled_interaction: Path) -> None
     torch.manual_seed(0)
     ds = StoreDataset(sampled_interaction / "store" / "train")
     batch = ds.__getitems__(list(range(0, 32 * 997, 997)))
-    model = StarNet(SMALL)
-    ade = fit_batch(model, batch, 600)
+    cfg = CHEAP
+    model = StarNet(cfg)
+    ade = fit_batch(model, batch, 200)
     assert ade < 0.15, ade  # from about 1.3 m at the start
     with torch.no_grad():
         _, _, actions = model(batch)
-    assert actions[..., 1].abs().max() <= np.pi / 4 and actions[..., 0].abs().max() <= SMALL.max_accel
+    assert actions[..., 1].abs().max() <= np.pi / 4 and actions[..., 0].abs().max() <= cfg.max_accel
 
 
 def _fit(data: Path, out: Path, **kw) -> None:
     cfg = TrainConfig(epochs=kw.pop("epochs", 1), batch_size=16, lr=1e-3, seed=kw.pop("seed", 0),
                       schedule=kw.pop("schedule", "plateau"), cpu_budget_min=kw.pop("cpu_budget_min", 0.0))
-    fit(data, out, "starnet", SMALL, cfg, **kw)
+    fit(data, out, "starnet", CHEAP, cfg, **kw)
 
 
 def test_cosine_schedule_anneals_over_the_epochs(sim_data: Path, tmp_path: Path) -> None:
