@@ -196,6 +196,12 @@ def fit(
                                              "(not in the paper: a fraction of the CPU per track)."),
     neighbours: int | None = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
                                           "(0: all; joint candidates are always kept)."),
+    init: Path | None = typer.Option(None, "--init", help="Start from another run's best weights: every tensor "
+                                     "whose name and shape match (joint-StarNet from a StarNet run gets all but "
+                                     "the Joint MHA)."),
+    joint_residual: bool | None = typer.Option(None, "--joint-residual/--no-joint-residual",
+                                               help="Not in the paper: joint-StarNet adds the Joint MHA's output to "
+                                               "z^k_k, starting as the identity (for --init from StarNet)."),
 ) -> None:
     """Train a model under a CPU (or wall) budget: Adam, validation every epoch, checkpoints.
 
@@ -204,6 +210,8 @@ def fit(
       starnet fit --data staged --model starnet --out runs/starnet --cpu-budget 120
 
       starnet fit --data staged --model mlp --out runs/mlp --cpu-budget 10
+
+      starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint --cpu-budget 60
 
       starnet fit --data staged --out runs/paper --recipe paper --device cuda
 
@@ -216,7 +224,7 @@ def fit(
     chosen = apply_recipe(RECIPES[recipe], size=size, threads=threads,
                           model={"use_map": not no_map, "use_neighbours": not no_neighbours,
                                  "decoder_state": decoder_state, "map_chunks": map_chunks, "neighbours": neighbours,
-                                 "track_encoder": track_encoder},
+                                 "track_encoder": track_encoder, "joint_residual": joint_residual},
                           train={"epochs": epochs, "batch_size": batch_size, "lr": lr, "schedule": schedule,
                                  "seed": seed, "time_budget_min": time_budget, "cpu_budget_min": cpu_budget,
                                  "max_val_samples": max_val_samples, "context_warmup": context_warmup})
@@ -231,7 +239,7 @@ def fit(
     if model != "starnet" and context_warmup is None:
         chosen = dataclasses.replace(chosen, train=dataclasses.replace(chosen.train, context_warmup=0.0))
 
-    report = run(data, out, model, chosen.model, chosen.train, device, resume)
+    report = run(data, out, model, chosen.model, chosen.train, device, resume, init)
     console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "
                   f"{report.samples_per_s:.0f} samples/s -> {out}")
 

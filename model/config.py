@@ -26,14 +26,19 @@ class ModelConfig:
     use_map: bool = True  # ablations: False masks the polylines out
     use_neighbours: bool = True  # False masks the other agents out
     joint_mask: bool = True  # joint-StarNet: False is the no-mask ablation
+    #: Not in the paper (off: the paper's form): joint-StarNet adds the Joint MHA's output to
+    #: z^k_k, with the output projection zero-initialised, so a Joint MHA warm-started on a
+    #: trained StarNet starts as the identity instead of scrambling what the decoder reads.
+    joint_residual: bool = False
     #: Not in the paper (off by default): the decoder also sees the target's current speed and
     #: length, the two numbers the kinematic layer integrates its actions from, instead of
     #: having to recover them from the track embedding.
     decoder_state: bool = False
     #: Not in the paper (0: all): StarNet (and joint-StarNet) read only the first ``map_chunks``
     #: of a sample's stored map chunks and the first ``neighbours`` of its other agents. Both
-    #: are stored nearest first (joint candidates right after the target), so a cap drops the
-    #: farthest context, and the map's star graphs are most of a training step's CPU.
+    #: are stored nearest first (a joint model's candidates outside the context after it, always
+    #: kept), so a cap drops the farthest context, and the map's star graphs are most of a
+    #: training step's CPU.
     map_chunks: int = 0
     neighbours: int = 0
     #: Hidden layers of the map-less ``mlp`` baseline, and the past steps it reads (the store's

@@ -41,6 +41,9 @@ class JointStarNet(StarNet):
     def __init__(self, cfg: ModelConfig, vector_dim: int = 6) -> None:
         super().__init__(cfg, vector_dim)
         self.joint = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
+        if cfg.joint_residual:  # z^k_k + Joint MHA(...), which starts as the identity on z^k_k
+            nn.init.zeros_(self.joint.out_proj.weight)
+            nn.init.zeros_(self.joint.out_proj.bias)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         z, w = self.encode(batch, batch["context"].clamp(min=0))  # (R, K', D): z^k_j of row r's frame k
@@ -60,4 +63,5 @@ class JointStarNet(StarNet):
         flat = tokens.reshape(s, k * k, -1)
         mask = (~allowed).repeat_interleave(self.cfg.heads, dim=0)  # True: not allowed
         out, _ = self.joint(flat, flat, flat, attn_mask=mask, need_weights=False)
-        return out.reshape(s, k, k, -1)[scene, cand, cand]
+        mixed = out.reshape(s, k, k, -1)[scene, cand, cand]
+        return z[torch.arange(len(cand), device=z.device), cand] + mixed if self.cfg.joint_residual else mixed

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -31,3 +34,42 @@ def model_from_config(config: dict) -> nn.Module:
     # JSON turns the config's tuples into lists; settings a run's config lacks take their defaults.
     mc = {k: tuple(v) if isinstance(v, list) else v for k, v in config["model_config"].items()}
     return build_model(config["model"], ModelConfig(**mc))
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """What ``fit --init RUN`` took from another run's best checkpoint."""
+
+    run: str
+    checkpoint_sha256: str
+    loaded: tuple[str, ...]  # tensors of the model set from the checkpoint
+    new: tuple[str, ...]  # tensors that keep their fresh initialisation
+
+    def record(self) -> dict:
+        """The config.json entry of a warm-started run."""
+        return {"run": self.run, "checkpoint_sha256": self.checkpoint_sha256, "loaded": len(self.loaded),
+                "new": list(self.new)}
+
+
+def warm_start(model: nn.Module, init: Path) -> WarmStart:
+    """Set every tensor of ``model`` whose name and shape match RUN/best.pt (``init``); the rest
+    keep their initialisation. Refuses a checkpoint that matches nothing or whose sizes differ."""
+    weights = Path(init) / "best.pt"
+    if not weights.is_file():
+        raise InputError(weights, "missing: --init takes a finished 'starnet fit' run folder")
+    raw = weights.read_bytes()
+    try:
+        state = torch.load(io.BytesIO(raw), weights_only=True, map_location="cpu")["model"]
+    except Exception as err:  # a corrupt or foreign file: say which, not a traceback
+        raise InputError(weights, f"not a StarNet checkpoint ({type(err).__name__})") from None
+    own = model.state_dict()
+    for name, tensor in own.items():
+        if name in state and state[name].shape != tensor.shape:
+            raise InputError(weights, f"{name} is {tuple(state[name].shape)} there and {tuple(tensor.shape)} here: "
+                                      "the runs' sizes differ (--size, --track-encoder)")
+    loaded = tuple(k for k in own if k in state)
+    if not loaded:
+        raise InputError(weights, "no tensor of it matches this model (another model family)")
+    model.load_state_dict(own | {k: state[k] for k in loaded})
+    return WarmStart(str(Path(init).resolve()), hashlib.sha256(raw).hexdigest()[:16], loaded,
+                     tuple(k for k in own if k not in state))

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rich.markup import escape
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 
@@ -28,6 +29,7 @@ from model.distributed import World, any_rank, barrier, epoch_batches, join, lea
 from model.losses import wta_loss
 from model.metrics import summarize
 from model.registry import JOINT, build_model
+from model.run import warm_start
 from pipeline.errors import InputError
 from pipeline.progress import console, human_rate, progress_bar
 from pipeline.tensor_store import SCALARS, store_dir
@@ -166,7 +168,10 @@ def make_optimizer(model: torch.nn.Module, lr: float) -> torch.optim.Optimizer:
 
 
 def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConfig | None = None,
-        train_cfg: TrainConfig | None = None, device: str = "cpu", resume: bool = False) -> FitReport:
+        train_cfg: TrainConfig | None = None, device: str = "cpu", resume: bool = False,
+        init: Path | None = None) -> FitReport:
+    """Train ``model_name`` on DATA's train store into OUT; ``init``: start from another run's
+    best weights (every tensor whose name and shape match, :func:`model.run.warm_start`)."""
     model_cfg = model_cfg or ModelConfig()
     train_cfg = train_cfg or TrainConfig()
     out = Path(out)
@@ -175,7 +180,7 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
     world = join(device)
     device = world.device
     try:
-        return _fit(data, out, model_name, model_cfg, train_cfg, device, resume, world)
+        return _fit(data, out, model_name, model_cfg, train_cfg, device, resume, world, init)
     finally:
         leave(world)
 
@@ -253,6 +258,23 @@ def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, in
     return 0, float("inf"), -1, _Clock()
 
 
+def _initialise(run: _Run, out: Path, init: Path | None, fresh: bool) -> dict | None:
+    """A fresh run with ``init`` takes that run's matching weights; a resumed one keeps the record
+    of what it was initialised from (its weights come from last.pt). config.json's "init"."""
+    if not fresh:
+        previous = out / "config.json"
+        return json.loads(previous.read_text()).get("init") if previous.is_file() else None
+    if init is None:
+        return None
+    warm = warm_start(run.model, init)
+    if run.world.main:
+        modules = sorted({name.rsplit(".", 1)[0] for name in warm.new})
+        new = f" ({', '.join(modules)})" if modules else ""
+        console.print(f"initialised from {escape(str(init))} (best.pt {warm.checkpoint_sha256}): "
+                      f"{len(warm.loaded)} tensors loaded, {len(warm.new)} new{new}")
+    return warm.record()
+
+
 def _learning_rate(cfg: TrainConfig, progress: float) -> float | None:
     """The cosine schedule's lr at ``progress`` (0..1) of the run; None: the plateau rule decides."""
     if cfg.schedule != "cosine":
@@ -309,7 +331,7 @@ def _log_epoch(out: Path, row: dict, board) -> None:
 
 
 def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,
-         resume: bool, world: World) -> FitReport:
+         resume: bool, world: World, init: Path | None) -> FitReport:
     train_ds = open_split(model_name, store_dir(data, "train"))
     val_path = store_dir(data, "val")
     val_ds = open_split(model_name, val_path) if (val_path / "meta.json").is_file() else None
@@ -330,11 +352,12 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
     start_epoch, best, best_epoch, clock = _start_or_resume(run, out, resume)
     clock.budget, clock.cpu_budget = train_cfg.time_budget_min * 60.0, train_cfg.cpu_budget_min * 60.0
     run.done_steps = start_epoch * steps_per_epoch
+    init_record = _initialise(run, out, init, fresh=start_epoch == 0)
     if world.main:
         (out / "config.json").write_text(json.dumps({
             "model": model_name, "model_config": dataclasses.asdict(model_cfg),
             "train_config": dataclasses.asdict(train_cfg), "data": str(Path(data).resolve()), "device": device,
-            "world_size": world.size, "threads": torch.get_num_threads(),
+            "world_size": world.size, "threads": torch.get_num_threads(), "init": init_record,
         }, indent=1))
     val_idx = _val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
     board = _tensorboard(out) if world.main else None

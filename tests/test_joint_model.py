@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import subprocess
 import sys
 from dataclasses import replace
@@ -141,3 +142,44 @@ def test_joint_metrics_on_a_hand_built_scene() -> None:
     out = joint_metrics(pred, gt, np.array([0, 0]), pred, np.array([1.8, 1.8]))
     assert out["scenes"] == 1 and out["minJointADE"] == pytest.approx(0.0) and out["minJointFDE"] == pytest.approx(0)
     assert out["cross_collision"] == pytest.approx(0.5)  # one of the two modes collides
+
+
+def test_warm_start_from_a_starnet_run(sim_data: Path, tmp_path: Path) -> None:
+    """`fit --init`: joint-StarNet from a StarNet run gets everything but the Joint MHA; with the
+    residual form it then predicts exactly what the StarNet run does; mismatches are refused."""
+    from model.run import warm_start
+    from model.starnet import StarNet
+    from pipeline.errors import InputError
+
+    cfg = replace(CHEAP, map_chunks=0, neighbours=0, joint_residual=True)  # no caps: the same rows in both
+    fit(sim_data, tmp_path / "single", "starnet", cfg, TrainConfig(epochs=1, batch_size=16, lr=1e-3))
+    state = torch.load(tmp_path / "single" / "best.pt", weights_only=True)["model"]
+    torch.manual_seed(1)
+    joint = JointStarNet(cfg)
+    warm = warm_start(joint, tmp_path / "single")
+    assert set(warm.loaded) == set(state) and warm.new and all(n.startswith("joint.") for n in warm.new)
+    for name, tensor in joint.state_dict().items():
+        if name in state:
+            torch.testing.assert_close(tensor, state[name], rtol=0, atol=0)
+    single = StarNet(cfg)
+    single.load_state_dict(state)
+    ds = JointStoreDataset(sim_data / "store" / "val")
+    batch = ds.__getitems__(_scenes(ds, [int(ds.k.max())]))
+    with torch.no_grad():
+        torch.testing.assert_close(joint.eval()(batch)[0], single.eval()(batch)[0], atol=1e-5, rtol=1e-5)
+        paper = JointStarNet(replace(cfg, joint_residual=False))
+        warm_start(paper, tmp_path / "single")  # the paper's form replaces z^k_k by the fresh MHA's output
+        assert (paper.eval()(batch)[0] - single(batch)[0]).abs().max() > 1e-3
+    with pytest.raises(InputError, match="sizes differ"):
+        warm_start(JointStarNet(replace(cfg, d_track=64)), tmp_path / "single")
+    with pytest.raises(InputError, match="missing"):
+        warm_start(joint, tmp_path / "nothing")
+    # Through fit: config.json records the run and the checkpoint's hash; a resume keeps the record.
+    fit(sim_data, tmp_path / "joint", "joint-starnet", cfg, TrainConfig(epochs=1, batch_size=8, lr=1e-3,
+                                                                         max_val_samples=16), init=tmp_path / "single")
+    record = json.loads((tmp_path / "joint" / "config.json").read_text())["init"]
+    assert record["run"] == str((tmp_path / "single").resolve())
+    assert record["checkpoint_sha256"] == warm.checkpoint_sha256
+    fit(sim_data, tmp_path / "joint", "joint-starnet", cfg, TrainConfig(epochs=2, batch_size=8, lr=1e-3,
+                                                                         max_val_samples=16), resume=True)
+    assert json.loads((tmp_path / "joint" / "config.json").read_text())["init"] == record
