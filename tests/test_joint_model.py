@@ -16,7 +16,7 @@ import torch
 
 from model.config import TrainConfig
 from model.data import JointStoreDataset
-from model.evaluate import evaluate_run
+from model.evaluate import evaluate_joint_run, evaluate_run
 from model.joint import JointStarNet, joint_attention_mask
 from model.metrics import joint_metrics
 from model.plot import plot_prediction
@@ -122,8 +122,8 @@ def test_fit_and_evaluate_joint_starnet(sim_data: Path, tmp_path: Path) -> None:
     rows = list(csv.DictReader(csv_file.open()))
     assert rows[1]["model"] == "joint-starnet" and float(rows[1]["scenes"]) == meta["joint_count"]
     assert float(rows[1]["inD minADE"]) == pytest.approx(results["overall"]["minADE"])
-    # A joint prediction's mean agent error can only be at least the per-agent best.
-    assert float(rows[1]["minJointADE"]) >= float(rows[1]["inD minADE"]) - 1e-9
+    _, scenes = evaluate_joint_run(tmp_path / "run", sim_data, "val")
+    assert float(rows[1]["minJointADE"]) == pytest.approx(scenes["minJointADE"])  # the table shows the scene figure
     sid = pq.read_table(sim_data / "store" / "val" / "index.parquet")["sample_id"][3].as_py()
     plot_prediction(tmp_path / "run", sim_data, sid, tmp_path / "p.png")
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"

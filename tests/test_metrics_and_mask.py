@@ -1,0 +1,120 @@
+"""Issue 15.3: the metrics, the loss's choice of mode and the point of joint-StarNet's mask, on
+hand-built inputs with known answers."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from model.joint import JointStarNet
+from model.losses import wta_loss
+from model.metrics import joint_metrics, min_ade_fde, miss
+from tests.fakes import SMALL
+
+F = 30
+
+
+def _line(end: tuple[float, float]) -> np.ndarray:
+    """(F, 2) from the origin to ``end`` at constant speed."""
+    return np.linspace(0, 1, F + 1)[1:, None] * np.asarray(end)[None]
+
+
+def test_min_over_modes_takes_ade_and_fde_independently() -> None:
+    gt = _line((30.0, 0.0))[None]  # (1, F, 2)
+    # Mode 0: parallel 1 m to the side all the way (ADE 1, FDE 1). Mode 1: exact until the last step,
+    # which is 3 m off (ADE 0.1, FDE 3). Mode 2: far away.
+    m0 = gt[0] + [0.0, 1.0]
+    m1 = gt[0].copy()
+    m1[-1] += [0.0, 3.0]
+    m2 = gt[0] + [50.0, 0.0]
+    ade, fde = min_ade_fde(np.stack([m0, m1, m2])[None], gt)
+    assert ade[0] == pytest.approx(0.1) and fde[0] == pytest.approx(1.0)  # the best of each, not of one mode
+
+
+@pytest.mark.parametrize(("error", "speed", "missed"), [
+    ((0.9, 0.0), 0.0, False), ((1.1, 0.0), 0.0, True),  # slow: 1 m along the heading
+    ((1.4, 0.0), 6.2, False), ((1.6, 0.0), 6.2, True),  # halfway between 1.4 and 11 m/s: 1.5 m
+    ((1.9, 0.0), 20.0, False), ((2.1, 0.0), 20.0, True),  # fast: 2 m
+    ((0.0, 0.9), 20.0, False), ((0.0, 1.1), 20.0, True),  # across the heading: 1 m at any speed
+])
+def test_miss_rate_thresholds_in_the_ground_truth_heading(error: tuple[float, float], speed: float,
+                                                         missed: bool) -> None:
+    heading = np.pi / 2  # the ground truth ends heading along +y: longitudinal is y, lateral is -x
+    gt = _line((0.0, 30.0))[None]
+    lon, lat = error
+    pred = gt.copy()[:, None]
+    pred[0, 0, -1] += [-lat, lon]
+    assert miss(pred, gt, np.array([heading]), np.array([speed]))[0] == missed
+    # A second mode on the spot: never a miss.
+    assert not miss(np.concatenate([pred, gt[:, None]], axis=1), gt, np.array([heading]), np.array([speed]))[0]
+
+
+def test_wta_loss_regresses_the_mode_of_least_ade_and_labels_it() -> None:
+    gt = torch.tensor(_line((30.0, 0.0)), dtype=torch.float32)[None]
+    near_end = gt[0].clone()
+    near_end[:-5] += torch.tensor([0.0, 2.0])  # ADE 5/3 m, FDE 0
+    side = gt[0] + torch.tensor([0.0, 1.0])  # ADE 1 m, FDE 1 m: the winner by ADE
+    pred = torch.stack([near_end, side])[None].requires_grad_(True)
+    logits = torch.tensor([[2.0, 0.0]], requires_grad=True)
+    loss, info = wta_loss(pred, logits, gt, beta=1.0)
+    cls = torch.nn.functional.cross_entropy(logits.detach(), torch.tensor([1]))
+    assert info["reg"] == pytest.approx(1.0, abs=1e-6) and info["cls"] == pytest.approx(float(cls), abs=1e-6)
+    loss.backward()
+    assert pred.grad[0, 0].abs().max() == 0 and pred.grad[0, 1].abs().max() > 0  # only the winner is pulled
+    assert logits.grad[0, 1] < 0 < logits.grad[0, 0]  # and its score raised
+
+
+def test_joint_scores_are_at_least_the_per_agent_ones() -> None:
+    """Per scene, one mode for all agents can do no better than each agent's own best mode; with a
+    single mode the two are equal."""
+    rng = np.random.default_rng(0)
+    scene = np.array([0, 0, 0, 1, 1, 2])
+    gt = rng.normal(size=(6, F, 2)).cumsum(axis=1)
+    for modes in (1, 3):
+        pred = gt[:, None] + rng.normal(size=(6, modes, F, 2))
+        out = joint_metrics(pred, gt, scene, pred, np.full(6, 1.8))
+        ade, fde = min_ade_fde(pred, gt)
+        per_agent_ade = np.mean([ade[scene == s].mean() for s in range(3)])
+        per_agent_fde = np.mean([fde[scene == s].mean() for s in range(3)])
+        if modes == 1:
+            assert out["minJointADE"] == pytest.approx(per_agent_ade)
+            assert out["minJointFDE"] == pytest.approx(per_agent_fde)
+        else:
+            assert out["minJointADE"] > per_agent_ade and out["minJointFDE"] > per_agent_fde
+
+
+def _mix_inputs(k: int = 3, d: int = SMALL.d_track) -> tuple[torch.Tensor, dict]:
+    """One scene of K candidates: z (K, K, D), the features z^k_j of agent j in candidate k's frame
+    in the order the model uses (position j is candidate j, through the context index)."""
+    torch.manual_seed(0)
+    batch = {"context": torch.arange(k).expand(k, k).clone(), "scene": torch.zeros(k, dtype=torch.long),
+             "cand": torch.arange(k), "joint_k": torch.tensor([k])}
+    return torch.randn(k, k, d), batch
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_with_the_mask_z_kk_reads_only_its_own_agent(residual: bool) -> None:
+    k = 3
+    z, batch = _mix_inputs(k)
+    torch.manual_seed(1)
+    masked = JointStarNet(replace(SMALL, joint_residual=residual)).eval()
+    if residual:  # the zero output projection would hide everything: give it weights
+        torch.nn.init.normal_(masked.joint.out_proj.weight, std=0.1)
+    unmasked = JointStarNet(replace(SMALL, joint_mask=False, joint_residual=residual)).eval()
+    unmasked.load_state_dict(masked.state_dict())
+    with torch.no_grad():
+        base_m, base_u = masked.mix(z, batch), unmasked.mix(z, batch)
+        for frame in range(k):
+            for agent in range(k):
+                moved = z.clone()
+                moved[frame, agent] += 1.0
+                out_m, out_u = masked.mix(moved, batch), unmasked.mix(moved, batch)
+                for cand in range(k):
+                    changed_m = (out_m[cand] - base_m[cand]).abs().max() > 1e-5
+                    changed_u = (out_u[cand] - base_u[cand]).abs().max() > 1e-5
+                    # z^c_c after the MHA depends on the tokens z^k'_c of agent c (in every frame), only.
+                    assert bool(changed_m) == (agent == cand), (frame, agent, cand)
+                    assert changed_u  # without the mask every token reaches every candidate
