@@ -196,6 +196,8 @@ def fit(
                                              "(not in the paper: a fraction of the CPU per track)."),
     neighbours: int | None = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
                                           "(0: all; joint candidates are always kept)."),
+    star_edges: str | None = typer.Option(None, "--star-edges", help="StarNet's star graph edges: undirected "
+                                          "(centre <-> vectors) or directed (vectors -> centre, the paper's)."),
     init: Path | None = typer.Option(None, "--init", help="Start from another run's best weights: every tensor "
                                      "whose name and shape match (joint-StarNet from a StarNet run gets all but "
                                      "the Joint MHA)."),
@@ -224,7 +226,8 @@ def fit(
     chosen = apply_recipe(RECIPES[recipe], size=size, threads=threads,
                           model={"use_map": not no_map, "use_neighbours": not no_neighbours,
                                  "decoder_state": decoder_state, "map_chunks": map_chunks, "neighbours": neighbours,
-                                 "track_encoder": track_encoder, "joint_residual": joint_residual},
+                                 "track_encoder": track_encoder, "joint_residual": joint_residual,
+                                 "star_edges": star_edges},
                           train={"epochs": epochs, "batch_size": batch_size, "lr": lr, "schedule": schedule,
                                  "seed": seed, "time_budget_min": time_budget, "cpu_budget_min": cpu_budget,
                                  "max_val_samples": max_val_samples, "context_warmup": context_warmup})

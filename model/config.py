@@ -26,6 +26,9 @@ class ModelConfig:
     use_map: bool = True  # ablations: False masks the polylines out
     use_neighbours: bool = True  # False masks the other agents out
     joint_mask: bool = True  # joint-StarNet: False is the no-mask ablation
+    #: Star graph edges: "undirected" (DESIGN 8: centre <-> vectors) or "directed" (the paper:
+    #: vectors -> centre only).
+    star_edges: str = "undirected"
     #: Not in the paper (off: the paper's form): joint-StarNet adds the Joint MHA's output to
     #: z^k_k, with the output projection zero-initialised, so a Joint MHA warm-started on a
     #: trained StarNet starts as the identity instead of scrambling what the decoder reads.

@@ -22,12 +22,14 @@ class StarGAT(nn.Module):
     attention is computed per edge set instead of over a dense (1 + L)^2 matrix: the centre
     attends over itself and its valid vectors, each vector over itself and the centre (a
     two-way softmax). Padded vectors send nothing and their own outputs are meaningless.
+    ``directed``: the paper's star graph, edges from each vector to the centre only, so a
+    vector's update is its self-loop alone (W x + b) and only the centre gathers.
     """
 
-    def __init__(self, d: int, heads: int) -> None:
+    def __init__(self, d: int, heads: int, directed: bool = False) -> None:
         super().__init__()
         assert d % heads == 0
-        self.heads, self.d_head = heads, d // heads
+        self.heads, self.d_head, self.directed = heads, d // heads, directed
         self.lin = nn.Linear(d, d, bias=False)
         self.att_src = nn.Parameter(torch.empty(1, heads, self.d_head))
         self.att_dst = nn.Parameter(torch.empty(1, heads, self.d_head))
@@ -49,6 +51,8 @@ class StarGAT(nn.Module):
         alpha = torch.softmax(logits.masked_fill(~keep[..., None], float("-inf")), dim=1)
         pooled_x = alpha.transpose(1, 2) @ x  # (G, heads, D)
         centre = torch.einsum("ghd,hkd->ghk", pooled_x, w)[:, None]  # (G, 1, heads, d_head)
+        if self.directed:  # no edge into a vector: its self-loop has all the attention
+            return torch.cat([centre, h[:, 1:]], dim=1).reshape(g, v, d) + self.bias
         # Vectors: a two-way softmax between the self-loop and the edge from the centre.
         self_logit = F.leaky_relu(dst[:, 1:] + src[:, 1:], 0.2)
         from_centre = F.leaky_relu(dst[:, 1:] + src[:, :1], 0.2)
@@ -60,10 +64,10 @@ class StarGAT(nn.Module):
 class StarGraph(nn.Module):
     """Polyline embeddings (B, Q, D) from map vectors (B, Q, L, F) and the centre feature (B, D)."""
 
-    def __init__(self, vector_dim: int, d: int, heads: int = 8, layers: int = 2) -> None:
+    def __init__(self, vector_dim: int, d: int, heads: int = 8, layers: int = 2, directed: bool = False) -> None:
         super().__init__()
         self.embed = nn.Linear(vector_dim, d)
-        self.gats = nn.ModuleList(StarGAT(d, heads) for _ in range(layers))
+        self.gats = nn.ModuleList(StarGAT(d, heads, directed) for _ in range(layers))
 
     def forward(self, vectors: torch.Tensor, valid: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
         """Zeros for chunks without vectors (padding): only real chunks become graphs."""

@@ -10,6 +10,7 @@ from model.config import ModelConfig
 from model.decoder import ActionDecoder
 from model.encoders import track_encoder
 from model.stargraph import StarGraph
+from pipeline.errors import InputError
 
 #: Metres -> network units for absolute coordinates (tracks reach ~40 m, map vectors 50 m):
 #: keeps first-layer pre-activations O(1) next to the 0/1 flags and one-hot types.
@@ -49,9 +50,11 @@ class StarNet(nn.Module):
     def __init__(self, cfg: ModelConfig, vector_dim: int = 6) -> None:
         super().__init__()
         self.cfg = cfg
+        if cfg.star_edges not in ("undirected", "directed"):
+            raise InputError("--star-edges", f"unknown star graph edges {cfg.star_edges!r}: undirected or directed")
         self.tracks = track_encoder(cfg, 5, cfg.history, cfg.d_track)
         self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
-        self.star = StarGraph(vector_dim, cfg.d_track, cfg.heads, cfg.gat_layers)
+        self.star = StarGraph(vector_dim, cfg.d_track, cfg.heads, cfg.gat_layers, cfg.star_edges == "directed")
         self.mha = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
         self.decoder = ActionDecoder(cfg)
 

@@ -6,6 +6,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from torch_geometric.nn import GATConv
 
@@ -20,26 +21,28 @@ from pipeline.tensor_store import SCALARS
 from tests.fakes import SMALL
 
 
-def star_edges(valid: torch.Tensor) -> torch.Tensor:
+def star_edges(valid: torch.Tensor, directed: bool = False) -> torch.Tensor:
     """Block-diagonal torch_geometric edge_index (source, target) of the padded star graphs:
-    centre <-> each valid vector, plus self-loops of the centre and the valid vectors."""
+    centre <-> each valid vector (directed: vector -> centre only), plus self-loops of the centre
+    and the valid vectors."""
     g, l_ = valid.shape
     edges = []
     for k in range(g):
         off = k * (l_ + 1)
         edges.append((off, off))
         for i in torch.nonzero(valid[k]).flatten().tolist():
-            edges += [(off, off + 1 + i), (off + 1 + i, off), (off + 1 + i, off + 1 + i)]
+            edges += [(off + 1 + i, off), (off + 1 + i, off + 1 + i)] + ([] if directed else [(off, off + 1 + i)])
     return torch.tensor(edges).T
 
 
-def test_star_gat_equals_torch_geometric_gatconv() -> None:
+@pytest.mark.parametrize("directed", [False, True])
+def test_star_gat_equals_torch_geometric_gatconv(directed: bool) -> None:
     torch.manual_seed(0)
     g, l_, d, heads = 5, 6, 32, 8
     valid = torch.rand(g, l_) > 0.3
     valid[0] = False  # a graph with no vectors: only the centre's self-loop
     x = torch.randn(g, l_ + 1, d)
-    ours = StarGAT(d, heads)
+    ours = StarGAT(d, heads, directed)
     ref = GATConv(d, d // heads, heads=heads, concat=True, add_self_loops=False, negative_slope=0.2)
     with torch.no_grad():
         ours.bias.copy_(torch.randn(d))
@@ -48,7 +51,7 @@ def test_star_gat_equals_torch_geometric_gatconv() -> None:
         ref.att_dst.copy_(ours.att_dst)
         ref.bias.copy_(ours.bias)
     out = ours(x, valid)
-    expected = ref(x.reshape(-1, d), star_edges(valid)).reshape(g, l_ + 1, d)
+    expected = ref(x.reshape(-1, d), star_edges(valid, directed)).reshape(g, l_ + 1, d)
     present = torch.cat([torch.ones(g, 1, dtype=torch.bool), valid], dim=1)
     torch.testing.assert_close(out[present], expected[present], atol=1e-5, rtol=1e-5)
 
@@ -118,3 +121,20 @@ def test_decoder_state_feeds_v0_and_length_to_the_decoder_only_when_asked() -> N
         base = state(z, w, scalars)[0]
         assert not torch.allclose(base, state(z, w, faster)[0])
         assert not torch.allclose(base, state(z, w, longer)[0])
+
+
+def test_directed_star_vectors_ignore_the_centre_and_bad_names_are_refused() -> None:
+    from pipeline.errors import InputError
+
+    torch.manual_seed(0)
+    x = torch.randn(3, 5, 32)
+    valid = torch.ones(3, 4, dtype=torch.bool)
+    moved = x.clone()
+    moved[:, 0] += 1.0  # the centre (the target's embedding)
+    for directed in (False, True):
+        gat = StarGAT(32, 8, directed)
+        with torch.no_grad():
+            change = (gat(moved, valid)[:, 1:] - gat(x, valid)[:, 1:]).abs().max()
+        assert (change == 0) == directed
+    with pytest.raises(InputError, match="star graph edges"):
+        StarNet(replace(SMALL, star_edges="both"))
