@@ -8,9 +8,10 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from model.baselines import cv
+from model.data import JointStoreDataset
 from model.metrics import joint_metrics, summarize
 from pipeline.errors import InputError
-from pipeline.tensor_store import SCALARS, open_store, store_dir
+from pipeline.tensor_store import SCALARS, open_joint, open_store, store_dir
 
 
 def _split_arrays(data: Path, split: str) -> tuple[Path, dict[str, np.ndarray]]:
@@ -53,6 +54,14 @@ def evaluate_run(run: Path, data: Path, split: str, device: str = "cpu", by: str
                  ) -> dict[str, dict[str, float]]:
     """A trained run's best checkpoint on a split (joint models: on the virtual ego of every joint
     scene, which with ``starnet sample --joint`` is every target once)."""
+    return evaluate_run_and_scenes(run, data, split, device, by)[0]
+
+
+def evaluate_run_and_scenes(run: Path, data: Path, split: str, device: str = "cpu", by: str = "location"
+                            ) -> tuple[dict[str, dict[str, float]], dict[str, float] | None]:
+    """:func:`evaluate_run`, and for a single-agent model on a split sampled with ``--joint`` the
+    scene metrics of its predictions, each scene's candidates predicted alone and joined by a
+    common mode index (None without joint scenes; joint models: :func:`evaluate_joint_run`)."""
     from model.run import load_run
     from model.train import open_split, predict, sample_rows
 
@@ -61,17 +70,35 @@ def evaluate_run(run: Path, data: Path, split: str, device: str = "cpu", by: str
     ds = open_split(config["model"], path)
     scenes = np.arange(len(ds))
     pred, _ = predict(model, ds, scenes, device=device, label=f"predict {Path(run).name} ({split})")
-    return _grouped(path, arrays, pred, sample_rows(ds, scenes), by=by)
+    rows = sample_rows(ds, scenes)
+    per_agent = _grouped(path, arrays, pred, rows, by=by)
+    if isinstance(ds, JointStoreDataset) or not (path / "joint_rows.npy").is_file():
+        return per_agent, None
+    joint_rows, _ = open_joint(path)
+    k = (joint_rows >= 0).sum(axis=1)
+    cand_rows = joint_rows[joint_rows >= 0]  # row-major: scene by scene, candidates in order
+    return per_agent, _scene_metrics(arrays, pred[cand_rows], cand_rows, np.repeat(np.arange(len(k)), k))
+
+
+def _scene_metrics(arrays: dict[str, np.ndarray], pos: np.ndarray, rows: np.ndarray, scene: np.ndarray
+                   ) -> dict[str, float]:
+    """model.metrics.joint_metrics of predictions ``pos`` (R, M, F, 2), each in its store row's frame."""
+    from pipeline.frames import to_global
+
+    origin = np.asarray(arrays["origin"][rows])
+    r, m, f, _ = pos.shape
+    pred_map = to_global(pos.reshape(r, m * f, 2), origin[:, :2], origin[:, 2]).reshape(pos.shape)
+    gt = np.asarray(arrays["future"][rows], dtype=np.float64) / 100.0
+    width = np.asarray(arrays["scalars"][rows, SCALARS.index("width")], dtype=np.float64)
+    return joint_metrics(pos, gt, scene, pred_map, width)
 
 
 def evaluate_joint_run(run: Path, data: Path, split: str, device: str = "cpu", by: str = "location"
                        ) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
     """A joint run on every joint scene of a split, predicted once: the virtual egos' metrics
     (as :func:`evaluate_run`) and the scene metrics (model.metrics.joint_metrics)."""
-    from model.data import JointStoreDataset
     from model.run import load_run
     from model.train import predict_scenes
-    from pipeline.frames import to_global
 
     path, arrays = _split_arrays(data, split)
     model, _ = load_run(run, device)
@@ -79,12 +106,7 @@ def evaluate_joint_run(run: Path, data: Path, split: str, device: str = "cpu", b
     out = predict_scenes(model, ds, np.arange(len(ds)), device=device, label=f"predict {Path(run).name} ({split})")
     ego = out.cand == 0
     per_agent = _grouped(path, arrays, out.pos[ego], out.row[ego], by=by)
-    origin = np.asarray(arrays["origin"][out.row])
-    r, m, f, _ = out.pos.shape
-    pred_map = to_global(out.pos.reshape(r, m * f, 2), origin[:, :2], origin[:, 2]).reshape(out.pos.shape)
-    gt = np.asarray(arrays["future"][out.row], dtype=np.float64) / 100.0
-    width = np.asarray(arrays["scalars"][out.row, SCALARS.index("width")], dtype=np.float64)
-    return per_agent, joint_metrics(out.pos, gt, out.scene, pred_map, width)
+    return per_agent, _scene_metrics(arrays, out.pos, out.row, out.scene)
 
 
 def format_table(split: str, results: dict[str, dict[str, dict[str, float]]]) -> str:
@@ -123,7 +145,8 @@ def evaluate_table(runs: list[Path], split: str, data: Path | None = None, devic
             per_agent, scene_metrics = evaluate_joint_run(run, folder, split, device, "dataset")
             row |= _flat(per_agent) | scene_metrics
         else:
-            row |= _flat(evaluate_run(run, folder, split, device, "dataset"))
+            per_agent, scene_metrics = evaluate_run_and_scenes(run, folder, split, device, "dataset")
+            row |= _flat(per_agent) | (scene_metrics or {})
         table.append(row)
     return table
 

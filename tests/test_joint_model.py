@@ -15,12 +15,12 @@ import pytest
 import torch
 
 from model.config import TrainConfig
-from model.data import JointStoreDataset
-from model.evaluate import evaluate_joint_run, evaluate_run
+from model.data import JointStoreDataset, StoreDataset
+from model.evaluate import evaluate_joint_run, evaluate_run, evaluate_table
 from model.joint import JointStarNet, joint_attention_mask
 from model.metrics import joint_metrics
 from model.plot import plot_prediction
-from model.train import fit
+from model.train import fit, predict
 from pipeline.tensor_store import open_store
 from tests.fakes import CHEAP, SMALL
 
@@ -170,6 +170,15 @@ def test_warm_start_from_a_starnet_run(sim_data: Path, tmp_path: Path) -> None:
         paper = JointStarNet(replace(cfg, joint_residual=False))
         warm_start(paper, tmp_path / "single")  # the paper's form replaces z^k_k by the fresh MHA's output
         assert (paper.eval()(batch)[0] - single(batch)[0]).abs().max() > 1e-3
+    # A single-agent run's scene figures: its candidates' own predictions under one mode index.
+    table = evaluate_table([tmp_path / "single"], "val", sim_data)
+    scene_rows = ds.rows[ds.rows >= 0]
+    pos, _ = predict(single, StoreDataset(sim_data / "store" / "val"), np.arange(len(ds.rows_ds)))
+    gt = ds.rows_ds.__getitems__(scene_rows.tolist())["future"].numpy()
+    expected = joint_metrics(pos[scene_rows], gt, np.repeat(np.arange(len(ds)), ds.k), pos[scene_rows],
+                             np.ones(len(scene_rows)))
+    assert table[1]["scenes"] == len(ds) and table[1]["minJointADE"] == pytest.approx(expected["minJointADE"], rel=1e-4)
+    assert table[1]["minJointFDE"] == pytest.approx(expected["minJointFDE"], rel=1e-4)
     with pytest.raises(InputError, match="sizes differ"):
         warm_start(JointStarNet(replace(cfg, d_track=64)), tmp_path / "single")
     with pytest.raises(InputError, match="missing"):
