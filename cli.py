@@ -6,7 +6,6 @@ Bad input anywhere surfaces as one line ``error: <file>: <problem>`` and exit st
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import sys
 from enum import Enum
 from pathlib import Path
@@ -223,7 +222,12 @@ def fit(
 
     if recipe not in RECIPES:
         raise InputError("--recipe", f"unknown recipe {recipe!r}: one of {', '.join(RECIPES)}")
-    chosen = apply_recipe(RECIPES[recipe], size=size, threads=threads,
+    # Threads first: the BLAS libraries read their settings when torch (imported next) loads them.
+    _use_threads(RECIPES[recipe].threads if threads is None else threads)
+    from model.registry import recipe_for
+    from model.train import fit as run
+
+    chosen = apply_recipe(recipe_for(RECIPES[recipe], model), size=size, threads=threads,
                           model={"use_map": not no_map, "use_neighbours": not no_neighbours,
                                  "decoder_state": decoder_state, "map_chunks": map_chunks, "neighbours": neighbours,
                                  "track_encoder": track_encoder, "joint_residual": joint_residual,
@@ -231,17 +235,6 @@ def fit(
                           train={"epochs": epochs, "batch_size": batch_size, "lr": lr, "schedule": schedule,
                                  "seed": seed, "time_budget_min": time_budget, "cpu_budget_min": cpu_budget,
                                  "max_val_samples": max_val_samples, "context_warmup": context_warmup})
-    _use_threads(chosen.threads)
-    from model.registry import JOINT
-    from model.train import fit as run
-
-    # The recipe's StarNet levers were measured on StarNet: other models keep the paper's track
-    # encoder, and only single-agent StarNet warms up without context, unless told otherwise.
-    if model not in JOINT | {"starnet"} and track_encoder is None:
-        chosen = dataclasses.replace(chosen, model=dataclasses.replace(chosen.model, track_encoder="actornet"))
-    if model != "starnet" and context_warmup is None:
-        chosen = dataclasses.replace(chosen, train=dataclasses.replace(chosen.train, context_warmup=0.0))
-
     report = run(data, out, model, chosen.model, chosen.train, device, resume, init)
     console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "
                   f"{report.samples_per_s:.0f} samples/s -> {out}")

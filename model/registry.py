@@ -6,7 +6,7 @@ from dataclasses import replace
 
 from torch import nn
 
-from model.config import ModelConfig
+from model.config import ModelConfig, Recipe
 from model.ffw_asp import FFWASP
 from model.joint import JointStarNet
 from model.mlp import PastMLP
@@ -28,3 +28,15 @@ def build_model(name: str, cfg: ModelConfig) -> nn.Module:
     if name == "mlp-xy":
         return PastMLP(cfg, direct=True)
     return MODELS[name](cfg)
+
+
+def recipe_for(recipe: Recipe, name: str) -> Recipe:
+    """``recipe`` as it applies to model ``name``. Its StarNet levers were measured on StarNet:
+    other models keep the paper's ActorNet track encoder, and only single-agent StarNet trains its
+    first share on the target's own past (joint models need their candidates from the start)."""
+    model, train = recipe.model, recipe.train
+    if name not in JOINT | {"starnet"}:
+        model = replace(model, track_encoder="actornet")
+    if name != "starnet":
+        train = replace(train, context_warmup=0.0)
+    return replace(recipe, model=model, train=train)

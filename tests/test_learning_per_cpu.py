@@ -48,6 +48,13 @@ def test_paper_recipe_is_the_paper_and_options_replace_single_settings() -> None
     assert big.train.lr == 3e-3 and big.train.epochs == RECIPES["cpu"].train.epochs
     with pytest.raises(InputError, match="size"):
         apply_recipe(RECIPES["cpu"], size="huge")
+    # The StarNet levers apply per model: other models keep ActorNet, only starnet warms up.
+    from model.registry import recipe_for
+
+    assert recipe_for(RECIPES["cpu"], "starnet") == RECIPES["cpu"]
+    joint, vectornet = recipe_for(RECIPES["cpu"], "joint-starnet"), recipe_for(RECIPES["cpu"], "vectornet")
+    assert joint.model.track_encoder == "mlp" and joint.train.context_warmup == 0.0
+    assert vectornet.model.track_encoder == "actornet" and vectornet.train.context_warmup == 0.0
 
 
 def test_cli_fit_recipe_errors_and_threads(sim_data: Path, tmp_path: Path) -> None:
