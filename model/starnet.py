@@ -34,13 +34,18 @@ def nearest_context(batch: dict[str, torch.Tensor], cfg: ModelConfig, queries: t
                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Tracks (B, N', 3, H), agent mask (B, N'), map (B, Q', L, F), map mask (B, Q', L): the first
     ``cfg.neighbours`` other agents and ``cfg.map_chunks`` chunks of a batch (0: all; both are
-    stored nearest first). Rows that ``queries`` (B, K) ask for are always kept."""
+    stored nearest first). Rows that ``queries`` (B, K) ask for are always kept (a joint model's
+    candidates, whose joint-only rows come after the whole context): rows between the cap and
+    them are masked out, not read."""
     tracks, agents, vectors, vec_valid = batch["tracks"], batch["agent_mask"], batch["map"], batch["map_mask"]
     if cfg.neighbours:
-        n = 1 + cfg.neighbours
+        cap = n = 1 + cfg.neighbours
         if queries is not None and queries.numel():
             n = max(n, int(queries.max()) + 1)
         tracks, agents = tracks[:, :n], agents[:, :n]
+        if n > cap:
+            asked = torch.zeros_like(agents).scatter_(1, queries, True)
+            agents = torch.cat([agents[:, :cap], agents[:, cap:] & asked[:, cap:]], dim=1)
     if cfg.map_chunks:
         vectors, vec_valid = vectors[:, :cfg.map_chunks], vec_valid[:, :cfg.map_chunks]
     return tracks, agents, vectors, vec_valid

@@ -146,6 +146,10 @@ def test_nearest_context_caps_drop_the_farthest_only(sim_data: Path) -> None:
         moved["tracks"] = batch["tracks"].clone()
         moved["tracks"][:, 5, :2] += 3.0
         z_moved, _ = capped.encode(moved, torch.tensor([[0, 5]] * 16))
+        between = dict(batch)  # rows 3 and 4: beyond the cap and not asked for
+        between["tracks"] = batch["tracks"].clone()
+        between["tracks"][:, 3:5, :2] += 3.0
+        torch.testing.assert_close(capped.encode(between, torch.tensor([[0, 5]] * 16))[0], z)
     assert z.shape == (16, 2, SMALL.d_track)
     assert (z_moved[has5, 1] - z[has5, 1]).abs().max() > 1e-4
 
