@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +17,30 @@ from model.registry import build_model
 from pipeline.errors import InputError
 
 
+def save_checkpoint(obj: dict, path: Path) -> None:
+    """``torch.save`` to a temporary sibling, then an atomic rename: a kill mid-write leaves the
+    previous checkpoint, never a truncated one."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def load_checkpoint(path: Path, device: str = "cpu", remedy: str = "train the run again") -> dict:
+    """A checkpoint's contents (weights_only: tensors and plain values, never code), or one line
+    naming the file and ``remedy`` when it is corrupt or not a checkpoint."""
+    try:
+        state = torch.load(path, weights_only=True, map_location=device)
+    except Exception as err:  # truncated, foreign or hostile files all end here, without a traceback
+        raise InputError(path, f"not a readable StarNet checkpoint ({type(err).__name__}); {remedy}") from None
+    if not isinstance(state, dict) or "model" not in state:
+        raise InputError(path, f"not a StarNet checkpoint (no model weights); {remedy}")
+    return state
+
+
 def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, dict]:
     run = Path(run)
     cfg_file, weights = run / "config.json", run / "best.pt"
@@ -24,7 +49,7 @@ def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, dict]:
             raise InputError(f, "missing: not a finished 'starnet fit' run folder")
     config = json.loads(cfg_file.read_text())
     model = model_from_config(config).to(device)
-    model.load_state_dict(torch.load(weights, weights_only=True, map_location=device)["model"])
+    model.load_state_dict(load_checkpoint(weights, device)["model"])
     model.eval()
     return model, config
 
@@ -58,10 +83,7 @@ def warm_start(model: nn.Module, init: Path) -> WarmStart:
     if not weights.is_file():
         raise InputError(weights, "missing: --init takes a finished 'starnet fit' run folder")
     raw = weights.read_bytes()
-    try:
-        state = torch.load(io.BytesIO(raw), weights_only=True, map_location="cpu")["model"]
-    except Exception as err:  # a corrupt or foreign file: say which, not a traceback
-        raise InputError(weights, f"not a StarNet checkpoint ({type(err).__name__})") from None
+    state = load_checkpoint(io.BytesIO(raw), remedy=f"--init needs a finished run ({weights})")["model"]
     own = model.state_dict()
     for name, tensor in own.items():
         if name in state and state[name].shape != tensor.shape:

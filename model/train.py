@@ -29,7 +29,7 @@ from model.distributed import World, any_rank, barrier, epoch_batches, join, lea
 from model.losses import wta_loss
 from model.metrics import summarize
 from model.registry import JOINT, build_model
-from model.run import warm_start
+from model.run import load_checkpoint, save_checkpoint, warm_start
 from pipeline.errors import InputError
 from pipeline.progress import console, human_rate, progress_bar
 from pipeline.tensor_store import SCALARS, store_dir
@@ -241,7 +241,8 @@ def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, in
     """(first epoch, best val minFDE, its epoch, clock) from RUN/last.pt, or a fresh start."""
     last = out / "last.pt"
     if resume and last.is_file():
-        state = torch.load(last, weights_only=True, map_location=run.device)
+        state = load_checkpoint(last, run.device, "start the run again without --resume (best.pt, if readable, "
+                                "still holds its best weights)")
         run.model.load_state_dict(state["model"])
         run.opt.load_state_dict(state["optimizer"])
         run.sched.load_state_dict(state["scheduler"])
@@ -384,11 +385,12 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
         if improved:
             best_epoch = epoch + 1
             if world.main:
-                torch.save({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
+                save_checkpoint({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
         if world.main:
-            torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                        "epoch": epoch, "best": best, "best_epoch": best_epoch, "rng": torch.get_rng_state(),
-                        "spent_s": clock.wall_s(), "cpu_s": clock.cpu_s()}, out / "last.pt")
+            save_checkpoint({"model": model.state_dict(), "optimizer": opt.state_dict(),
+                             "scheduler": sched.state_dict(), "epoch": epoch, "best": best, "best_epoch": best_epoch,
+                             "rng": torch.get_rng_state(), "spent_s": clock.wall_s(), "cpu_s": clock.cpu_s()},
+                            out / "last.pt")
             _log_epoch(out, row, board)
         if by_budget:
             if world.main:

@@ -162,3 +162,26 @@ def test_cli_fit_evaluate_plot(sim_data: Path, tmp_path: Path) -> None:
                           capture_output=True, text=True, cwd=REPO, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_checkpoints_are_written_atomically_and_corrupt_ones_named(sim_data: Path, tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    run = tmp_path / "run"
+    _fit(sim_data, run)
+    before = (run / "last.pt").read_bytes()
+
+    def killed(obj, f, *args, **kwargs):  # a kill halfway through writing the checkpoint
+        Path(f).write_bytes(b"half a checkpoint")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("model.run.torch.save", killed)
+    with pytest.raises(KeyboardInterrupt):
+        _fit(sim_data, run, epochs=2, resume=True)
+    monkeypatch.undo()
+    assert (run / "last.pt").read_bytes() == before and not list(run.glob(".*partial"))
+    (run / "last.pt").write_bytes(b"\x00" * 10)  # what a full disk or a foreign tool leaves
+    with pytest.raises(InputError, match=r"last\.pt.*without --resume"):
+        _fit(sim_data, run, epochs=2, resume=True)
+    (run / "best.pt").write_bytes(b"garbage")
+    with pytest.raises(InputError, match=r"best\.pt: not a readable StarNet checkpoint"):
+        load_run(run)
