@@ -13,7 +13,7 @@ from pathlib import Path
 import typer
 
 from pipeline.errors import InputError
-from pipeline.progress import console
+from pipeline.progress import console, labelled
 
 app = typer.Typer(
     name="starnet",
@@ -402,7 +402,7 @@ def main() -> None:
     try:
         app()
     except InputError as exc:
-        console.print(f"[red]error:[/] {exc}", markup=True, highlight=False, soft_wrap=True)
+        console.print(labelled("error:", "red", exc))  # user data in the message: printed literally
         sys.exit(1)
     except KeyboardInterrupt:
         console.print("interrupted: finished outputs are kept; rerun to resume")

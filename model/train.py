@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rich.markup import escape
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 
@@ -31,7 +30,7 @@ from model.metrics import summarize
 from model.registry import JOINT, build_model
 from model.run import load_checkpoint, save_checkpoint, warm_start
 from pipeline.errors import InputError
-from pipeline.progress import console, human_rate, progress_bar
+from pipeline.progress import console, human_rate, labelled, progress_bar
 from pipeline.tensor_store import SCALARS, store_dir
 
 
@@ -253,7 +252,7 @@ def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, in
         return state["epoch"] + 1, state["best"], state["best_epoch"], clock
     if run.world.main:
         if resume:
-            console.print(f"[yellow]warning:[/] nothing to resume in {out}; starting fresh")
+            console.print(labelled("warning:", "yellow", f"nothing to resume in {out}; starting fresh"))
         for old in ("metrics.csv", "last.pt", "best.pt"):
             (out / old).unlink(missing_ok=True)
     return 0, float("inf"), -1, _Clock()
@@ -271,7 +270,7 @@ def _initialise(run: _Run, out: Path, init: Path | None, fresh: bool) -> dict | 
     if run.world.main:
         modules = sorted({name.rsplit(".", 1)[0] for name in warm.new})
         new = f" ({', '.join(modules)})" if modules else ""
-        console.print(f"initialised from {escape(str(init))} (best.pt {warm.checkpoint_sha256}): "
+        console.print(f"initialised from {init} (best.pt {warm.checkpoint_sha256}): "
                       f"{len(warm.loaded)} tensors loaded, {len(warm.new)} new{new}")
     return warm.record()
 

@@ -32,7 +32,7 @@ from pipeline.errors import InputError
 from pipeline.geometry import polyline_length
 from pipeline.lanelet_map import LaneletMap
 from pipeline.parallel import run_jobs
-from pipeline.progress import console, human_rate, progress_bar
+from pipeline.progress import console, human_rate, labelled, progress_bar
 from pipeline.store import Manifest, remove_stale_temporaries, write_parquet
 
 
@@ -211,7 +211,7 @@ def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(out)
-    ds = open_dataset(dataset, Path(raw), cfg, warn=lambda m: console.print(f"[yellow]warning:[/] {m}"))
+    ds = open_dataset(dataset, Path(raw), cfg, warn=lambda m: console.print(labelled("warning:", "yellow", m)))
     name = ds.name
     maps, recs = ds.maps(), ds.recordings()
     chash = config_hash(cfg)
@@ -245,7 +245,7 @@ def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip
                 if isinstance(result, InputError):
                     if not skip_bad:
                         raise result
-                    console.print(f"[red]skipped:[/] {result}")
+                    console.print(labelled("skipped:", "red", result))
                     report.skipped.append(str(result))
                 else:
                     finish(job, result)

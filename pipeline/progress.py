@@ -11,19 +11,27 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+from rich.text import Text
 
-#: Diagnostics and progress go to stderr so stdout stays clean for query results.
-console = Console(stderr=True, soft_wrap=True)
+#: Diagnostics and progress go to stderr so stdout stays clean for query results. Messages quote
+#: user data (paths, CSV values), so nothing printed is read as markup or emoji codes; a label in
+#: colour goes through :func:`labelled`.
+console = Console(stderr=True, soft_wrap=True, markup=False, emoji=False, highlight=False)
+
+
+def labelled(label: str, style: str, message: object) -> Text:
+    """``label`` in ``style``, then ``message`` literally: ``console.print(labelled("warning:", "yellow", m))``."""
+    return Text.assemble((label, style), " ", str(message))
 
 
 def progress_bar(transient: bool = False, disable: bool = False) -> Progress:
     """A bar showing done/total, a free ``rate`` field (e.g. '812k rows/s'), elapsed and ETA
     (``disable``: draw nothing, e.g. on the ranks other than 0 of a distributed run)."""
     return Progress(
-        TextColumn("[bold]{task.description}"),
+        TextColumn("{task.description}", style="bold", markup=False),
         BarColumn(),
         MofNCompleteColumn(),
-        TextColumn("{task.fields[rate]}"),
+        TextColumn("{task.fields[rate]}", markup=False),
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         console=console,

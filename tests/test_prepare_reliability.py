@@ -144,3 +144,14 @@ def test_unknown_layout_and_missing_folder(tmp_path: Path) -> None:
     assert proc.returncode == 1 and "not an inD release" in proc.stderr
     proc = _cli("prepare", "inD", "--raw", str(tmp_path / "absent"), "--out", str(tmp_path / "o"))
     assert proc.returncode == 1 and "raw data folder not found" in proc.stderr
+
+
+@pytest.mark.parametrize("value", ["[/]", "[bold]truck:smile:", "[red]x[/red]"])
+def test_user_data_in_errors_is_printed_literally(tmp_path: Path, value: str) -> None:
+    raw = write_interaction_release(tmp_path / "raw", recordings=1)
+    bad = raw / "recorded_trackfiles" / "DR_TEST_Road" / "vehicle_tracks_000.csv"
+    bad.write_text(_bad([HEADER, *GOOD[:3], GOOD[3].replace(",car,", f",{value},"), *GOOD[4:]]))
+    proc = _cli("prepare", "interaction", "--raw", str(raw), "--out", str(tmp_path / "staged"), "--workers", "1")
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    error_lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+    assert len(error_lines) == 1 and f"unknown agent class '{value}'" in error_lines[0], proc.stderr
