@@ -7,6 +7,7 @@ Checkpoints hold only tensors and plain values and are loaded with weights_only=
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -30,6 +31,7 @@ from model.metrics import summarize
 from model.registry import JOINT, build_model
 from model.run import load_checkpoint, save_checkpoint, warm_start
 from pipeline.errors import InputError
+from pipeline.lock import folder_lock
 from pipeline.progress import console, human_rate, labelled, progress_bar
 from pipeline.tensor_store import SCALARS, store_dir
 
@@ -179,7 +181,9 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
     world = join(device)
     device = world.device
     try:
-        return _fit(data, out, model_name, model_cfg, train_cfg, device, resume, world, init)
+        # Rank 0 writes the run folder, so it alone holds the folder's lock.
+        with folder_lock(out, "fit") if world.main else contextlib.nullcontext():
+            return _fit(data, out, model_name, model_cfg, train_cfg, device, resume, world, init)
     finally:
         leave(world)
 

@@ -31,6 +31,7 @@ from pipeline.datasets.base import MapSource, RecordingSource
 from pipeline.errors import InputError
 from pipeline.geometry import polyline_length
 from pipeline.lanelet_map import LaneletMap
+from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
 from pipeline.progress import console, human_rate, labelled, progress_bar
 from pipeline.store import Manifest, remove_stale_temporaries, write_parquet
@@ -206,10 +207,16 @@ def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip
             cfg: PrepareConfig | None = None) -> PrepareReport:
     """Stage one raw dataset folder into ``out``. Raises InputError on bad input (unless
     ``skip_bad``, which stages the rest and reports what it skipped)."""
-    cfg = cfg or PrepareConfig()
-    t0 = time.perf_counter()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "exists and is not a folder (--out names the staged folder)")
+    with folder_lock(out, "prepare"):
+        return _prepare(dataset, Path(raw), out, workers, skip_bad, cfg or PrepareConfig())
+
+
+def _prepare(dataset: str, raw: Path, out: Path, workers: int | None, skip_bad: bool, cfg: PrepareConfig
+             ) -> PrepareReport:
+    t0 = time.perf_counter()
     remove_stale_temporaries(out)
     ds = open_dataset(dataset, Path(raw), cfg, warn=lambda m: console.print(labelled("warning:", "yellow", m)))
     name = ds.name

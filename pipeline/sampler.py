@@ -21,6 +21,7 @@ import polars as pl
 
 from pipeline.config import SAMPLE_SCHEMA_VERSION, PrepareConfig, SampleConfig, config_hash
 from pipeline.errors import InputError
+from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
 from pipeline.progress import human_rate, progress_bar
 from pipeline.samples import RecordingInfo, build_samples
@@ -93,12 +94,16 @@ def _run(job: _Job, root: Path, cfg: SampleConfig) -> dict[str, int]:
 
 def sample(data: Path, joint: bool = False, split: str = "all", workers: int | None = None,
            cfg: SampleConfig | None = None) -> SampleReport:
-    cfg = cfg or SampleConfig()
     data = Path(data)
-    t0 = time.perf_counter()
     check_staged(data)
-    remove_stale_temporaries(data / "samples")
-    remove_stale_temporaries(data / "joint_samples")
+    with folder_lock(data, "sample"):
+        return _sample(data, joint, split, workers, cfg or SampleConfig())
+
+
+def _sample(data: Path, joint: bool, split: str, workers: int | None, cfg: SampleConfig) -> SampleReport:
+    t0 = time.perf_counter()
+    for folder in ("samples", "joint_samples", "store"):
+        remove_stale_temporaries(data / folder)
     if split not in ("all", *SPLITS):
         raise InputError(split, f"unknown split (use all, {', '.join(SPLITS)})")
     recs = pl.read_parquet(data / "recordings" / "**" / "*.parquet", hive_partitioning=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -55,11 +56,15 @@ def write_json(obj: Any, target: Path) -> None:
 
 
 def remove_stale_temporaries(root: Path) -> int:
-    """Delete temporaries a killed run left behind; returns how many."""
+    """Delete the temporary files and folders a killed run left behind (call under the folder's
+    lock, pipeline.lock, so none is a live run's); returns how many."""
     n = 0
     if root.is_dir():
-        for p in root.rglob(f"{_TMP_PREFIX}*"):
-            p.unlink(missing_ok=True)
+        for p in sorted(root.rglob(f"{_TMP_PREFIX}*"), reverse=True):  # deepest first
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
             n += 1
     return n
 

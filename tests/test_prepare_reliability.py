@@ -155,3 +155,34 @@ def test_user_data_in_errors_is_printed_literally(tmp_path: Path, value: str) ->
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     error_lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
     assert len(error_lines) == 1 and f"unknown agent class '{value}'" in error_lines[0], proc.stderr
+
+
+def test_one_command_per_folder_and_stale_temporaries_swept(tmp_path: Path) -> None:
+    from pipeline.lock import folder_lock
+    from pipeline.sampler import sample
+
+    raw = write_interaction_release(tmp_path / "raw", recordings=2)
+    out = tmp_path / "staged"
+    prepare("interaction", raw, out, workers=1)
+    with folder_lock(out, "sample"):  # as if another sample run were working here
+        for args in (("sample", "--data", str(out)), ("prepare", "interaction", "--raw", str(raw), "--out", str(out))):
+            proc = _cli(*args, "--workers", "1")
+            assert proc.returncode == 1 and "Traceback" not in proc.stderr
+            lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+            assert len(lines) == 1 and f"in use by starnet sample (pid {os.getpid()})" in lines[0], proc.stderr
+    assert (out / ".starnet.lock").read_text() == ""  # released, and nothing of the holder left in it
+    # A killed store build's temporary folder (the PID of a dead run) is swept by the next run.
+    stale = out / "store" / ".tmp-999999-train"
+    stale.mkdir(parents=True)
+    (stale / "tracks_xy.npy").write_bytes(b"\0" * 4096)
+    sample(out, workers=1)
+    assert not stale.exists() and (out / "store" / "train" / "meta.json").is_file()
+
+
+def test_failed_commands_leave_no_folder_behind(tmp_path: Path) -> None:
+    proc = _cli("prepare", "interaction", "--raw", str(tmp_path / "nothing"), "--out", str(tmp_path / "new"))
+    assert proc.returncode == 1 and not (tmp_path / "new").exists()
+    (tmp_path / "file").write_text("x")
+    proc = _cli("prepare", "interaction", "--raw", str(tmp_path / "nothing"), "--out", str(tmp_path / "file"))
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 1 and len(lines) == 1 and "not a folder" in lines[0], proc.stderr
