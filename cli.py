@@ -377,6 +377,10 @@ def query(
 
     from pipeline.query import run_query
 
+    if output is not None and not output.parent.is_dir():
+        raise InputError(output, f"its folder {output.parent} does not exist")
+    if output is not None and output.is_dir():
+        raise InputError(output, "is a folder; --output names the file to write")
     result = run_query(data, sql)
     df = result.pl() if result is not None else pl.DataFrame()
     if fmt is OutputFormat.csv:

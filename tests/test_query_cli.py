@@ -44,6 +44,11 @@ def test_csv_json_and_output_file(staged: Path, tmp_path: Path) -> None:
     assert target.read_text() == csv.stdout
     table = _cli("query", sql, "--data", str(staged))
     assert "001" in table.stdout and "val" in table.stdout
+    for bad, why in ((tmp_path / "missing" / "r.csv", "does not exist"), (tmp_path, "is a folder")):
+        proc = _cli("query", sql, "--data", str(staged), "--output", str(bad))
+        lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+        assert proc.returncode == 1 and len(lines) == 1 and why in lines[0], proc.stderr
+    assert not (tmp_path / "missing").exists()
 
 
 def test_counts_equal_a_direct_duckdb_read(staged: Path) -> None:
