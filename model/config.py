@@ -29,9 +29,10 @@ class ModelConfig:
     #: Star graph edges: "undirected" (DESIGN 8: centre <-> vectors) or "directed" (the paper:
     #: vectors -> centre only).
     star_edges: str = "undirected"
-    #: Not in the paper (off: the paper's form): joint-StarNet adds the Joint MHA's output to
-    #: z^k_k, with the output projection zero-initialised, so a Joint MHA warm-started on a
-    #: trained StarNet starts as the identity instead of scrambling what the decoder reads.
+    #: Not in the paper (off: the paper's form; on in the cpu recipe, where it measured better
+    #: warm-started, benchmarks/README.md): joint-StarNet adds the Joint MHA's output to z^k_k,
+    #: with the output projection zero-initialised, so a Joint MHA warm-started on a trained
+    #: StarNet starts as the identity instead of scrambling what the decoder reads.
     joint_residual: bool = False
     #: Not in the paper (off by default): the decoder also sees the target's current speed and
     #: length, the two numbers the kinematic layer integrates its actions from, instead of
@@ -101,7 +102,8 @@ class Recipe:
 #: (benchmarks/README.md, "Learning per CPU-second"); ``paper`` is the paper exactly (its sizes,
 #: batch 8, lr 1e-4, x0.2 after two epochs without improvement, 10 epochs).
 RECIPES = {
-    "cpu": Recipe(replace(SIZES["fast"], decoder_state=True, map_chunks=16, neighbours=8, track_encoder="mlp"),
+    "cpu": Recipe(replace(SIZES["fast"], decoder_state=True, map_chunks=16, neighbours=8, track_encoder="mlp",
+                          joint_residual=True),
                   TrainConfig(epochs=20, batch_size=64, lr=7e-4, schedule="cosine", max_val_samples=3000,
                               context_warmup=0.5),
                   threads=1),

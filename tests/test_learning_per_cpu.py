@@ -85,6 +85,7 @@ def test_cli_fit_recipe_errors_and_threads(sim_data: Path, tmp_path: Path) -> No
     assert proc.returncode == 0, proc.stderr
     config = json.loads((run / "config.json").read_text())
     assert config["train_config"]["context_warmup"] == 0.0 and config["model_config"]["track_encoder"] == "mlp"
+    assert config["model_config"]["joint_residual"] is True  # the cpu recipe's joint form (paper: False)
     assert config["model_config"]["map_chunks"] == RECIPES["cpu"].model.map_chunks
 
 
