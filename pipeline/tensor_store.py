@@ -51,12 +51,19 @@ def _all_shards(data: Path, split: str) -> list[Path]:
     return shard_paths(data, split) + shard_paths(data, split, "joint_samples")
 
 
+def _listing(paths: list[Path], root: Path) -> str:
+    """Each shard's path (relative to the data folder), size and modification time."""
+    return "".join(f"{p.relative_to(root)}:{p.stat().st_size}:{p.stat().st_mtime_ns};" for p in paths)
+
+
 def shards_fingerprint(paths: list[Path], root: Path, cfg: SampleConfig) -> str:
-    h = hashlib.sha256(f"{STORE_VERSION}:{cfg}".encode())
-    for p in paths:
-        st = p.stat()
-        h.update(f"{p.relative_to(root)}:{st.st_size}:{st.st_mtime_ns};".encode())
-    return h.hexdigest()[:20]
+    """What a store is current against: its shards and the sampling config (sample rebuilds on change)."""
+    return hashlib.sha256(f"{STORE_VERSION}:{cfg}{_listing(paths, root)}".encode()).hexdigest()[:20]
+
+
+def shards_state(data: Path, split: str) -> str:
+    """The split's shards alone, which a reader can check without the sampling config."""
+    return hashlib.sha256(_listing(_all_shards(data, split), data).encode()).hexdigest()[:20]
 
 
 def store_dir(data: Path, split: str) -> Path:
@@ -145,7 +152,8 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
             pq.write_table(index, tmp / "index.parquet")
             joints = _build_joint_index(shard_paths(data, split, "joint_samples"), index, cfg.joint_max_agents, tmp)
         (tmp / "meta.json").write_text(json.dumps({
-            "fingerprint": fp, "count": total, "joint_count": joints, "version": STORE_VERSION,
+            "fingerprint": fp, "shards": shards_state(data, split), "count": total, "joint_count": joints,
+            "version": STORE_VERSION,
             "scalars": list(SCALARS),
             "kinds": list(KINDS), "centimetres": True, "config": {k: getattr(cfg, k) for k in (
                 "history", "future", "max_agents", "max_chunks", "chunk_vectors")},
@@ -201,4 +209,7 @@ def open_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
     if meta.get("version") != STORE_VERSION:
         raise InputError(path, f"tensor store version {meta.get('version')}, this StarNet reads {STORE_VERSION} "
                                "(run 'starnet sample' to rebuild it)")
+    # Never train or score on data the shards no longer say (a shard edited, added or removed).
+    if meta.get("shards") != shards_state(path.parent.parent, path.name):
+        raise InputError(path, "built from sample shards that have changed since; run 'starnet sample' to rebuild it")
     return meta, {k: np.load(path / f"{k}.npy", mmap_mode="r") for k in ARRAYS}

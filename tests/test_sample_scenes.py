@@ -142,8 +142,10 @@ def test_store_size_precision_and_staleness(tmp_path: Path) -> None:
     st = shard_path.stat()
     os.utime(shard_path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     assert not is_current(data, "train", CFG)
+    with pytest.raises(InputError, match="changed since; run 'starnet sample'"):  # fit, evaluate, plot read it so
+        StoreDataset(store)
     sample(data, workers=1)
-    assert is_current(data, "train", CFG)
+    assert is_current(data, "train", CFG) and len(StoreDataset(store)) == len(ds)
 
 
 def test_bad_staged_folders(tmp_path: Path) -> None:
