@@ -9,11 +9,15 @@ import contextlib
 import sys
 from enum import Enum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from pipeline.errors import InputError
 from pipeline.progress import console, labelled
+
+if TYPE_CHECKING:
+    from model.config import Recipe
 
 app = typer.Typer(
     name="starnet",
@@ -218,6 +222,24 @@ def fit(
 
       starnet fit --data staged --out runs/starnet --resume
     """
+    chosen = _fit_recipe(recipe, model, size, threads,
+                         {"use_map": not no_map, "use_neighbours": not no_neighbours, "decoder_state": decoder_state,
+                          "map_chunks": map_chunks, "neighbours": neighbours, "track_encoder": track_encoder,
+                          "joint_residual": joint_residual, "star_edges": star_edges},
+                         {"epochs": epochs, "batch_size": batch_size, "lr": lr, "schedule": schedule, "seed": seed,
+                          "time_budget_min": time_budget, "cpu_budget_min": cpu_budget,
+                          "max_val_samples": max_val_samples, "context_warmup": context_warmup})
+    from model.train import fit as run
+
+    report = run(data, out, model, chosen.model, chosen.train, device, resume, init)
+    console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "
+                  f"{report.samples_per_s:.0f} samples/s -> {out}")
+
+
+def _fit_recipe(recipe: str, model: str, size: str | None, threads: int | None, model_settings: dict,
+                train_settings: dict) -> Recipe:
+    """The named recipe as it applies to ``model``, every given option (not None) replacing one
+    setting; sets the recipe's threads before torch loads."""
     from model.config import RECIPES, apply_recipe
 
     if recipe not in RECIPES:
@@ -225,19 +247,9 @@ def fit(
     # Threads first: the BLAS libraries read their settings when torch (imported next) loads them.
     _use_threads(RECIPES[recipe].threads if threads is None else threads)
     from model.registry import recipe_for
-    from model.train import fit as run
 
-    chosen = apply_recipe(recipe_for(RECIPES[recipe], model), size=size, threads=threads,
-                          model={"use_map": not no_map, "use_neighbours": not no_neighbours,
-                                 "decoder_state": decoder_state, "map_chunks": map_chunks, "neighbours": neighbours,
-                                 "track_encoder": track_encoder, "joint_residual": joint_residual,
-                                 "star_edges": star_edges},
-                          train={"epochs": epochs, "batch_size": batch_size, "lr": lr, "schedule": schedule,
-                                 "seed": seed, "time_budget_min": time_budget, "cpu_budget_min": cpu_budget,
-                                 "max_val_samples": max_val_samples, "context_warmup": context_warmup})
-    report = run(data, out, model, chosen.model, chosen.train, device, resume, init)
-    console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "
-                  f"{report.samples_per_s:.0f} samples/s -> {out}")
+    return apply_recipe(recipe_for(RECIPES[recipe], model), size=size, threads=threads, model=model_settings,
+                        train=train_settings)
 
 
 def _use_threads(threads: int) -> None:

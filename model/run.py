@@ -15,13 +15,14 @@ from torch import nn
 from model.config import ModelConfig
 from model.registry import build_model
 from pipeline.errors import InputError
+from pipeline.store import atomic_path
 
 
 def save_checkpoint(obj: dict, path: Path) -> None:
     """``torch.save`` to a temporary sibling, then an atomic rename: a kill mid-write leaves the
     previous checkpoint, never a truncated one."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    tmp = atomic_path(path)  # the pipeline's temporary naming, so stale ones are recognised alike
     try:
         torch.save(obj, tmp)
         os.replace(tmp, path)
@@ -29,11 +30,13 @@ def save_checkpoint(obj: dict, path: Path) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def load_checkpoint(path: Path, device: str = "cpu", remedy: str = "train the run again") -> dict:
+def load_checkpoint(path: Path, device: str = "cpu", remedy: str = "train the run again",
+                    raw: bytes | None = None) -> dict:
     """A checkpoint's contents (weights_only: tensors and plain values, never code), or one line
-    naming the file and ``remedy`` when it is corrupt or not a checkpoint."""
+    naming the file and ``remedy`` when it is corrupt or not a checkpoint (``raw``: the file's
+    bytes, already read)."""
     try:
-        state = torch.load(path, weights_only=True, map_location=device)
+        state = torch.load(path if raw is None else io.BytesIO(raw), weights_only=True, map_location=device)
     except Exception as err:  # truncated, foreign or hostile files all end here, without a traceback
         raise InputError(path, f"not a readable StarNet checkpoint ({type(err).__name__}); {remedy}") from None
     if not isinstance(state, dict) or "model" not in state:
@@ -83,7 +86,7 @@ def warm_start(model: nn.Module, init: Path) -> WarmStart:
     if not weights.is_file():
         raise InputError(weights, "missing: --init takes a finished 'starnet fit' run folder")
     raw = weights.read_bytes()
-    state = load_checkpoint(io.BytesIO(raw), remedy=f"--init needs a finished run ({weights})")["model"]
+    state = load_checkpoint(weights, remedy="--init needs a finished run", raw=raw)["model"]
     own = model.state_dict()
     for name, tensor in own.items():
         if name in state and state[name].shape != tensor.shape:

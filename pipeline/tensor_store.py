@@ -53,7 +53,8 @@ def _all_shards(data: Path, split: str) -> list[Path]:
 
 def _listing(paths: list[Path], root: Path) -> str:
     """Each shard's path (relative to the data folder), size and modification time."""
-    return "".join(f"{p.relative_to(root)}:{p.stat().st_size}:{p.stat().st_mtime_ns};" for p in paths)
+    stats = [(p, p.stat()) for p in paths]
+    return "".join(f"{p.relative_to(root)}:{st.st_size}:{st.st_mtime_ns};" for p, st in stats)
 
 
 def shards_fingerprint(paths: list[Path], root: Path, cfg: SampleConfig) -> str:
