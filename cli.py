@@ -197,6 +197,12 @@ def fit(
                                                 "of the CPU (not joint models)."),
     track_encoder: str | None = typer.Option(None, "--track-encoder", help="actornet (the paper's 1D CNN) or mlp "
                                              "(not in the paper: a fraction of the CPU per track)."),
+    target_encoder: str | None = typer.Option(None, "--target-encoder", help="StarNet's target encoder: shared "
+                                              "(the paper: the other agents' track encoder) or mlp (not in the "
+                                              "paper: the mlp baseline's wider body over its track and actions)."),
+    context_residual: bool | None = typer.Option(None, "--context-residual/--no-context-residual",
+                                                 help="Not in the paper: StarNet's decoder reads the target's "
+                                                 "embedding plus the map-dependent MHA's output."),
     neighbours: int | None = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
                                           "(0: all; joint candidates are always kept)."),
     star_edges: str | None = typer.Option(None, "--star-edges", help="StarNet's star graph edges: undirected "
@@ -225,7 +231,8 @@ def fit(
     chosen = _fit_recipe(recipe, model, size, threads,
                          {"use_map": not no_map, "use_neighbours": not no_neighbours, "decoder_state": decoder_state,
                           "map_chunks": map_chunks, "neighbours": neighbours, "track_encoder": track_encoder,
-                          "joint_residual": joint_residual, "star_edges": star_edges},
+                          "joint_residual": joint_residual, "star_edges": star_edges,
+                          "target_encoder": target_encoder, "context_residual": context_residual},
                          {"epochs": epochs, "batch_size": batch_size, "lr": lr, "schedule": schedule, "seed": seed,
                           "time_budget_min": time_budget, "cpu_budget_min": cpu_budget,
                           "max_val_samples": max_val_samples, "context_warmup": context_warmup})
@@ -376,8 +383,13 @@ def query(
     data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder."),
     fmt: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table, csv (with header) or json."),
     output: Path | None = typer.Option(None, "--output", help="Write the result to this file instead of stdout."),
+    unsafe: bool = typer.Option(False, "--unsafe", help="Lift the read-only rules: any statement (COPY, ATTACH, "
+                                "INSTALL, ...) and any file on the machine."),
 ) -> None:
     """Run SQL (DuckDB) over every staged table.
+
+    By default a query only reads: SELECT (and EXPLAIN) statements, files under --data only,
+    no extension installs; --unsafe lifts these rules.
 
     Examples:
 
@@ -393,8 +405,7 @@ def query(
         raise InputError(output, f"its folder {output.parent} does not exist")
     if output is not None and output.is_dir():
         raise InputError(output, "is a folder; --output names the file to write")
-    result = run_query(data, sql)
-    df = result.pl() if result is not None else pl.DataFrame()
+    df = run_query(data, sql, unsafe)
     if fmt is OutputFormat.csv:
         text = df.write_csv()
     elif fmt is OutputFormat.json:

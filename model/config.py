@@ -52,6 +52,15 @@ class ModelConfig:
     #: "actornet" (the paper's 1D CNN) or "mlp" (not in the paper: one hidden layer of twice the
     #: widest track channel over the flattened track; a fraction of the CPU per track).
     track_encoder: str = "actornet"
+    #: "shared" (the paper: the target's track through the same track encoder as every other
+    #: agent, its actions through their own) or "mlp" (not in the paper: the target's track and
+    #: actions together through the map-less ``mlp`` baseline's body, ``mlp_widths`` wide; one
+    #: per sample, so a wide encoder costs little, while the other agents keep the small one).
+    target_encoder: str = "shared"
+    #: Not in the paper (off: the paper's form): the decoder reads the target's own embedding plus
+    #: the map-dependent MHA's output, so the context adds to what the target's past says
+    #: instead of replacing it.
+    context_residual: bool = False
 
 
 @dataclass(frozen=True)

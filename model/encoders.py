@@ -65,6 +65,26 @@ class FlatTrackEncoder(nn.Module):
         return self.net(x.flatten(1))
 
 
+class PastEncoder(nn.Module):
+    """The target's own past -> (z (B, d_z), w (B, d_w)): one MLP over its flattened track
+    features (B, 5, H) and past actions (B, H - 1, 2) together, two hidden layers of
+    ``ModelConfig.mlp_widths`` with LayerNorm. The map-less ``mlp`` baseline's body, and StarNet's
+    target encoder with ``ModelConfig.target_encoder = "mlp"``."""
+
+    def __init__(self, cfg: ModelConfig, d_z: int, d_w: int) -> None:
+        super().__init__()
+        w1, w2 = cfg.mlp_widths
+        self.split = (d_z, d_w)
+        self.body = nn.Sequential(nn.Linear(5 * cfg.history + 2 * (cfg.history - 1), w1), nn.LayerNorm(w1), nn.ReLU(),
+                                  nn.Linear(w1, w2), nn.LayerNorm(w2), nn.ReLU())
+        self.head = nn.Linear(w2, d_z + d_w)
+
+    def forward(self, track: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self.head(self.body(torch.cat([track.flatten(1), actions.flatten(1)], dim=-1)))
+        z, w = out.split(self.split, dim=-1)
+        return z, w
+
+
 def track_encoder(cfg: ModelConfig, c_in: int, steps: int, d_out: int) -> nn.Module:
     """The track encoder ``cfg.track_encoder`` names, for ``c_in`` channels over ``steps`` steps."""
     if cfg.track_encoder == "mlp":

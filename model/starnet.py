@@ -8,7 +8,7 @@ from torch import nn
 
 from model.config import ModelConfig
 from model.decoder import ActionDecoder
-from model.encoders import track_encoder
+from model.encoders import PastEncoder, track_encoder
 from model.stargraph import StarGraph
 from pipeline.errors import InputError
 
@@ -57,8 +57,13 @@ class StarNet(nn.Module):
         self.cfg = cfg
         if cfg.star_edges not in ("undirected", "directed"):
             raise InputError("--star-edges", f"unknown star graph edges {cfg.star_edges!r}: undirected or directed")
+        if cfg.target_encoder not in ("shared", "mlp"):
+            raise InputError("--target-encoder", f"unknown target encoder {cfg.target_encoder!r}: shared or mlp")
         self.tracks = track_encoder(cfg, 5, cfg.history, cfg.d_track)
-        self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
+        if cfg.target_encoder == "mlp":
+            self.target = PastEncoder(cfg, cfg.d_track, cfg.d_action)
+        else:
+            self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
         self.star = StarGraph(vector_dim, cfg.d_track, cfg.heads, cfg.gat_layers, cfg.star_edges == "directed")
         self.mha = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
         self.decoder = ActionDecoder(cfg)
@@ -72,15 +77,11 @@ class StarNet(nn.Module):
         joint candidate's row of each candidate's frame.
         """
         tracks, agents, vectors, vec_valid = nearest_context(batch, self.cfg, queries)
-        b, n, _c, _h = tracks.shape
         agents = agents.clone()
         agents[:, 0] = True
         if not self.cfg.use_neighbours:
             agents[:, 1:] = False
-        # Only present agents are encoded: padding costs nothing and cannot change any output.
-        encoded = self.tracks(track_features(tracks[agents]))
-        z = encoded.new_zeros(b, n, self.cfg.d_track)
-        z[agents] = encoded
+        z, w = self._embed(tracks, agents, batch["actions"])
         vec_valid = vec_valid & self.cfg.use_map
         vectors = torch.cat([vectors[..., :4] * POS_SCALE, vectors[..., 4:]], dim=-1)
         q = self.star(vectors, vec_valid, z[:, 0])
@@ -90,8 +91,26 @@ class StarNet(nn.Module):
         rows = tokens[:, :1] if queries is None else tokens.gather(
             1, queries[..., None].expand(-1, -1, tokens.shape[-1]))
         out, _ = self.mha(rows, tokens, tokens, key_padding_mask=~keep, need_weights=False)
-        w = self.actions(batch["actions"].transpose(1, 2))
+        if self.cfg.context_residual:
+            out = out + rows
         return out, w
+
+    def _embed(self, tracks: torch.Tensor, agents: torch.Tensor, actions: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Track embeddings z (B, N, d_track) of the present agents (row 0 the target; zeros
+        elsewhere) and the target's action embedding w (B, d_action). Only present agents are
+        encoded: padding costs nothing and cannot change any output."""
+        b, n = agents.shape
+        z = tracks.new_zeros(b, n, self.cfg.d_track)
+        if self.cfg.target_encoder == "mlp":
+            z0, w = self.target(track_features(tracks[:, 0]), actions)
+            others = agents.clone()
+            others[:, 0] = False
+            z[others] = self.tracks(track_features(tracks[others])).to(z.dtype)
+            z[:, 0] = z0
+            return z, w
+        z[agents] = self.tracks(track_features(tracks[agents])).to(z.dtype)
+        return z, self.actions(actions.transpose(1, 2))
 
     def decode(self, z: torch.Tensor, w: torch.Tensor, batch: dict[str, torch.Tensor]
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

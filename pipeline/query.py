@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import duckdb
+import polars as pl
 
 from pipeline.errors import InputError
 
@@ -24,8 +25,14 @@ TABLES = {
 }
 
 
-def connect(data: Path) -> duckdb.DuckDBPyConnection:
-    """An in-memory DuckDB with a view for every table present under ``data``."""
+#: The statements a read-only query may hold (``--unsafe`` lifts the rule).
+READ_ONLY = {duckdb.StatementType.SELECT, duckdb.StatementType.EXPLAIN}
+
+
+def connect(data: Path, unsafe: bool = False) -> duckdb.DuckDBPyConnection:
+    """An in-memory DuckDB with a view for every table present under ``data``. Unless ``unsafe``,
+    the connection reads files under ``data`` only, installs and loads no extensions, and its
+    settings are locked (a query cannot lift them)."""
     data = Path(data)
     if not data.is_dir():
         raise InputError(data, "data folder not found")
@@ -44,12 +51,34 @@ def connect(data: Path) -> duckdb.DuckDBPyConnection:
         )
     if not found:
         raise InputError(data, "no staged tables here (run 'starnet prepare' first)")
+    if not unsafe:
+        root = data.resolve().as_posix().rstrip("/") + "/"
+        for setting in (f"allowed_directories = ['{_quoted(root)}']", "enable_external_access = false",
+                        "autoinstall_known_extensions = false", "autoload_known_extensions = false",
+                        "lock_configuration = true"):
+            con.execute(f"SET {setting}")
     return con
 
 
-def run_query(data: Path, sql: str) -> duckdb.DuckDBPyRelation:
-    con = connect(data)
+def _quoted(text: str) -> str:
+    """``text`` inside a single-quoted SQL string literal."""
+    return text.replace("'", "''")
+
+
+def run_query(data: Path, sql: str, unsafe: bool = False) -> pl.DataFrame:
+    """The result of ``sql`` over the views of ``data`` (empty for a statement without one).
+    Unless ``unsafe``, only SELECT (and EXPLAIN) statements run: no COPY, ATTACH, INSTALL, SET,
+    CREATE, INSERT, ... Every DuckDB error, at planning or while the rows are read, is one line."""
+    con = connect(data, unsafe)
     try:
-        return con.sql(sql)
+        if not unsafe:
+            for statement in duckdb.extract_statements(sql):
+                if statement.type not in READ_ONLY:
+                    words = statement.query.split()
+                    kind = words[0].upper() if words else statement.type.name
+                    raise InputError("query", f"{kind} statements are refused: a query only reads "
+                                     "(--unsafe lifts this)")
+        result = con.sql(sql)
+        return result.pl() if result is not None else pl.DataFrame()
     except duckdb.Error as exc:
         raise InputError("query", str(exc).splitlines()[0]) from None

@@ -77,3 +77,36 @@ def test_bad_sql_and_missing_data_are_one_line_errors(staged: Path, tmp_path: Pa
 def test_help_has_examples(command: str) -> None:
     res = _cli(command, "--help")
     assert res.returncode == 0 and "Examples" in res.stdout and "starnet " + command in res.stdout
+
+
+def _one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 1 and len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert all(n in lines[0] for n in needles), lines[0]
+
+
+def test_query_is_a_read_only_window(staged: Path, tmp_path: Path) -> None:
+    """Issue 16.10: no statement writes, attaches, installs or reconfigures; no file outside the
+    data folder is read; runtime SQL errors are one line; --unsafe lifts the rules."""
+    shard = sorted((staged / "tracks").rglob("*.parquet"))[0]
+    before = shard.read_bytes()
+    outside = tmp_path / "outside.csv"
+    outside.write_text("a\n41\n")
+    refused = {
+        f"COPY (SELECT 1 AS x) TO '{shard}' (FORMAT parquet)": "COPY statements are refused",
+        f"ATTACH '{staged / 'new.db'}'": "ATTACH statements are refused",
+        "INSTALL spatial": "INSTALL statements are refused",
+        "SET enable_external_access = true": "SET statements are refused",
+        "SELECT 1; CREATE TABLE t AS SELECT 1": "CREATE statements are refused",
+        f"SELECT * FROM read_csv('{outside}')": "Permission Error",
+        "SELECT CAST(recording || 'x' AS INTEGER) FROM tracks": "Conversion Error",
+        "SELECT error('no such [bold]thing[/]')": "no such [bold]thing[/]",
+    }
+    for sql, why in refused.items():
+        _one_line_error(_cli("query", sql, "--data", str(staged)), why)
+    assert shard.read_bytes() == before and not (staged / "new.db").exists()
+    ok = _cli("query", f"SELECT a + 1 AS b FROM read_csv('{outside}')", "--data", str(staged), "--unsafe",
+              "--format", "csv")
+    assert ok.returncode == 0 and ok.stdout.splitlines() == ["b", "42"], ok.stderr
+    explain = _cli("query", "EXPLAIN SELECT count(*) FROM tracks", "--data", str(staged))
+    assert explain.returncode == 0, explain.stderr
