@@ -61,7 +61,8 @@ def prepare(
 
     report = run(dataset.value, raw, out, workers or None, skip_bad)
     console.print(
-        f"staged {len(report.staged)} outputs ({report.rows:,} track rows), {len(report.current)} current, "
+        f"staged {len(report.staged)} outputs ({report.rows:,} track rows"
+        f"{f', {len(report.resumed)} resumed' if report.resumed else ''}), {len(report.current)} current, "
         f"{len(report.skipped)} skipped, {len(report.removed)} removed in {report.seconds:.1f} s -> {out}"
     )
     for line in report.skipped:

@@ -2,12 +2,15 @@
 
 Shared by ``prepare`` and ``sample``: biggest jobs first, one Polars thread per worker (the
 workers already use every core), bad input comes back as the InputError instead of stopping
-the other jobs, so the caller decides between failing and ``--skip-bad``.
+the other jobs, so the caller decides between failing and ``--skip-bad``; workers die with
+the parent, however it ends.
 """
 
 from __future__ import annotations
 
 import os
+import threading
+import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from multiprocessing import get_context
@@ -16,6 +19,30 @@ from typing import Any, TypeVar
 from pipeline.errors import InputError
 
 J = TypeVar("J")
+#: Seconds between a worker's checks that its parent still lives.
+PARENT_POLL_S = 0.5
+
+
+def _die_with_parent(parent: int) -> None:
+    """Worker initializer: a worker never outlives the command that started it (a kill -9 of the
+    parent runs no cleanup, and an orphan would go on writing files). Linux kills it with the
+    parent (PR_SET_PDEATHSIG); everywhere, a daemon thread exits it once it is reparented."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:  # the parent died before the prctl took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="die-with-parent").start()
 
 
 def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: Callable[[J], int]
@@ -32,7 +59,8 @@ def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: C
         return
     old = os.environ.get("POLARS_MAX_THREADS")
     os.environ["POLARS_MAX_THREADS"] = "1"
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"))
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"),
+                               initializer=_die_with_parent, initargs=(os.getpid(),))
     try:
         pending: dict[Future, J] = {pool.submit(fn, j): j for j in jobs}
         while pending:

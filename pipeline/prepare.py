@@ -34,7 +34,7 @@ from pipeline.lanelet_map import LaneletMap
 from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
 from pipeline.progress import console, human_rate, labelled, progress_bar
-from pipeline.store import Manifest, remove_stale_temporaries, write_parquet
+from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, write_parquet
 
 
 def partition(table: str, dataset: str, location: str) -> str:
@@ -146,7 +146,8 @@ def stage_map(src: MapSource, targets: tuple[Path, Path], cfg: PrepareConfig) ->
 class PrepareReport:
     """What a run did; printed by the CLI."""
 
-    staged: list[str] = field(default_factory=list)
+    staged: list[str] = field(default_factory=list)  # outputs that landed (resumed included)
+    resumed: list[str] = field(default_factory=list)  # of them, finished by an earlier, killed run
     current: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     removed: list[str] = field(default_factory=list)
@@ -158,8 +159,21 @@ class PrepareReport:
 class _Job:
     kind: str  # "map" | "recording"
     output: str
-    inputs: tuple[Path, ...]
+    inputs: Inputs
     source: MapSource | RecordingSource
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        return map_outputs(self.source) if isinstance(self.source, MapSource) else (self.output,)
+
+    @property
+    def settings(self) -> str:
+        """What decides the output besides its files and the config (a recording's split, its
+        frame rate and shift; a map's projection), so that changing it restages the output."""
+        src = self.source
+        if isinstance(src, MapSource):
+            return f"utm={src.utm_zone};offset={src.offset_xy};origin={src.origin_lonlat}"
+        return f"split={src.split};rate={src.frame_rate};shift={src.shift_xy}"
 
 
 def _run_job(job: _Job, root: Path, cfg: PrepareConfig) -> dict[str, Any]:
@@ -171,42 +185,41 @@ def _run_job(job: _Job, root: Path, cfg: PrepareConfig) -> dict[str, Any]:
     return stage_recording(job.source, root / job.output, cfg)
 
 
-def _write_recordings_tables(dataset: str, recs: list[RecordingSource], manifest: Manifest, root: Path,
-                             cfg: PrepareConfig, changed: set[str]) -> None:
-    """(Re)write each location's ``recordings`` table where a recording changed or it is missing."""
+def recordings_output(dataset: str, location: str) -> str:
+    return f"{partition('recordings', dataset, location)}/recordings.parquet"
+
+
+def _write_recordings_tables(dataset: str, recs: list[RecordingSource], entries: dict[str, dict[str, Any]],
+                             root: Path, cfg: PrepareConfig, changed: set[str]) -> list[str]:
+    """Write each changed location's ``recordings`` table under ``root`` from the manifest
+    ``entries``; returns the outputs written."""
     by_loc: dict[str, list[dict[str, Any]]] = {}
     for rec in recs:
-        entry = manifest.entries.get(track_output(rec))
+        entry = entries.get(track_output(rec))
         if entry is not None:
             by_loc.setdefault(rec.location, []).append(entry["meta"])
+    written = []
     for loc, rows in by_loc.items():
-        target = root / partition("recordings", dataset, loc) / "recordings.parquet"
-        if target.is_file() and loc not in changed:
+        if loc not in changed:
             continue
         table = pl.DataFrame(sorted(rows, key=lambda r: r["recording"])).select(RECORDING_COLUMNS)
-        write_parquet(table.to_arrow(), target, cfg.row_group_bytes)
+        write_parquet(table.to_arrow(), root / recordings_output(dataset, loc), cfg.row_group_bytes)
+        written.append(recordings_output(dataset, loc))
+    return written
 
 
-def _prune(dataset: str, keep: set[str], manifest: Manifest, root: Path) -> list[str]:
-    """Delete staged files of this dataset whose raw inputs are gone."""
-    removed = []
-    for table in ("tracks", "polylines", "lanelets", "recordings"):
-        base = root / table / f"dataset={dataset}"
-        if not base.is_dir():
-            continue
-        for path in sorted(base.rglob("*.parquet")):
-            rel = path.relative_to(root).as_posix()
-            if rel not in keep:
-                path.unlink()
-                manifest.forget(rel)
-                removed.append(rel)
-    return removed
+def _stale_files(dataset: str, keep: set[str], root: Path) -> list[str]:
+    """Staged files of this dataset that no current input produces (their raw inputs are gone)."""
+    found = (p.relative_to(root).as_posix() for table in ("tracks", "polylines", "lanelets", "recordings")
+             for p in (root / table / f"dataset={dataset}").rglob("*.parquet"))
+    return sorted(rel for rel in found if rel not in keep)
 
 
 def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip_bad: bool = False,
             cfg: PrepareConfig | None = None) -> PrepareReport:
     """Stage one raw dataset folder into ``out``. Raises InputError on bad input (unless
-    ``skip_bad``, which stages the rest and reports what it skipped)."""
+    ``skip_bad``, which stages the rest and reports what it skipped); then no staged output
+    changes: a run's outputs land together at its end."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder (--out names the staged folder)")
@@ -214,56 +227,77 @@ def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip
         return _prepare(dataset, Path(raw), out, workers, skip_bad, cfg or PrepareConfig())
 
 
+def _plan(jobs: list[_Job], out: Path, chash: str, manifest: Manifest, staging: StagingArea,
+          report: PrepareReport) -> list[_Job]:
+    """The jobs to run: not current in ``out`` and not finished in the staging area by a killed
+    run (those are adopted: they land without running again)."""
+    todo = []
+    for job in jobs:
+        if all(manifest.is_current(o, chash, job.inputs, job.settings) for o in job.outputs):
+            report.current.append(job.output)
+        elif all(staging.manifest.is_current(o, chash, job.inputs, job.settings) for o in job.outputs):
+            report.resumed.append(job.output)
+        else:
+            todo.append(job)
+    return todo
+
+
+def _run_all(todo: list[_Job], name: str, staging: StagingArea, chash: str, workers: int | None, skip_bad: bool,
+             cfg: PrepareConfig, report: PrepareReport) -> None:
+    """Run ``todo`` into the staging area, recording each finished job in its manifest."""
+    t0 = time.perf_counter()
+    stamps = {job.output: staging.manifest.stamps(job.inputs) for job in todo}  # before the jobs read them
+    with progress_bar() as bar:
+        task = bar.add_task(f"prepare {name}", total=len(todo), rate="")
+        run = partial(_run_job, root=staging.folder, cfg=cfg)
+        for job, result in run_jobs(run, todo, workers, size=lambda j: sum(p.stat().st_size for p in j.inputs.paths)):
+            if isinstance(result, InputError):
+                if not skip_bad:
+                    raise result
+                console.print(labelled("skipped:", "red", result))
+                report.skipped.append(str(result))
+            else:
+                for output in job.outputs:
+                    staging.manifest.record(output, chash, stamps[job.output], job.settings, result)
+                staging.manifest.save()
+                report.staged.append(job.output)
+                report.rows += int(result.get("num_rows", 0))
+            bar.update(task, advance=1, rate=human_rate(report.rows, time.perf_counter() - t0, "rows"))
+
+
 def _prepare(dataset: str, raw: Path, out: Path, workers: int | None, skip_bad: bool, cfg: PrepareConfig
              ) -> PrepareReport:
     t0 = time.perf_counter()
     remove_stale_temporaries(out)
     ds = open_dataset(dataset, Path(raw), cfg, warn=lambda m: console.print(labelled("warning:", "yellow", m)))
-    name = ds.name
-    maps, recs = ds.maps(), ds.recordings()
+    name, maps, recs = ds.name, ds.maps(), ds.recordings()
     chash = config_hash(cfg)
-    manifest = Manifest(out)
-    jobs = [_Job("map", map_outputs(m)[0], (m.path, *m.depends_on), m) for m in maps]
-    jobs += [_Job("recording", track_output(r), r.files, r) for r in recs]
-
+    manifest, staging = Manifest(out), StagingArea(out, MANIFEST)
+    jobs = [_Job("map", map_outputs(m)[0], Inputs(raw, (m.path, *m.depends_on)), m) for m in maps]
+    jobs += [_Job("recording", track_output(r), Inputs(raw, r.files), r) for r in recs]
     report = PrepareReport()
-    todo = []
-    for job in jobs:
-        extra_ok = job.kind != "map" or (out / map_outputs(job.source)[1]).is_file()  # type: ignore[arg-type]
-        if extra_ok and manifest.is_current(job.output, chash, list(job.inputs)):
-            report.current.append(job.output)
-        else:
-            todo.append(job)
-    keep = {j.output for j in jobs} | {map_outputs(m)[1] for m in maps}
-    keep |= {f"{partition('recordings', name, loc)}/recordings.parquet" for loc in {r.location for r in recs}}
-
-    def finish(job: _Job, meta: dict[str, Any]) -> None:
-        manifest.record(job.output, chash, list(job.inputs), meta)
-        manifest.save()
-        report.staged.append(job.output)
-        report.rows += int(meta.get("num_rows", 0))
-
-    total_rows = 0
+    todo = _plan(jobs, out, chash, manifest, staging, report)
     try:
-        with progress_bar() as bar:
-            task = bar.add_task(f"prepare {name}", total=len(todo), rate="")
-            run = partial(_run_job, root=out, cfg=cfg)
-            for job, result in run_jobs(run, todo, workers, size=lambda j: sum(p.stat().st_size for p in j.inputs)):
-                if isinstance(result, InputError):
-                    if not skip_bad:
-                        raise result
-                    console.print(labelled("skipped:", "red", result))
-                    report.skipped.append(str(result))
-                else:
-                    finish(job, result)
-                    total_rows += int(result.get("num_rows", 0))
-                bar.update(task, advance=1, rate=human_rate(total_rows, time.perf_counter() - t0, "rows"))
-    finally:
-        manifest.save()
-    report.removed = _prune(name, keep, manifest, out)
-    changed = {j.source.location for j in todo if j.output in report.staged}
-    changed |= {loc for loc in {r.location for r in recs} if any(f"location={loc}/" in p for p in report.removed)}
-    _write_recordings_tables(name, recs, manifest, out, cfg, changed)
+        _run_all(todo, name, staging, chash, workers, skip_bad, cfg, report)
+    except BaseException as exc:
+        if isinstance(exc, InputError):
+            staging.discard()  # nothing of a failed run lands; a killed run's work stays to resume
+        raise
+    report.staged = report.resumed + report.staged
+    landing = [o for j in jobs if j.output in report.staged for o in j.outputs]
+    keep = {o for j in jobs for o in j.outputs} | {recordings_output(name, r.location) for r in recs}
+    gone = _stale_files(name, keep, out)
+    changed = {j.source.location for j in jobs if j.output in report.staged}
+    changed |= {p.split("location=", 1)[1].split("/", 1)[0] for p in gone}
+    changed |= {r.location for r in recs if not (out / recordings_output(name, r.location)).is_file()}
+    entries = manifest.entries | {o: staging.manifest.entries[o] for o in landing}
+    derived = _write_recordings_tables(name, recs, entries, staging.folder, cfg, changed)
+    staging.land(manifest, landing, tuple(derived))
+    for rel in gone:
+        (out / rel).unlink(missing_ok=True)
+        manifest.forget(rel)
+    report.removed = gone
     manifest.save()
+    staging.discard()
     report.seconds = time.perf_counter() - t0
     return report

@@ -11,6 +11,7 @@ streaming one shard per table, so memory stays bounded by the biggest recording.
 
 from __future__ import annotations
 
+import shutil
 import time
 from dataclasses import dataclass, field
 from functools import partial
@@ -25,8 +26,8 @@ from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
 from pipeline.progress import human_rate, progress_bar
 from pipeline.samples import RecordingInfo, build_samples
-from pipeline.store import MANIFEST, Manifest, remove_stale_temporaries, write_parquet
-from pipeline.tensor_store import build_store
+from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, write_parquet
+from pipeline.tensor_store import build_store, shard_paths, store_dir
 from pipeline.vectorize import KINDS, vectorize
 from pipeline.windows import build_grid
 
@@ -43,6 +44,9 @@ class _Job:
     polylines: Path
     joint: bool
 
+    def inputs(self, data: Path) -> Inputs:
+        return Inputs(data, (self.tracks, self.polylines))
+
     def outputs(self) -> tuple[str, str]:
         part = f"dataset={self.info.dataset}/location={self.info.location}/split={self.info.split}"
         name = f"{self.info.recording}.parquet"
@@ -53,10 +57,12 @@ class _Job:
 class SampleReport:
     samples: int = 0
     joint_samples: int = 0
-    staged: int = 0
+    staged: int = 0  # recordings whose shards landed (resumed included)
+    resumed: int = 0  # of them, sampled by an earlier, killed run
     current: int = 0
     seconds: float = 0.0
     stores: dict[str, int] = field(default_factory=dict)
+    removed: list[str] = field(default_factory=list)  # shards no current recording produces
 
 
 def check_staged(data: Path) -> None:
@@ -65,6 +71,8 @@ def check_staged(data: Path) -> None:
         if not any((data / table).rglob("*.parquet")):
             raise InputError(data, f"missing staged table '{table}' (run 'starnet prepare' first)")
     manifest = Manifest(data)
+    if manifest.outdated:
+        raise InputError(data / MANIFEST, "staged by an older starnet: rerun 'starnet prepare'")
     if not manifest.entries:
         raise InputError(data / MANIFEST, "missing or empty: the folder was not staged by 'starnet prepare'")
     expected = config_hash(PrepareConfig())
@@ -94,21 +102,21 @@ def _run(job: _Job, root: Path, cfg: SampleConfig) -> dict[str, int]:
 
 def sample(data: Path, joint: bool = False, split: str = "all", workers: int | None = None,
            cfg: SampleConfig | None = None) -> SampleReport:
+    """Sample every recording of ``split`` (all: every split) that is not current, then prune
+    every shard no current recording produces (a deleted recording, a recording whose split
+    changed) and rebuild each split's store from exactly its current shards. A run's shards land
+    together at its end, so a failing run changes nothing."""
     data = Path(data)
     check_staged(data)
+    if split not in ("all", *SPLITS):
+        raise InputError(split, f"unknown split (use all, {', '.join(SPLITS)})")
     with folder_lock(data, "sample"):
         return _sample(data, joint, split, workers, cfg or SampleConfig())
 
 
-def _sample(data: Path, joint: bool, split: str, workers: int | None, cfg: SampleConfig) -> SampleReport:
-    t0 = time.perf_counter()
-    for folder in ("samples", "joint_samples", "store"):
-        remove_stale_temporaries(data / folder)
-    if split not in ("all", *SPLITS):
-        raise InputError(split, f"unknown split (use all, {', '.join(SPLITS)})")
+def _jobs(data: Path, joint: bool) -> list[_Job]:
+    """One job per staged recording (every split)."""
     recs = pl.read_parquet(data / "recordings" / "**" / "*.parquet", hive_partitioning=True)
-    if split != "all":
-        recs = recs.filter(pl.col("split") == split)
     jobs = []
     for r in recs.iter_rows(named=True):
         base = f"dataset={r['dataset']}/location={r['location']}"
@@ -119,43 +127,91 @@ def _sample(data: Path, joint: bool, split: str, workers: int | None, cfg: Sampl
                 raise InputError(p, "missing staged file (rerun 'starnet prepare')")
         info = RecordingInfo(r["dataset"], r["location"], r["recording"], r["split"])
         jobs.append(_Job(info, r["first_step"], r["last_step"], trk, pol, joint))
+    return jobs
 
+
+def _outputs(job: _Job, joint: bool) -> tuple[str, ...]:
+    single, joint_out = job.outputs()
+    return (single, joint_out) if joint else (single,)
+
+
+def _run_all(todo: list[_Job], data: Path, staging: StagingArea, chash: str, workers: int | None,
+             cfg: SampleConfig, report: SampleReport) -> None:
+    """Sample ``todo`` into the staging area, recording each finished job in its manifest."""
+    t0 = time.perf_counter()
+    stamps = {job.outputs()[0]: staging.manifest.stamps(job.inputs(data)) for job in todo}
+    with progress_bar() as bar:
+        task = bar.add_task("sample", total=len(todo), rate="")
+        done = 0
+        run = partial(_run, root=staging.folder, cfg=cfg)
+        for job, result in run_jobs(run, todo, workers, size=lambda j: j.tracks.stat().st_size):
+            if isinstance(result, InputError):
+                raise result
+            single_out, joint_out = job.outputs()
+            staging.manifest.record(single_out, chash, stamps[single_out], meta={"rows": result["samples"]})
+            if job.joint:
+                staging.manifest.record(joint_out, chash, stamps[single_out], meta={"rows": result["joint_samples"]})
+            staging.manifest.save()
+            report.staged += 1
+            report.samples += result["samples"]
+            report.joint_samples += result["joint_samples"]
+            done += result["samples"] + result["joint_samples"]
+            bar.update(task, advance=1, rate=human_rate(done, time.perf_counter() - t0, "samples"))
+
+
+def _prune(data: Path, jobs: list[_Job], manifest: Manifest, chash: str) -> list[str]:
+    """Delete every shard that no current recording produces, or whose entry is not current (a
+    joint shard left from an earlier ``--joint`` run whose tracks changed since)."""
+    expected = {o: job for job in jobs for o in job.outputs()}
+    removed = []
+    for table in ("samples", "joint_samples"):
+        for path in sorted((data / table).rglob("*.parquet")) if (data / table).is_dir() else []:
+            rel = path.relative_to(data).as_posix()
+            job = expected.get(rel)
+            if job is None or not manifest.is_current(rel, chash, job.inputs(data), empty_ok=True):
+                path.unlink()
+                manifest.forget(rel)
+                removed.append(rel)
+    return removed
+
+
+def _sample(data: Path, joint: bool, split: str, workers: int | None, cfg: SampleConfig) -> SampleReport:
+    t0 = time.perf_counter()
+    for folder in ("samples", "joint_samples", "store"):
+        remove_stale_temporaries(data / folder)
+    every = _jobs(data, joint)
+    jobs = [j for j in every if split in ("all", j.info.split)]
     chash = config_hash(cfg, schema_version=SAMPLE_SCHEMA_VERSION)
-    manifest = Manifest(data, SAMPLES_MANIFEST)
+    manifest, staging = Manifest(data, SAMPLES_MANIFEST), StagingArea(data, SAMPLES_MANIFEST)
     report = SampleReport()
-    todo = []
+    todo, landing = [], []
     for job in jobs:
-        single_out, joint_out = job.outputs()
-        inputs = [job.tracks, job.polylines]
-        current = manifest.is_current(single_out, chash, inputs, empty_ok=True) and (
-            not joint or manifest.is_current(joint_out, chash, inputs, empty_ok=True))
-        if current:
+        outputs = _outputs(job, joint)
+        if all(manifest.is_current(o, chash, job.inputs(data), empty_ok=True) for o in outputs):
             report.current += 1
-            report.samples += manifest.entries[single_out]["meta"]["rows"]
-            report.joint_samples += manifest.entries[joint_out]["meta"]["rows"] if joint else 0
+            report.samples += manifest.entries[outputs[0]]["meta"]["rows"]
+            report.joint_samples += manifest.entries[outputs[1]]["meta"]["rows"] if joint else 0
+        elif all(staging.manifest.is_current(o, chash, job.inputs(data), empty_ok=True) for o in outputs):
+            landing += outputs  # finished by a killed run: adopted
+            report.staged += 1
+            report.resumed += 1
+            report.samples += staging.manifest.entries[outputs[0]]["meta"]["rows"]
+            report.joint_samples += staging.manifest.entries[outputs[1]]["meta"]["rows"] if joint else 0
         else:
             todo.append(job)
     try:
-        with progress_bar() as bar:
-            task = bar.add_task("sample", total=len(todo), rate="")
-            done = 0
-            run = partial(_run, root=data, cfg=cfg)
-            for job, result in run_jobs(run, todo, workers, size=lambda j: j.tracks.stat().st_size):
-                if isinstance(result, InputError):
-                    raise result
-                single_out, joint_out = job.outputs()
-                manifest.record(single_out, chash, [job.tracks, job.polylines], {"rows": result["samples"]})
-                if job.joint:
-                    manifest.record(joint_out, chash, [job.tracks, job.polylines], {"rows": result["joint_samples"]})
-                manifest.save()
-                report.staged += 1
-                report.samples += result["samples"]
-                report.joint_samples += result["joint_samples"]
-                done += result["samples"] + result["joint_samples"]
-                bar.update(task, advance=1, rate=human_rate(done, time.perf_counter() - t0, "samples"))
-    finally:
-        manifest.save()
-    for name in sorted(set(recs["split"].to_list())):
-        report.stores[name] = build_store(data, name, cfg)
+        _run_all(todo, data, staging, chash, workers, cfg, report)
+    except InputError:
+        staging.discard()
+        raise
+    staging.land(manifest, landing + [o for job in todo for o in _outputs(job, joint)])
+    report.removed = _prune(data, every, manifest, chash)
+    manifest.save()
+    staging.discard()
+    for name in SPLITS:
+        if shard_paths(data, name):
+            report.stores[name] = build_store(data, name, cfg)
+        else:
+            shutil.rmtree(store_dir(data, name), ignore_errors=True)  # a split with no recordings left
     report.seconds = time.perf_counter() - t0
     return report

@@ -2,15 +2,18 @@
 
 Every output is written to a hidden temporary name beside its target and renamed into place,
 so a killed process never leaves a half-written table. The manifest (``_manifest.json``)
-records, per output, the config hash and the fingerprints of the inputs it came from; an
-output is current when both match.
+records, per output, the config hash, the source's settings and the content of the inputs it
+came from; an output is current when all match. A run writes into a staging area and lands its
+outputs together (:class:`StagingArea`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,12 +22,6 @@ import pyarrow.parquet as pq
 
 MANIFEST = "_manifest.json"
 _TMP_PREFIX = ".tmp-"
-
-
-def fingerprint(path: Path) -> list[int]:
-    """Size and modification time: what make uses; touching a file makes it stale."""
-    st = Path(path).stat()
-    return [st.st_size, st.st_mtime_ns]
 
 
 def atomic_path(target: Path) -> Path:
@@ -69,39 +66,137 @@ def remove_stale_temporaries(root: Path) -> int:
     return n
 
 
+@dataclass(frozen=True)
+class Inputs:
+    """The files an output is made from, named relative to ``root`` (the raw folder for prepare,
+    the staged folder for sample), so a manifest does not depend on how a path is spelled or
+    where the folder lies."""
+
+    root: Path
+    paths: tuple[Path, ...]
+
+    def names(self) -> list[str]:
+        root = self.root.resolve()
+        out = []
+        for p in self.paths:
+            p = Path(p).resolve()
+            out.append(p.relative_to(root).as_posix() if p.is_relative_to(root) else p.as_posix())
+        return out
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        while chunk := fh.read(1 << 22):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 class Manifest:
-    """Output path (relative to the root) -> {config_hash, inputs, meta}."""
+    """Output path (relative to the root) -> {config_hash, source, inputs, meta}.
+
+    An output is current when it was made with this config hash, from a source with these
+    settings (``source``: what decides the output besides its files, e.g. a recording's split),
+    and from inputs of this content: each input is stamped [size, mtime_ns, sha256]; a matching
+    size and mtime is trusted (what make does), otherwise the content decides, so a touched but
+    unchanged file, a moved folder or another spelling of its path restage nothing.
+    """
+
+    VERSION = 2
 
     def __init__(self, root: Path, name: str = MANIFEST) -> None:
         self.root = Path(root)
         self.path = self.root / name
         self.entries: dict[str, dict[str, Any]] = {}
+        self._hashes: dict[tuple[str, int, int], str] = {}
+        #: The file is a manifest of an older starnet (its outputs are redone, never trusted).
+        self.outdated = False
         if self.path.is_file():
             try:
-                self.entries = json.loads(self.path.read_text()).get("entries", {})
+                saved = json.loads(self.path.read_text())
+                self.outdated = saved.get("version") != self.VERSION
+                if not self.outdated:
+                    self.entries = saved.get("entries", {})
             except (json.JSONDecodeError, AttributeError):
                 self.entries = {}
 
-    def is_current(self, output: str, config_hash: str, inputs: list[Path], empty_ok: bool = False) -> bool:
-        """Recorded with this config from these inputs, and on disk (or recorded as empty, when
-        ``empty_ok``: a job that had nothing to write)."""
-        entry = self.entries.get(output)
-        return (
-            entry is not None
-            and entry["config_hash"] == config_hash
-            and entry["inputs"] == {str(p): fingerprint(p) for p in inputs}
-            and ((self.root / output).is_file() or (empty_ok and entry["meta"].get("rows", 1) == 0))
-        )
+    def stamps(self, inputs: Inputs) -> dict[str, list]:
+        """Each input's [size, mtime_ns, sha256], hashing only files whose size or mtime differ from
+        every stamp already recorded for them."""
+        known = {name: stamp for e in self.entries.values() for name, stamp in e["inputs"].items()}
+        out = {}
+        for name, path in zip(inputs.names(), inputs.paths, strict=True):
+            st = Path(path).stat()
+            old = known.get(name)
+            if old is not None and old[:2] == [st.st_size, st.st_mtime_ns]:
+                sha = old[2]
+            else:
+                memo = (name, st.st_size, st.st_mtime_ns)
+                sha = self._hashes.get(memo) or self._hashes.setdefault(memo, _sha256(path))
+            out[name] = [st.st_size, st.st_mtime_ns, sha]
+        return out
 
-    def record(self, output: str, config_hash: str, inputs: list[Path], meta: dict[str, Any] | None = None) -> None:
-        self.entries[output] = {
-            "config_hash": config_hash,
-            "inputs": {str(p): fingerprint(p) for p in inputs},
-            "meta": meta or {},
-        }
+    def is_current(self, output: str, config_hash: str, inputs: Inputs, source: str = "",
+                   empty_ok: bool = False) -> bool:
+        """Recorded with this config and source from inputs of this content, and on disk (or
+        recorded as empty, when ``empty_ok``: a job that had nothing to write)."""
+        entry = self.entries.get(output)
+        if entry is None or entry["config_hash"] != config_hash or entry.get("source", "") != source:
+            return False
+        if not ((self.root / output).is_file() or (empty_ok and entry["meta"].get("rows", 1) == 0)):
+            return False
+        stamps = self.stamps(inputs)
+        if {k: v[2] for k, v in stamps.items()} != {k: v[2] for k, v in entry["inputs"].items()}:
+            return False
+        entry["inputs"] = stamps  # same content: remember the new mtimes, so the next run hashes nothing
+        return True
+
+    def record(self, output: str, config_hash: str, stamps: dict[str, list], source: str = "",
+               meta: dict[str, Any] | None = None) -> None:
+        """``output`` made with this config and source from inputs of these ``stamps`` (taken before
+        the job ran, so an edit during the job makes it stale)."""
+        self.entries[output] = {"config_hash": config_hash, "source": source, "inputs": stamps, "meta": meta or {}}
 
     def forget(self, output: str) -> None:
         self.entries.pop(output, None)
 
     def save(self) -> None:
-        write_json({"version": 1, "entries": self.entries}, self.path)
+        write_json({"version": self.VERSION, "entries": self.entries}, self.path)
+
+
+class StagingArea:
+    """One run's outputs, written under ROOT/.staging/ and moved into place together by
+    :meth:`land`, so a run that fails changes no staged output (``discard``), and a killed run's
+    finished outputs are kept there for the next run to adopt (its manifest, ``.staging/NAME``,
+    records them as the main manifest would)."""
+
+    FOLDER = ".staging"
+
+    def __init__(self, root: Path, manifest_name: str) -> None:
+        self.root = Path(root)
+        self.folder = self.root / self.FOLDER
+        self.manifest = Manifest(self.folder, manifest_name)
+
+    def path(self, output: str) -> Path:
+        return self.folder / output
+
+    def land(self, main: Manifest, outputs: list[str], derived: tuple[str, ...] = ()) -> None:
+        """Move ``outputs`` into place (an output whose staged file is absent was recorded empty:
+        its old file is removed) and merge their entries into ``main``; the caller saves ``main``.
+        ``derived`` files (tables made from other outputs, not in the manifest) move too. A kill
+        in between leaves every moved output stale in ``main``, so it is redone."""
+        for name in derived:
+            target = self.root / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(self.path(name), target)
+        for output in outputs:
+            staged, target = self.path(output), self.root / output
+            if staged.is_file():
+                target.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(staged, target)
+            else:
+                target.unlink(missing_ok=True)
+            main.entries[output] = self.manifest.entries[output]
+
+    def discard(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)

@@ -97,6 +97,15 @@ def killed_at_rename(n: int, call: str) -> str:
     )
 
 
+def sleepy_job(folder: str) -> None:
+    """A worker job for the orphan test: note this worker's pid, then outlive any test."""
+    import os
+    import time
+
+    Path(folder, f"{os.getpid()}.pid").write_text("")
+    time.sleep(120)
+
+
 #: A model small enough for tests to train in seconds (the real sizes are tested for shape only).
 SMALL = ModelConfig(d_track=32, d_action=16, heads=4, decoder_widths=(64, 32), gru_hidden=64, gru_layers=1)
 #: SMALL as the cpu recipe trains it (MLP track encoders, nearest 8 chunks / 4 neighbours): a tenth

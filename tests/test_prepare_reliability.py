@@ -29,7 +29,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
                           cwd=REPO, timeout=120)
 
 
-def test_rerun_is_noop_and_touch_redoes_one(tmp_path: Path) -> None:
+def test_rerun_is_noop_touch_is_noop_and_an_edit_redoes_one(tmp_path: Path) -> None:
     raw = write_interaction_release(tmp_path / "raw", recordings=3)
     out = tmp_path / "staged"
     first = prepare("interaction", raw, out, workers=1)
@@ -43,7 +43,11 @@ def test_rerun_is_noop_and_touch_redoes_one(tmp_path: Path) -> None:
     st = csv.stat()
     os.utime(csv, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     touched = prepare("interaction", raw, out, workers=1)
-    assert touched.staged == ["tracks/dataset=interaction/location=DR_TEST_Road/001.parquet"]
+    assert touched.staged == [] and _snapshot(out) == before  # same content: current (issue 16.4)
+    lines = csv.read_text().splitlines()
+    csv.write_text("\n".join([lines[0], *lines[1:-1]]) + "\n")  # the last row gone
+    edited = prepare("interaction", raw, out, workers=1)
+    assert edited.staged == ["tracks/dataset=interaction/location=DR_TEST_Road/001.parquet"]
 
 
 def test_splits_and_missing_validation_entries(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -71,7 +75,7 @@ def test_interrupted_run_leaves_no_partial_file_and_resumes(tmp_path: Path) -> N
         pl.read_parquet(p)
     report = prepare("interaction", raw, out, workers=1)
     assert not [p for p in out.rglob("*") if p.name.startswith(".tmp-")]
-    assert len(report.current) == 2 and len(report.staged) == 5
+    assert len(report.current) == 0 and len(report.resumed) == 2 and len(report.staged) == 7
     assert connect(out).execute("SELECT count(*) FROM recordings").fetchone()[0] == 6
 
 

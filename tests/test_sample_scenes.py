@@ -170,9 +170,10 @@ def test_interrupted_sampling_resumes(tmp_path: Path) -> None:
     script = killed_at_rename(3, f"from pipeline.sampler import sample; sample(r'{data}', workers=1)")
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, timeout=120)
     assert proc.returncode == -9
+    assert not list((data / "samples").rglob("*.parquet")), "a killed run lands nothing"
     report = sample(data, workers=1)
-    assert report.current == 1 and report.staged == 3
-    assert not [p for p in (data / "samples").rglob("*") if p.name.startswith(".tmp-")]
+    assert report.current == 0 and report.resumed == 1 and report.staged == 4  # the killed run's shard adopted
+    assert not [p for p in data.rglob("*") if p.name.startswith(".tmp-") or p.name == ".staging"]
     assert report.samples == connect(data).execute("SELECT count(*) FROM samples").fetchone()[0] > 0
 
 

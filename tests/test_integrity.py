@@ -1,0 +1,174 @@
+"""Issue 16: the staged data stays true under edits, moves, failures and kills. Each test mutates a
+small release after a clean run and compares the staged folder (hashes, tables, stores) with
+what the current inputs say."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import polars as pl
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.prepare import prepare
+from pipeline.query import connect
+from pipeline.sampler import sample
+from pipeline.tensor_store import open_store, store_dir
+from tests.fakes import write_interaction_release
+
+REPO = Path(__file__).resolve().parents[1]
+TRACKS = "recorded_trackfiles/DR_TEST_Road"
+VAL_LIST = "recorded_trackfiles/validation-set-list_INTERACTION-dataset_v1.txt"
+
+
+def _snapshot(root: Path) -> dict[str, str]:
+    """Every file under ``root`` but the lock: path -> sha256."""
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and p.name != ".starnet.lock"}
+
+
+def _staged(tmp_path: Path, recordings: int = 3) -> tuple[Path, Path]:
+    raw = write_interaction_release(tmp_path / "raw", recordings=recordings)
+    data = tmp_path / "staged"
+    prepare("interaction", raw, data, workers=1)
+    sample(data, workers=1)
+    return raw, data
+
+
+def _shards(data: Path) -> dict[str, str]:
+    """Sample shard -> its split, from the folder layout."""
+    return {p.stem: p.parent.name.split("=", 1)[1] for p in sorted((data / "samples").rglob("*.parquet"))}
+
+
+def _store_recordings(data: Path, split: str) -> dict[str, int]:
+    index = pl.read_parquet(store_dir(data, split) / "index.parquet")
+    return dict(index.group_by("recording").len().sort("recording").iter_rows())
+
+
+def _view_recordings(data: Path, split: str) -> dict[str, int]:
+    rows = connect(data).execute("SELECT recording, count(*) FROM samples WHERE split = ? GROUP BY 1 ORDER BY 1",
+                                 [split]).fetchall()
+    return dict(rows)
+
+
+def test_a_split_change_moves_the_recording_and_leaks_nothing(tmp_path: Path) -> None:
+    """16.1: editing the validation list restages the recording with its new split; its shard
+    lives in exactly one split and the stores hold it once."""
+    raw, data = _staged(tmp_path)
+    assert _shards(data) == {"000": "train", "001": "val", "002": "train"}
+    val_list = raw / VAL_LIST
+    val_list.write_text(val_list.read_text().replace("vehicle_tracks_001", "vehicle_tracks_001\nvehicle_tracks_002"))
+    report = prepare("interaction", raw, data, workers=1)
+    assert report.staged == ["tracks/dataset=interaction/location=DR_TEST_Road/002.parquet"]
+    splits = dict(connect(data).execute("SELECT recording, split FROM recordings").fetchall())
+    assert splits == {"000": "train", "001": "val", "002": "val"}
+    sample(data, workers=1)
+    assert _shards(data) == {"000": "train", "001": "val", "002": "val"}
+    for split in ("train", "val"):
+        assert _store_recordings(data, split) == _view_recordings(data, split)
+    assert set(_store_recordings(data, "val")) == {"001", "002"} and set(_store_recordings(data, "train")) == {"000"}
+
+
+def test_a_deleted_recording_leaves_every_stage(tmp_path: Path) -> None:
+    """16.2: prepare prunes its tracks, sample its shards, and the store holds exactly the rest."""
+    raw, data = _staged(tmp_path)
+    before = len(open_store(store_dir(data, "train"))[1])
+    (raw / TRACKS / "vehicle_tracks_002.csv").unlink()
+    assert prepare("interaction", raw, data, workers=1).removed == [
+        "tracks/dataset=interaction/location=DR_TEST_Road/002.parquet"]
+    report = sample(data, workers=1)
+    assert report.removed == ["samples/dataset=interaction/location=DR_TEST_Road/split=train/002.parquet"]
+    assert _shards(data) == {"000": "train", "001": "val"}
+    assert _store_recordings(data, "train") == _view_recordings(data, "train") == {"000": report.stores["train"]}
+    assert report.stores["train"] < before
+    (raw / TRACKS / "vehicle_tracks_001.csv").unlink()  # the only val recording: the val store goes too
+    prepare("interaction", raw, data, workers=1)
+    assert set(sample(data, workers=1).stores) == {"train"} and not store_dir(data, "val").exists()
+
+
+def test_manifests_key_on_content_not_on_how_a_path_is_spelled(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+                                                              ) -> None:
+    """16.4: another spelling of --raw, a moved raw folder and a moved staged folder restage nothing."""
+    monkeypatch.chdir(tmp_path)
+    write_interaction_release(Path("raw"), recordings=3)
+    prepare("interaction", Path("raw"), Path("staged"), workers=1)
+    sample(Path("staged"), workers=1)
+    before = _snapshot(tmp_path / "staged")
+    again = prepare("interaction", tmp_path / "raw", tmp_path / "staged", workers=1)
+    assert again.staged == [] and len(again.current) == 4
+    shutil.move(tmp_path / "raw", tmp_path / "moved-raw")
+    assert prepare("interaction", tmp_path / "moved-raw", Path("staged"), workers=1).staged == []
+    shutil.move(tmp_path / "staged", tmp_path / "moved-staged")
+    report = sample(tmp_path / "moved-staged", workers=1)
+    assert report.staged == 0 and report.current == 3
+    assert _snapshot(tmp_path / "moved-staged") == before
+
+
+def test_a_failing_run_changes_no_staged_output(tmp_path: Path) -> None:
+    """16.5: a bad recording next to a valid edit of another: exit 1, nothing lands (two workers),
+    and the fixed rerun stages both."""
+    raw, data = _staged(tmp_path)
+    before = _snapshot(data)
+    good = raw / TRACKS / "vehicle_tracks_000.csv"
+    lines = good.read_text().splitlines()
+    good.write_text("\n".join(lines[:-1]) + "\n")  # a valid edit
+    bad = raw / TRACKS / "vehicle_tracks_002.csv"
+    original = bad.read_text()
+    bad.write_text(original.replace(",car,", ",spaceship,", 1))
+    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "prepare", "interaction", "--raw", str(raw),
+                           "--out", str(data), "--workers", "2"], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 1 and "vehicle_tracks_002.csv: line 2: unknown agent class" in proc.stderr
+    assert _snapshot(data) == before
+    bad.write_text(original)
+    fixed = prepare("interaction", raw, data, workers=2)
+    assert sorted(fixed.staged) == ["tracks/dataset=interaction/location=DR_TEST_Road/000.parquet"]
+    assert not (data / ".staging").exists()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads worker states from /proc (Linux)")
+def test_workers_die_with_their_parent(tmp_path: Path) -> None:
+    """16.7: kill -9 of the command's main process takes its worker processes with it."""
+    script = ("from pipeline.parallel import run_jobs; from tests.fakes import sleepy_job\n"
+              f"list(run_jobs(sleepy_job, [r'{tmp_path}', r'{tmp_path}'], workers=2, size=lambda j: 0))\n")
+    parent = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(tmp_path.glob("*.pid"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        workers = [int(p.stem) for p in tmp_path.glob("*.pid")]
+        assert len(workers) == 2 and all(_alive(w) for w in workers)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 10
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(w) for w in workers), "orphaned workers still running"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(parent.pid, signal.SIGKILL)
+
+
+def test_a_stale_old_manifest_is_refused_by_sample(tmp_path: Path) -> None:
+    """A staged folder of an older starnet (manifest version 1) is restaged, never trusted."""
+    raw, data = _staged(tmp_path)
+    manifest = data / "_manifest.json"
+    manifest.write_text(manifest.read_text().replace('"version": 2', '"version": 1'))
+    with pytest.raises(InputError, match="staged by an older starnet: rerun 'starnet prepare'"):
+        sample(data, workers=1)
+    assert len(prepare("interaction", raw, data, workers=1).staged) == 4
