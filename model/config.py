@@ -58,8 +58,9 @@ class ModelConfig:
     #: per sample, so a wide encoder costs little, while the other agents keep the small one).
     target_encoder: str = "shared"
     #: Not in the paper (off: the paper's form): the decoder reads the target's own embedding plus
-    #: the map-dependent MHA's output, so the context adds to what the target's past says
-    #: instead of replacing it.
+    #: the map-dependent MHA's reading of the rest (its other tokens only; 0 where there is none,
+    #: and everywhere at initialisation), so the context adds to what the target's past says
+    #: instead of replacing it, and a context warm-up step skips the map and the MHA altogether.
     context_residual: bool = False
 
 

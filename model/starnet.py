@@ -66,6 +66,9 @@ class StarNet(nn.Module):
             self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
         self.star = StarGraph(vector_dim, cfg.d_track, cfg.heads, cfg.gat_layers, cfg.star_edges == "directed")
         self.mha = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
+        if cfg.context_residual:
+            nn.init.zeros_(self.mha.out_proj.weight)
+            nn.init.zeros_(self.mha.out_proj.bias)
         self.decoder = ActionDecoder(cfg)
 
     def encode(self, batch: dict[str, torch.Tensor], queries: torch.Tensor | None = None
@@ -83,6 +86,9 @@ class StarNet(nn.Module):
             agents[:, 1:] = False
         z, w = self._embed(tracks, agents, batch["actions"])
         vec_valid = vec_valid & self.cfg.use_map
+        if self.cfg.context_residual and not (agents[:, 1:].any() or vec_valid.any()):
+            # Nothing to add (a context warm-up batch): exactly what the MHA below would give.
+            return (z[:, :1] if queries is None else z.gather(1, queries[..., None].expand(-1, -1, z.shape[-1]))), w
         vectors = torch.cat([vectors[..., :4] * POS_SCALE, vectors[..., 4:]], dim=-1)
         q = self.star(vectors, vec_valid, z[:, 0])
         tokens = torch.cat([z, q], dim=1)
@@ -90,10 +96,26 @@ class StarNet(nn.Module):
         keep[:, 0] = True
         rows = tokens[:, :1] if queries is None else tokens.gather(
             1, queries[..., None].expand(-1, -1, tokens.shape[-1]))
-        out, _ = self.mha(rows, tokens, tokens, key_padding_mask=~keep, need_weights=False)
         if self.cfg.context_residual:
-            out = out + rows
+            return self._add_context(rows, tokens, keep, queries), w
+        out, _ = self.mha(rows, tokens, tokens, key_padding_mask=~keep, need_weights=False)
         return out, w
+
+    def _add_context(self, rows: torch.Tensor, tokens: torch.Tensor, keep: torch.Tensor,
+                     queries: torch.Tensor | None) -> torch.Tensor:
+        """``ModelConfig.context_residual``: each row (B, K, D) plus the MHA's reading of the
+        other tokens (B, T, D) that ``keep`` (B, T) allows (not its own: the row already carries
+        it); a row with nothing else to read gets exactly 0 added, and so does every row before
+        training (the output projection starts at zero)."""
+        b, k, _d = rows.shape
+        rows_idx = rows.new_zeros(b, k, dtype=torch.long) if queries is None else queries
+        own = torch.nn.functional.one_hot(rows_idx, tokens.shape[1]).bool()  # (B, K, T)
+        allowed = keep[:, None, :] & ~own
+        has_context = allowed.any(dim=-1, keepdim=True)  # (B, K, 1)
+        allowed = allowed | (own & ~has_context)  # no all-masked row (NaN); its reading is zeroed below
+        mask = (~allowed).repeat_interleave(self.cfg.heads, dim=0)  # (B * heads, K, T)
+        out, _ = self.mha(rows, tokens, tokens, attn_mask=mask, need_weights=False)
+        return rows + out * has_context
 
     def _embed(self, tracks: torch.Tensor, agents: torch.Tensor, actions: torch.Tensor
                ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -57,9 +57,12 @@ def _scenes(ds: JointStoreDataset, ks: list[int]) -> list[int]:
     return [int(np.flatnonzero(ds.k == k)[0]) for k in ks]
 
 
-def _model(masked: bool = True) -> JointStarNet:
+def _model(masked: bool = True, context_residual: bool = False) -> JointStarNet:
     torch.manual_seed(0)
-    return JointStarNet(replace(SMALL, joint_mask=masked)).eval()
+    model = JointStarNet(replace(SMALL, joint_mask=masked, context_residual=context_residual)).eval()
+    if context_residual:  # its zero-initialised projection would hide the context's reading
+        torch.nn.init.normal_(model.mha.out_proj.weight, std=0.3)
+    return model
 
 
 def test_joint_outputs_are_equivariant_to_renumbering_the_agents(sim_data: Path) -> None:
@@ -73,8 +76,8 @@ def test_joint_outputs_are_equivariant_to_renumbering_the_agents(sim_data: Path)
     renum["cand"] = batch["cand"]
     renum["scene"] = batch["scene"]
     renum["context"] = batch["context"][perm][:, perm]
-    for masked in (True, False):
-        model = _model(masked)
+    for masked, residual in ((True, False), (False, False), (True, True)):
+        model = _model(masked, residual)
         with torch.no_grad():
             pos, logits, _ = model(batch)
             pos2, logits2, _ = model(renum)

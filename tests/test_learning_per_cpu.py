@@ -227,3 +227,37 @@ def test_learning_curve_tables_every_finished_run(tmp_path: Path) -> None:
     assert set(rows) == {("starnet", "5.0"), ("mlp", "5.0")} and float(rows["mlp", "5.0"]["minFDE3"]) == 0.8
     assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
     assert lc.needs_eval(lc.run_dir(tmp_path, "mlp", 5)) is False
+
+
+def _trained_like(model: torch.nn.Module) -> torch.nn.Module:
+    """Randomise every parameter (a zero-initialised projection included), as training would."""
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.copy_(torch.randn_like(p) * 0.3)
+    return model
+
+
+@pytest.mark.parametrize("target_encoder", ["shared", "mlp"])
+def test_context_residual_adds_context_and_nothing_without_it(sim_data: Path, target_encoder: str) -> None:
+    """--context-residual: the context's reading starts at exactly 0; a sample with no context gets
+    exactly the warm-up (no-context) prediction inside a full batch; context changes the rest."""
+    cfg = replace(SMALL, context_residual=True, target_encoder=target_encoder)
+    torch.manual_seed(0)
+    fresh = StarNet(cfg).eval()
+    batch = _batch(sim_data)
+    with torch.no_grad():
+        torch.testing.assert_close(fresh(batch)[0], fresh(without_context(batch))[0])  # zero at init
+    model = _trained_like(StarNet(cfg)).eval()
+    lonely = batch | {"agent_mask": batch["agent_mask"].clone(), "map_mask": batch["map_mask"].clone()}
+    lonely["agent_mask"][0, 1:] = False
+    lonely["map_mask"][0] = False
+    with torch.no_grad():
+        full, alone = model(lonely)[0], model(without_context(lonely))[0]
+        torch.testing.assert_close(full[0], alone[0])
+        assert (full[1:] - alone[1:]).abs().amax(dim=(1, 2, 3)).min() > 1e-4  # every other sample reads context
+    if target_encoder == "mlp":
+        assert not hasattr(model, "actions") and sum(p.numel() for p in model.target.parameters()) > 0
+    with pytest.raises(InputError, match="target encoder"):
+        StarNet(replace(SMALL, target_encoder="lstm"))
+
