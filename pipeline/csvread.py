@@ -16,6 +16,9 @@ from pipeline.errors import InputError
 
 #: Column dtypes the adapters ask for.
 Schema = dict[str, type[pl.DataType] | pl.DataType]
+#: Column -> closed interval its values must lie in (plausible physical ranges: a position of
+#: 1e30 m or a negative vehicle length is bad input, not data).
+Bounds = dict[str, tuple[float, float]]
 
 
 def read_header(path: Path) -> list[str]:
@@ -29,8 +32,23 @@ def read_header(path: Path) -> list[str]:
     return [c.strip() for c in first.rstrip("\r\n").split(",")]
 
 
+def _first_invalid_utf8_line(path: Path) -> int | None:
+    """The 1-based line of the first byte sequence that is not UTF-8, or None."""
+    with path.open("rb") as fh:
+        for i, line in enumerate(fh, 1):
+            try:
+                line.decode("utf-8")
+            except UnicodeDecodeError:
+                return i
+    return None
+
+
+def _strip_names(names: list[str]) -> list[str]:
+    return [n.strip() for n in names]  # "track_id, frame_id, ..." occurs: names are read without the spaces
+
+
 def _first_bad_row(path: Path, column: str, dtype: pl.DataType) -> tuple[int, str]:
-    raw = pl.read_csv(path, columns=[column], infer_schema=False)[column]
+    raw = pl.scan_csv(path, infer_schema=False, with_column_names=_strip_names).select(column).collect()[column]
     cast = raw.str.strip_chars().cast(dtype, strict=False)
     bad = (raw.is_not_null() & cast.is_null()).arg_true()
     if len(bad):
@@ -40,19 +58,24 @@ def _first_bad_row(path: Path, column: str, dtype: pl.DataType) -> tuple[int, st
     return i, f"column '{column}': empty value"
 
 
-def read_typed_csv(path: Path, schema: Schema) -> pl.DataFrame:
-    """Read the columns of ``schema`` from a CSV with those dtypes; every value must be present.
+def read_typed_csv(path: Path, schema: Schema, bounds: Bounds | None = None) -> pl.DataFrame:
+    """Read the columns of ``schema`` from a CSV with those dtypes; every value must be present
+    and inside its ``bounds``.
 
     Raises InputError naming the file, the line and the column for a missing column, an empty
-    file, a header-only file, a non-numeric, empty or NaN value.
+    file, a header-only file, a byte that is not UTF-8, a non-numeric, empty, NaN, infinite or
+    out-of-range value.
     """
     header = read_header(path)
     missing = [c for c in schema if c not in header]
     if missing:
         raise InputError(path, f"missing column(s) {', '.join(missing)} (header: {','.join(header)})")
     try:
-        df = pl.read_csv(path, columns=list(schema), schema_overrides=schema)
+        df = pl.scan_csv(path, schema_overrides=schema, with_column_names=_strip_names).select(list(schema)).collect()
     except (pl.exceptions.ComputeError, pl.exceptions.InvalidOperationError, pl.exceptions.SchemaError):
+        line = _first_invalid_utf8_line(path)
+        if line is not None:
+            raise InputError(path, f"line {line}: not UTF-8 text (an invalid byte)") from None
         for col, dtype in schema.items():
             row, problem = _first_bad_row(path, col, pl.DataType.from_python(dtype)
                                           if not isinstance(dtype, pl.DataType) else dtype)
@@ -73,7 +96,20 @@ def read_typed_csv(path: Path, schema: Schema) -> pl.DataFrame:
         if series.dtype.is_float() and series.is_infinite().any():
             i = int(series.is_infinite().arg_true()[0])
             raise InputError(path, f"line {i + 2}: column '{col}': infinite value")
+    for col, (lo, hi) in (bounds or {}).items():
+        outside = (df[col] < lo) | (df[col] > hi)
+        if outside.any():
+            i = int(outside.arg_true()[0])
+            raise InputError(path, f"line {i + 2}: column '{col}': {df[col][i]!r} is outside [{lo:g}, {hi:g}]")
     return df
+
+
+def check_unique(path: Path, df: pl.DataFrame, column: str) -> None:
+    """Every value of ``column`` occurs once (a repeated id would silently win over the first)."""
+    again = ~df[column].is_first_distinct()
+    if again.any():
+        i = int(again.arg_true()[0])
+        raise InputError(path, f"line {i + 2}: column '{column}': {df[column][i]!r} repeats an earlier row")
 
 
 def check_track_rows(path: Path, track: np.ndarray, frame: np.ndarray) -> None:

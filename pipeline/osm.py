@@ -151,6 +151,9 @@ def read_osm(path: Path, projector: Projector) -> OsmData:
                 raise InputError(path, f"node {ids[-1]}: lat/lon is not a number") from None
             if not (np.isfinite(lats[-1]) and np.isfinite(lons[-1])):
                 raise InputError(path, f"node {ids[-1]}: missing or non-finite lat/lon")
+            if not (-90.0 <= lats[-1] <= 90.0 and -180.0 <= lons[-1] <= 180.0):
+                raise InputError(path, f"line {elem.sourceline}: node {ids[-1]}: lat {lats[-1]:g} / lon "
+                                       f"{lons[-1]:g} is off the globe (lat in [-90, 90], lon in [-180, 180])")
         elif elem.tag == "way":
             way_id = _int_attr(elem, "id", path)
             refs = tuple(_int_attr(nd, "ref", path) for nd in elem.iterfind("nd"))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -242,8 +243,8 @@ def _plan(jobs: list[_Job], out: Path, chash: str, manifest: Manifest, staging: 
     return todo
 
 
-def _run_all(todo: list[_Job], name: str, staging: StagingArea, chash: str, workers: int | None, skip_bad: bool,
-             cfg: PrepareConfig, report: PrepareReport) -> None:
+def _run_all(todo: list[_Job], name: str, staging: StagingArea, chash: str, workers: int | None,
+             skip: Callable[[Exception], None] | None, cfg: PrepareConfig, report: PrepareReport) -> None:
     """Run ``todo`` into the staging area, recording each finished job in its manifest."""
     t0 = time.perf_counter()
     stamps = {job.output: staging.manifest.stamps(job.inputs) for job in todo}  # before the jobs read them
@@ -252,10 +253,9 @@ def _run_all(todo: list[_Job], name: str, staging: StagingArea, chash: str, work
         run = partial(_run_job, root=staging.folder, cfg=cfg)
         for job, result in run_jobs(run, todo, workers, size=lambda j: sum(p.stat().st_size for p in j.inputs.paths)):
             if isinstance(result, InputError):
-                if not skip_bad:
+                if skip is None:
                     raise result
-                console.print(labelled("skipped:", "red", result))
-                report.skipped.append(str(result))
+                skip(result)
             else:
                 for output in job.outputs:
                     staging.manifest.record(output, chash, stamps[job.output], job.settings, result)
@@ -269,16 +269,22 @@ def _prepare(dataset: str, raw: Path, out: Path, workers: int | None, skip_bad: 
              ) -> PrepareReport:
     t0 = time.perf_counter()
     remove_stale_temporaries(out)
-    ds = open_dataset(dataset, Path(raw), cfg, warn=lambda m: console.print(labelled("warning:", "yellow", m)))
+    report = PrepareReport()
+
+    def skip(exc: Exception) -> None:
+        console.print(labelled("skipped:", "red", exc))
+        report.skipped.append(str(exc))
+
+    ds = open_dataset(dataset, Path(raw), cfg, warn=lambda m: console.print(labelled("warning:", "yellow", m)),
+                      skip=skip if skip_bad else None)
     name, maps, recs = ds.name, ds.maps(), ds.recordings()
     chash = config_hash(cfg)
     manifest, staging = Manifest(out), StagingArea(out, MANIFEST)
     jobs = [_Job("map", map_outputs(m)[0], Inputs(raw, (m.path, *m.depends_on)), m) for m in maps]
     jobs += [_Job("recording", track_output(r), Inputs(raw, r.files), r) for r in recs]
-    report = PrepareReport()
     todo = _plan(jobs, out, chash, manifest, staging, report)
     try:
-        _run_all(todo, name, staging, chash, workers, skip_bad, cfg, report)
+        _run_all(todo, name, staging, chash, workers, skip if skip_bad else None, cfg, report)
     except BaseException as exc:
         if isinstance(exc, InputError):
             staging.discard()  # nothing of a failed run lands; a killed run's work stays to resume

@@ -26,6 +26,11 @@ class AgentClass(str, Enum):
     PEDESTRIAN = "pedestrian"
 
 
+#: Plausible ranges of raw values (a drone recording spans at most a few hundred metres around its
+#: map origin; UTM origins reach 10,000 km; agents are millimetres to tens of metres long).
+POSITION_BOUNDS = (-1e6, 1e6)  # m
+SIZE_BOUNDS = (1e-3, 100.0)  # m, length and width
+VELOCITY_BOUNDS = (-200.0, 200.0)  # m/s
 VEHICLE_CLASSES = frozenset({AgentClass.CAR, AgentClass.TRUCK_BUS, AgentClass.VAN, AgentClass.MOTORCYCLE})
 
 #: Raw labels of both datasets -> canonical class. INTERACTION's 'pedestrian/bicycle' does not

@@ -172,3 +172,106 @@ def test_a_stale_old_manifest_is_refused_by_sample(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="staged by an older starnet: rerun 'starnet prepare'"):
         sample(data, workers=1)
     assert len(prepare("interaction", raw, data, workers=1).staged) == 4
+
+
+def _edit_line(path: Path, line: int, old: str, new: str) -> None:
+    """Replace ``old`` by ``new`` once in the 1-based ``line`` of a text file."""
+    lines = path.read_text().splitlines()
+    assert old in lines[line - 1], (path, lines[line - 1])
+    lines[line - 1] = lines[line - 1].replace(old, new, 1)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _prepare_cli(dataset: str, raw: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(REPO / "cli.py"), "prepare", dataset, "--raw", str(raw), "--out",
+                           str(out), "--workers", "1", *extra], capture_output=True, text=True, cwd=REPO, timeout=120)
+
+
+def _one_error(proc: subprocess.CompletedProcess, needle: str) -> None:
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+    assert proc.returncode == 1 and len(errors) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert needle in errors[0], errors[0]
+
+
+INTERACTION_BAD = {  # 16.12 on INTERACTION files: (file, line, old, new) -> the error's text
+    "x = 1e30": ("vehicle_tracks_001.csv", 5, ",1.750,", ",1e30,", "vehicle_tracks_001.csv: line 5: column 'y': "
+                 "1e+30 is outside [-1e+06, 1e+06]"),
+    "negative length": ("vehicle_tracks_002.csv", 9, ",4.500,", ",-4.500,", "vehicle_tracks_002.csv: line 9: "
+                        "column 'length': -4.5 is outside [0.001, 100]"),
+    "negative width": ("vehicle_tracks_000.csv", 3, ",1.800", ",-1.800", "vehicle_tracks_000.csv: line 3: column "
+                       "'width': -1.8 is outside [0.001, 100]"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(INTERACTION_BAD))
+def test_implausible_values_are_one_line_at_prepare(tmp_path: Path, case: str) -> None:
+    raw = write_interaction_release(tmp_path / "raw", recordings=3)
+    name, line, old, new, needle = INTERACTION_BAD[case]
+    _edit_line(raw / TRACKS / name, line, old, new)
+    _one_error(_prepare_cli("interaction", raw, tmp_path / "staged"), needle)
+    assert not (tmp_path / "staged").exists()
+    skipped = _prepare_cli("interaction", raw, tmp_path / "staged", "--skip-bad")
+    assert skipped.returncode == 0 and needle in skipped.stderr, skipped.stderr
+    staged = sorted(p.name for p in (tmp_path / "staged" / "tracks").rglob("*.parquet"))
+    assert staged == sorted(f"{r:03d}.parquet" for r in range(3) if f"{r:03d}" not in name)
+
+
+def test_spaces_after_commas_and_bytes_that_are_not_utf8(tmp_path: Path) -> None:
+    raw = write_interaction_release(tmp_path / "raw", recordings=3)
+    clean = tmp_path / "clean"
+    prepare("interaction", raw, clean, workers=1)
+    csv = raw / TRACKS / "vehicle_tracks_001.csv"
+    text = csv.read_text()
+    csv.write_text(text.replace(",", ", ", 10**6))  # header and rows: "track_id, frame_id, ..."
+    spaced = tmp_path / "spaced"
+    prepare("interaction", raw, spaced, workers=1)
+    table = "tracks/dataset=interaction/location=DR_TEST_Road/001.parquet"
+    assert pl.read_parquet(spaced / table).equals(pl.read_parquet(clean / table))
+    data = csv.read_bytes().splitlines(keepends=True)
+    data[6] = data[6].replace(b"car", b"c\xffr")
+    csv.write_bytes(b"".join(data))
+    _one_error(_prepare_cli("interaction", raw, tmp_path / "bad"), "vehicle_tracks_001.csv: line 7: not UTF-8 text")
+    skipped = _prepare_cli("interaction", raw, tmp_path / "bad", "--skip-bad")
+    assert skipped.returncode == 0 and "line 7: not UTF-8" in skipped.stderr, skipped.stderr
+    assert sorted(p.stem for p in (tmp_path / "bad" / "tracks").rglob("*.parquet")) == ["000", "002"]
+
+
+def test_a_node_off_the_globe(tmp_path: Path) -> None:
+    raw = write_interaction_release(tmp_path / "raw", recordings=1)
+    osm = raw / "maps" / "DR_TEST_Road.osm"
+    osm.write_text(osm.read_text().replace("<node id='2' lat='0.0' lon='0.002' />",
+                                           "<node id='2' lat='95.0' lon='500' />"))
+    _one_error(_prepare_cli("interaction", raw, tmp_path / "staged"),
+               "DR_TEST_Road.osm: line 3: node 2: lat 95 / lon 500 is off the globe")
+
+
+@pytest.fixture(scope="module")
+def ind_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from pipeline.simulate.run import simulate
+
+    root = tmp_path_factory.mktemp("ind")
+    simulate(root / "raw", "intersection", minutes=0.5, recordings=2, seed=5)
+    return root / "raw"
+
+
+IND_BAD = {  # 16.12 on inD files: (file, line, old, new) -> the error's text
+    "duplicate trackId in tracksMeta": ("00_tracksMeta.csv", 3, "0,1,", "0,0,", "00_tracksMeta.csv: line 3: column "
+                                        "'trackId': 0 repeats an earlier row"),
+    "frameRate 1e-9": ("01_recordingMeta.csv", 2, ",25.0,", ",1e-9,", "01_recordingMeta.csv: line 2: column "
+                       "'frameRate': 1e-09 is outside [1, 1000]"),
+    "recordingMeta without a map": ("01_recordingMeta.csv", 2, "1,5,", "1,9,", "01_recordingMeta.csv: no map "
+                                    "maps/lanelets/*/location9.osm"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(IND_BAD))
+def test_bad_ind_files_are_one_line_and_skippable(ind_raw: Path, tmp_path: Path, case: str) -> None:
+    raw = tmp_path / "raw"
+    shutil.copytree(ind_raw, raw)
+    name, line, old, new, needle = IND_BAD[case]
+    _edit_line(raw / "data" / name, line, old, new)
+    _one_error(_prepare_cli("inD", raw, tmp_path / "staged"), needle)
+    skipped = _prepare_cli("inD", raw, tmp_path / "staged", "--skip-bad")
+    assert skipped.returncode == 0 and needle in skipped.stderr, skipped.stderr
+    staged = sorted(p.stem for p in (tmp_path / "staged" / "tracks").rglob("*.parquet"))
+    assert staged == (["01"] if name.startswith("00") else ["00"])

@@ -17,16 +17,19 @@ from pipeline.errors import InputError
 DATASETS = {"interaction": "interaction", "ind": "inD"}
 
 
-def open_dataset(name: str, raw: Path, cfg: PrepareConfig, warn: Callable[[str], None]) -> RawDataset:
-    """The adapter for ``name`` ('interaction' or 'inD', any case) over the folder ``raw``."""
+def open_dataset(name: str, raw: Path, cfg: PrepareConfig, warn: Callable[[str], None],
+                 skip: Callable[[InputError], None] | None = None) -> RawDataset:
+    """The adapter for ``name`` ('interaction' or 'inD', any case) over the folder ``raw``. With
+    ``skip`` (``--skip-bad``), a recording whose metadata is bad is handed to it and left out;
+    without, it raises."""
     key = name.lower()
     if key not in DATASETS:
         raise InputError(name, f"unknown dataset (known: {', '.join(DATASETS.values())})")
     if not Path(raw).is_dir():
         raise InputError(raw, "raw data folder not found")
     if key == "interaction":
-        return InteractionDataset(raw, warn)
-    return InDDataset(raw, cfg, warn)
+        return InteractionDataset(raw, warn, skip)
+    return InDDataset(raw, cfg, warn, skip)
 
 
 def read_recording(rec: RecordingSource) -> pl.DataFrame:

@@ -5,6 +5,7 @@ Sources are frozen dataclasses of paths and numbers so they pickle to worker pro
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -48,6 +49,16 @@ class RecordingSource:
     #: Added to raw positions to reach the location's map frame (inD recordings whose UTM
     #: origin differs from the location's); zero otherwise.
     shift_xy: tuple[float, float] = (0.0, 0.0)
+
+
+def raiser(exc: Exception) -> None:
+    """The default of an adapter's ``skip``: bad metadata stops the run."""
+    raise exc
+
+
+#: What an adapter does with a recording whose metadata is bad: raise (the default) or report
+#: and leave it out (``prepare --skip-bad``).
+Skip = Callable[[Exception], None]
 
 
 class RawDataset(Protocol):

@@ -16,11 +16,11 @@ import numpy as np
 import polars as pl
 
 from pipeline.config import PrepareConfig
-from pipeline.csvread import check_track_rows, read_typed_csv
-from pipeline.datasets.base import MapSource, RecordingSource
+from pipeline.csvread import check_track_rows, check_unique, read_typed_csv
+from pipeline.datasets.base import MapSource, RecordingSource, Skip, raiser
 from pipeline.errors import InputError
 from pipeline.resample import resample_tracks
-from pipeline.tracks import canonical_classes, finish_tracks
+from pipeline.tracks import POSITION_BOUNDS, SIZE_BOUNDS, VELOCITY_BOUNDS, canonical_classes, finish_tracks
 
 NAME = "inD"
 UTM_ZONE = 32
@@ -36,16 +36,24 @@ RECORDING_META_SCHEMA = {
     "xUtmOrigin": pl.Float64, "yUtmOrigin": pl.Float64,
 }
 
+TRACKS_BOUNDS = {"xCenter": POSITION_BOUNDS, "yCenter": POSITION_BOUNDS, "width": SIZE_BOUNDS, "length": SIZE_BOUNDS,
+                 "xVelocity": VELOCITY_BOUNDS, "yVelocity": VELOCITY_BOUNDS}
+#: inD records at 25 Hz; a rate outside this range is a broken file (1e-9 Hz would ask the
+#: resampler for petabytes), and so is a UTM origin off the planet.
+RECORDING_META_BOUNDS = {"frameRate": (1.0, 1000.0), "xUtmOrigin": (-1e7, 1e7), "yUtmOrigin": (-1e7, 1e7)}
+
 
 class InDDataset:
     """Adapter for one inD release folder (or a simulated one in the same layout)."""
 
     name = NAME
 
-    def __init__(self, raw: Path, cfg: PrepareConfig, warn: Callable[[str], None] = lambda _m: None) -> None:
+    def __init__(self, raw: Path, cfg: PrepareConfig, warn: Callable[[str], None] = lambda _m: None,
+                 skip: Skip | None = None) -> None:
         self.raw = Path(raw)
         self.cfg = cfg
         self.warn = warn
+        self.skip = skip or raiser
         self.data_dir = self.raw / "data"
         self.maps_dir = self.raw / "maps" / "lanelets"
         if not self.data_dir.is_dir() or not self.maps_dir.is_dir():
@@ -55,21 +63,24 @@ class InDDataset:
     def _read_metas(self) -> list[dict]:
         metas = []
         for path in sorted(self.data_dir.glob("*_recordingMeta.csv")):
-            df = read_typed_csv(path, RECORDING_META_SCHEMA)
-            if df.height != 1:
-                raise InputError(path, f"expected one data row, found {df.height}")
-            row = df.row(0, named=True)
-            prefix = path.name[: -len("_recordingMeta.csv")]
-            maps = sorted(self.maps_dir.glob(f"*/location{row['locationId']}.osm"))
-            if not maps:
-                raise InputError(path, f"no map maps/lanelets/*/location{row['locationId']}.osm for this recording")
-            if row["frameRate"] <= 0:
-                raise InputError(path, f"line 2: frameRate {row['frameRate']} is not positive")
-            row.update(prefix=prefix, map=maps[0], location=maps[0].parent.name)
-            metas.append(row)
+            try:
+                metas.append(self._read_meta(path))
+            except InputError as exc:
+                self.skip(exc)
         if not metas:
             raise InputError(self.data_dir, "no XX_recordingMeta.csv recordings")
         return metas
+
+    def _read_meta(self, path: Path) -> dict:
+        df = read_typed_csv(path, RECORDING_META_SCHEMA, RECORDING_META_BOUNDS)
+        if df.height != 1:
+            raise InputError(path, f"expected one data row, found {df.height}")
+        row = df.row(0, named=True)
+        maps = sorted(self.maps_dir.glob(f"*/location{row['locationId']}.osm"))
+        if not maps:
+            raise InputError(path, f"no map maps/lanelets/*/location{row['locationId']}.osm for this recording")
+        row.update(prefix=path.name[: -len("_recordingMeta.csv")], map=maps[0], location=maps[0].parent.name)
+        return row
 
     def _origins(self) -> dict[str, tuple[float, float]]:
         origins: dict[str, tuple[float, float]] = {}
@@ -91,9 +102,10 @@ class InDDataset:
         out = []
         for m in self._metas:
             files = tuple(self.data_dir / f"{m['prefix']}_{kind}.csv" for kind in ("tracks", "tracksMeta"))
-            for f in files:
-                if not f.is_file():
-                    raise InputError(f, f"missing (recording {m['prefix']} has a recordingMeta file)")
+            absent = [f for f in files if not f.is_file()]
+            if absent:
+                self.skip(InputError(absent[0], f"missing (recording {m['prefix']} has a recordingMeta file)"))
+                continue
             files += (self.data_dir / f"{m['prefix']}_recordingMeta.csv",)
             ox, oy = origins[m["location"]]
             shift = (m["xUtmOrigin"] - ox, m["yUtmOrigin"] - oy)
@@ -104,10 +116,11 @@ class InDDataset:
     @staticmethod
     def read_tracks(rec: RecordingSource) -> pl.DataFrame:
         tracks_path, meta_path, _ = rec.files
-        df = read_typed_csv(tracks_path, TRACKS_SCHEMA)
+        df = read_typed_csv(tracks_path, TRACKS_SCHEMA, TRACKS_BOUNDS)
         track = df["trackId"].to_numpy()
         check_track_rows(tracks_path, track, df["frame"].to_numpy())
         meta = read_typed_csv(meta_path, TRACKS_META_SCHEMA)
+        check_unique(meta_path, meta, "trackId")
         classes = canonical_classes(meta_path, meta["class"])
         class_of = dict(zip(meta["trackId"].to_list(), classes.to_list(), strict=True))
         missing = sorted(set(np.unique(track).tolist()) - set(class_of))

@@ -16,10 +16,10 @@ import numpy as np
 import polars as pl
 
 from pipeline.csvread import check_track_rows, read_typed_csv
-from pipeline.datasets.base import MapSource, RecordingSource
+from pipeline.datasets.base import MapSource, RecordingSource, Skip, raiser
 from pipeline.errors import InputError
 from pipeline.osm import utm_zone
-from pipeline.tracks import canonical_classes, finish_tracks
+from pipeline.tracks import POSITION_BOUNDS, SIZE_BOUNDS, VELOCITY_BOUNDS, canonical_classes, finish_tracks
 
 NAME = "interaction"
 _FILE = re.compile(r"^(vehicle|pedestrian)_tracks_(\d+)$")
@@ -60,9 +60,10 @@ class InteractionDataset:
 
     name = NAME
 
-    def __init__(self, raw: Path, warn: Callable[[str], None] = lambda _m: None) -> None:
+    def __init__(self, raw: Path, warn: Callable[[str], None] = lambda _m: None, skip: Skip | None = None) -> None:
         self.raw = Path(raw)
         self.warn = warn
+        self.skip = skip or raiser
         self.tracks_dir = self.raw / "recorded_trackfiles"
         self.maps_dir = self.raw / "maps"
         if not self.tracks_dir.is_dir() or not self.maps_dir.is_dir():
@@ -90,7 +91,8 @@ class InteractionDataset:
         out: list[RecordingSource] = []
         for sdir in scenarios:
             if not (self.maps_dir / f"{sdir.name}.osm").is_file():
-                raise InputError(sdir, f"no map maps/{sdir.name}.osm for this scenario")
+                self.skip(InputError(sdir, f"no map maps/{sdir.name}.osm for this scenario"))
+                continue
             numbers = sorted({m.group(2) for p in sdir.glob("*.csv") if (m := _FILE.match(p.stem))})
             for stem in sorted(val.get(sdir.name, set())):
                 if stem.split("_")[-1] not in numbers:
@@ -119,8 +121,11 @@ class InteractionDataset:
 
     @staticmethod
     def _read(path: Path, schema: dict) -> pl.DataFrame:
-        df = read_typed_csv(path, schema)
         pedestrian = "psi_rad" not in schema
+        bounds = {"x": POSITION_BOUNDS, "y": POSITION_BOUNDS, "vx": VELOCITY_BOUNDS, "vy": VELOCITY_BOUNDS}
+        if not pedestrian:
+            bounds |= {"length": SIZE_BOUNDS, "width": SIZE_BOUNDS}
+        df = read_typed_csv(path, schema, bounds)
         if pedestrian:
             digits = df["track_id"].str.extract(r"^\D*(\d+)$")
             if digits.null_count():
