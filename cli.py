@@ -370,8 +370,9 @@ def evaluate(
     data = data or Path("staged")
     results = {}
     for run in runs:
-        name = json.loads((run / "config.json").read_text())["model"] if (run / "config.json").is_file() else "?"
-        results[f"{name} ({run.name})"] = evaluate_run(run, data, split, device)
+        from model.run import read_run_config
+
+        results[f"{read_run_config(run)['model']} ({run.name})"] = evaluate_run(run, data, split, device)
     results["cv"] = evaluate_cv(data, split)
     sys.stdout.write(format_table(split, results) + "\n")
     if json_out is not None:

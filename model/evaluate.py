@@ -125,16 +125,10 @@ def format_table(split: str, results: dict[str, dict[str, dict[str, float]]]) ->
 def evaluate_table(runs: list[Path], split: str, data: Path | None = None, device: str = "cpu") -> list[dict]:
     """The paper's Table I as rows: cv on every data folder involved, then each run on its own data
     (``data`` overrides), with minADE/minFDE/MR per dataset and the joint metrics of joint runs."""
-    import json
-
     from model.registry import JOINT
+    from model.run import read_run_config
 
-    configs = []
-    for run in runs:
-        cfg_file = Path(run) / "config.json"
-        if not cfg_file.is_file():
-            raise InputError(cfg_file, "missing: not a 'starnet fit' run folder")
-        configs.append(json.loads(cfg_file.read_text()))
+    configs = [read_run_config(run) for run in runs]
     folders = [Path(data or c["data"]) for c in configs]
     table = []
     for folder in dict.fromkeys(folders):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -44,24 +45,49 @@ def load_checkpoint(path: Path, device: str = "cpu", remedy: str = "train the ru
     return state
 
 
+def read_run_config(run: Path) -> dict:
+    """A run folder's config.json, or one line naming it when it is missing, not JSON or not a
+    'starnet fit' config (no model, no model settings, settings this version does not know)."""
+    cfg_file = Path(run) / "config.json"
+    if not cfg_file.is_file():
+        raise InputError(cfg_file, "missing: not a 'starnet fit' run folder")
+    try:
+        config = json.loads(cfg_file.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputError(cfg_file, f"corrupt ({err}); train the run again") from None
+    if not isinstance(config, dict) or not isinstance(config.get("model"), str) \
+            or not isinstance(config.get("model_config"), dict):
+        raise InputError(cfg_file, "not a 'starnet fit' config (no model or model_config)")
+    unknown = sorted(set(config["model_config"]) - {f.name for f in dataclasses.fields(ModelConfig)})
+    if unknown:
+        raise InputError(cfg_file, f"model setting {unknown[0]!r} is unknown to this starnet (a newer run?)")
+    return config
+
+
 def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, dict]:
     run = Path(run)
-    cfg_file, weights = run / "config.json", run / "best.pt"
-    for f in (cfg_file, weights):
-        if not f.is_file():
-            raise InputError(f, "missing: not a finished 'starnet fit' run folder")
-    config = json.loads(cfg_file.read_text())
-    model = model_from_config(config).to(device)
-    model.load_state_dict(load_checkpoint(weights, device)["model"])
+    config = read_run_config(run)
+    weights = run / "best.pt"
+    if not weights.is_file():
+        raise InputError(weights, "missing: not a finished 'starnet fit' run folder")
+    model = model_from_config(config, run / "config.json").to(device)
+    try:
+        model.load_state_dict(load_checkpoint(weights, device)["model"])
+    except RuntimeError as err:  # names or shapes of another model
+        first = str(err).splitlines()[1].strip() if len(str(err).splitlines()) > 1 else str(err)
+        raise InputError(weights, f"does not fit the run's config.json ({first}); train the run again") from None
     model.eval()
     return model, config
 
 
-def model_from_config(config: dict) -> nn.Module:
-    """A fresh (untrained) model of a run's config.json."""
+def model_from_config(config: dict, source: Path | str = "config.json") -> nn.Module:
+    """A fresh (untrained) model of a run's config.json (``source`` names it in errors)."""
     # JSON turns the config's tuples into lists; settings a run's config lacks take their defaults.
     mc = {k: tuple(v) if isinstance(v, list) else v for k, v in config["model_config"].items()}
-    return build_model(config["model"], ModelConfig(**mc))
+    try:
+        return build_model(config["model"], ModelConfig(**mc))
+    except (TypeError, ValueError) as err:
+        raise InputError(source, f"model settings do not build a model ({err})") from None
 
 
 @dataclass(frozen=True)

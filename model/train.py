@@ -29,7 +29,7 @@ from model.distributed import World, any_rank, barrier, epoch_batches, join, lea
 from model.losses import wta_loss
 from model.metrics import summarize
 from model.registry import JOINT, build_model
-from model.run import load_checkpoint, save_checkpoint, warm_start
+from model.run import load_checkpoint, read_run_config, save_checkpoint, warm_start
 from pipeline.errors import InputError
 from pipeline.lock import folder_lock
 from pipeline.progress import console, human_rate, labelled, progress_bar
@@ -266,8 +266,7 @@ def _initialise(run: _Run, out: Path, init: Path | None, fresh: bool) -> dict | 
     """A fresh run with ``init`` takes that run's matching weights; a resumed one keeps the record
     of what it was initialised from (its weights come from last.pt). config.json's "init"."""
     if not fresh:
-        previous = out / "config.json"
-        return json.loads(previous.read_text()).get("init") if previous.is_file() else None
+        return read_run_config(out).get("init") if (out / "config.json").is_file() else None
     if init is None:
         return None
     warm = warm_start(run.model, init)

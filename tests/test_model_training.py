@@ -76,7 +76,7 @@ def test_small_model_overfits_32_real_samples(sampled_interaction: Path) -> None
 def _fit(data: Path, out: Path, **kw) -> None:
     cfg = TrainConfig(epochs=kw.pop("epochs", 1), batch_size=16, lr=1e-3, seed=kw.pop("seed", 0),
                       schedule=kw.pop("schedule", "plateau"), cpu_budget_min=kw.pop("cpu_budget_min", 0.0))
-    fit(data, out, "starnet", CHEAP, cfg, **kw)
+    fit(data, out, "starnet", kw.pop("model_cfg", CHEAP), cfg, **kw)
 
 
 def test_cosine_schedule_anneals_over_the_epochs(sim_data: Path, tmp_path: Path) -> None:
@@ -185,3 +185,34 @@ def test_checkpoints_are_written_atomically_and_corrupt_ones_named(sim_data: Pat
     (run / "best.pt").write_bytes(b"garbage")
     with pytest.raises(InputError, match=r"best\.pt: not a readable StarNet checkpoint"):
         load_run(run)
+
+
+class _Foreign:
+    """A class a weights_only load refuses (pickles of arbitrary objects can run code)."""
+
+
+def test_foreign_checkpoints_and_corrupt_run_folders_are_one_line(sim_data: Path, tmp_path: Path) -> None:
+    """Issue 16.13: every way a run folder can be wrong ends in one line naming the file, never a
+    traceback nor an invitation to load with weights_only=False."""
+    run = tmp_path / "run"
+    _fit(sim_data, run)
+    config, best = (run / "config.json").read_text(), (run / "best.pt").read_bytes()
+    torch.save({"model": _Foreign()}, run / "best.pt")
+    with pytest.raises(InputError, match=r"best\.pt: not a readable StarNet checkpoint") as err:
+        load_run(run)
+    assert "weights_only" not in str(err.value)
+    other = tmp_path / "other"
+    _fit(sim_data, other, model_cfg=replace(CHEAP, d_track=16))
+    (run / "best.pt").write_bytes((other / "best.pt").read_bytes())
+    with pytest.raises(InputError, match=r"best\.pt: does not fit the run's config\.json \(size mismatch"):
+        load_run(run)
+    (run / "best.pt").write_bytes(best)
+    for text, why in (('{"model": "starnet", ', "config.json: corrupt"), ("[1, 2]", "not a 'starnet fit' config"),
+                      (config.replace('"d_track"', '"d_trak"'), "model setting 'd_trak' is unknown")):
+        (run / "config.json").write_text(text)
+        with pytest.raises(InputError, match=why):
+            load_run(run)
+        proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "evaluate", str(run), "--data", str(sim_data)],
+                              capture_output=True, text=True, cwd=REPO, timeout=300)
+        lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+        assert proc.returncode == 1 and len(lines) == 1 and why in lines[0], proc.stderr
