@@ -275,3 +275,61 @@ def test_bad_ind_files_are_one_line_and_skippable(ind_raw: Path, tmp_path: Path,
     assert skipped.returncode == 0 and needle in skipped.stderr, skipped.stderr
     staged = sorted(p.stem for p in (tmp_path / "staged" / "tracks").rglob("*.parquet"))
     assert staged == (["01"] if name.startswith("00") else ["00"])
+
+
+def _outputs(root: Path) -> dict[str, str]:
+    """The data a stage produced (tables, shards, store arrays), by content; manifests hold mtimes."""
+    return {k: v for k, v in _snapshot(root).items() if k.endswith((".parquet", ".npy"))}
+
+
+def _killed_then_finished(call: str, kills: list[int]) -> int:
+    """Run ``call`` killed (SIGKILL, no cleanup) just before each n-th atomic rename of ``kills``,
+    each run resuming the last, then once to the end; returns how many runs were killed."""
+    from tests.fakes import killed_at_rename
+
+    killed = 0
+    for n in kills:
+        proc = subprocess.run([sys.executable, "-c", killed_at_rename(n, call)], cwd=REPO, capture_output=True,
+                              timeout=300)
+        assert proc.returncode in (-9, 0), proc.stderr.decode()
+        killed += proc.returncode == -9
+    proc = subprocess.run([sys.executable, "-c", call], cwd=REPO, capture_output=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr.decode()
+    return killed
+
+
+def test_kills_at_random_moments_end_where_an_uninterrupted_run_does(tmp_path: Path) -> None:
+    """prepare and sample killed at random moments (seeded) and rerun give the same tables,
+    shards and stores as one uninterrupted run, and leave no temporary behind."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    raw = write_interaction_release(tmp_path / "raw", recordings=4)
+    clean, killed = tmp_path / "clean", tmp_path / "killed"
+    prepare("interaction", raw, clean, workers=1)
+    sample(clean, joint=True, workers=1)
+    prep = f"from pipeline.prepare import prepare; prepare('interaction', r'{raw}', r'{killed}', workers=1)"
+    samp = f"from pipeline.sampler import sample; sample(r'{killed}', joint=True, workers=1)"
+    assert _killed_then_finished(prep, rng.integers(1, 8, size=3).tolist()) >= 2
+    assert _killed_then_finished(samp, rng.integers(1, 8, size=3).tolist()) >= 2
+    assert _outputs(killed) == _outputs(clean)
+    assert not [p for p in killed.rglob("*") if p.name.startswith(".tmp-") or p.name == ".staging"]
+
+
+def test_fit_killed_at_random_moments_resumes_to_the_same_weights(sim_data: Path, tmp_path: Path) -> None:
+    import numpy as np
+    import torch
+
+    rng = np.random.default_rng(3)
+    call = ("from model.config import TrainConfig; from model.train import fit; from tests.fakes import CHEAP\n"
+            "cfg = TrainConfig(epochs=2, batch_size=32, lr=1e-3, seed=0)\n"
+            "fit(r'{data}', r'{out}', 'starnet', CHEAP, cfg, resume={resume})\n")
+    subprocess.run([sys.executable, "-c", call.format(data=sim_data, out=tmp_path / "clean", resume=False)],
+                   cwd=REPO, check=True, capture_output=True, timeout=600)
+    assert _killed_then_finished(call.format(data=sim_data, out=tmp_path / "killed", resume=True),
+                                 rng.integers(1, 4, size=2).tolist()) >= 1
+    for name in ("last.pt", "best.pt"):
+        a, b = (torch.load(tmp_path / run / name, weights_only=True)["model"] for run in ("clean", "killed"))
+        assert a.keys() == b.keys()
+        for key in a:
+            torch.testing.assert_close(a[key], b[key], rtol=1e-5, atol=1e-6)
