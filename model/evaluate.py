@@ -9,7 +9,7 @@ import pyarrow.parquet as pq
 
 from model.baselines import cv
 from model.data import JointStoreDataset
-from model.metrics import joint_metrics, summarize
+from model.metrics import joint_metrics, joint_metrics_by_k, summarize
 from pipeline.errors import InputError
 from pipeline.tensor_store import SCALARS, open_joint, open_store, store_dir
 
@@ -90,7 +90,9 @@ def _scene_metrics(arrays: dict[str, np.ndarray], pos: np.ndarray, rows: np.ndar
     pred_map = to_global(pos.reshape(r, m * f, 2), origin[:, :2], origin[:, 2]).reshape(pos.shape)
     gt = np.asarray(arrays["future"][rows], dtype=np.float64) / 100.0
     width = np.asarray(arrays["scalars"][rows, SCALARS.index("width")], dtype=np.float64)
-    return joint_metrics(pos, gt, scene, pred_map, width)
+    by_k = joint_metrics_by_k(pos, gt, scene, pred_map, width)
+    per_k = {f"K={k} {name}": v for k, r in by_k.items() for name, v in r.items()}
+    return joint_metrics(pos, gt, scene, pred_map, width) | per_k
 
 
 def evaluate_joint_run(run: Path, data: Path, split: str, device: str = "cpu", by: str = "location"
@@ -164,7 +166,22 @@ def table_markdown(split: str, table: list[dict]) -> str:
             cells += [_cell(row.get(f"{d} {m}")) for m in ("minADE", "minFDE", "MR")]
         cells += [_cell(row.get(j)) for j in joint] if has_joint else []
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return "\n".join(lines + _per_k_markdown(table))
+
+
+def _per_k_markdown(table: list[dict]) -> list[str]:
+    """minJointFDE per scene size K (scenes of each K in the header), one row per model with scene figures."""
+    ks = sorted({int(c.split()[0][2:]) for row in table for c in row if c.startswith("K=")})
+    if not ks:
+        return []
+    counts = next(row for row in table if f"K={ks[0]} scenes" in row)
+    head = ["model", "run"] + [f"K={k} ({int(counts.get(f'K={k} scenes', 0))})" for k in ks]
+    lines = ["", "minJointFDE per scene size K (scenes)", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in table:
+        if any(c.startswith("K=") for c in row):
+            lines.append("| " + " | ".join([row["model"], row["run"]] + [_cell(row.get(f"K={k} minJointFDE"))
+                                                                        for k in ks]) + " |")
+    return lines
 
 
 def _cell(v: float | None) -> str:

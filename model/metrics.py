@@ -67,3 +67,16 @@ def joint_metrics(pred: np.ndarray, gt: np.ndarray, scene: np.ndarray, pred_map:
     return {"scenes": len(scenes), "minJointADE": float(ade.min(axis=1).mean()),
             "minJointFDE": float(fde.min(axis=1).mean()),
             "cross_collision": float(collided / pairs_scenes) if pairs_scenes else 0.0}
+
+
+def joint_metrics_by_k(pred: np.ndarray, gt: np.ndarray, scene: np.ndarray, pred_map: np.ndarray,
+                       width: np.ndarray) -> dict[int, dict[str, float]]:
+    """:func:`joint_metrics` per scene size K (the number of agents of a scene): K -> metrics of
+    the scenes with K agents (same arguments). Their scene-weighted means are the overall figures."""
+    _scenes, inverse, counts = np.unique(scene, return_inverse=True, return_counts=True)
+    k_of_row = counts[inverse]
+    out = {}
+    for k in np.unique(counts):
+        rows = k_of_row == k
+        out[int(k)] = joint_metrics(pred[rows], gt[rows], scene[rows], pred_map[rows], width[rows])
+    return out

@@ -11,7 +11,7 @@ import torch
 
 from model.joint import JointStarNet
 from model.losses import wta_loss
-from model.metrics import joint_metrics, min_ade_fde, miss
+from model.metrics import joint_metrics, joint_metrics_by_k, min_ade_fde, miss
 from tests.fakes import SMALL
 
 F = 30
@@ -84,6 +84,26 @@ def test_joint_scores_are_at_least_the_per_agent_ones() -> None:
             assert out["minJointFDE"] == pytest.approx(per_agent_fde)
         else:
             assert out["minJointADE"] > per_agent_ade and out["minJointFDE"] > per_agent_fde
+
+
+def test_per_k_joint_metrics_average_to_the_overall_ones() -> None:
+    """Scenes of 1, 2 and 3 agents: each K's figures are its scenes' alone, and their
+    scene-weighted means give the overall minJointADE / minJointFDE."""
+    rng = np.random.default_rng(0)
+    sizes = [1, 3, 2, 3, 1, 2, 2]
+    scene = np.repeat(np.arange(len(sizes)), sizes)
+    r = len(scene)
+    pred, gt = rng.normal(size=(r, 3, 30, 2)) * 3, rng.normal(size=(r, 30, 2)) * 3
+    pred_map, width = pred + rng.normal(size=(r, 1, 1, 2)) * 20, np.full(r, 1.8)
+    overall = joint_metrics(pred, gt, scene, pred_map, width)
+    by_k = joint_metrics_by_k(pred, gt, scene, pred_map, width)
+    assert sorted(by_k) == [1, 2, 3] and [by_k[k]["scenes"] for k in (1, 2, 3)] == [2, 3, 2]
+    for name in ("minJointADE", "minJointFDE"):
+        mean = sum(by_k[k][name] * by_k[k]["scenes"] for k in by_k) / overall["scenes"]
+        assert mean == pytest.approx(overall[name])
+    two = np.isin(scene, [2, 5, 6])
+    assert by_k[2] == joint_metrics(pred[two], gt[two], scene[two], pred_map[two], width[two])
+    assert by_k[1]["cross_collision"] == 0.0
 
 
 def _mix_inputs(k: int = 3, d: int = SMALL.d_track) -> tuple[torch.Tensor, dict]:
