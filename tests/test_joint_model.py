@@ -121,12 +121,19 @@ def test_fit_and_evaluate_joint_starnet(sim_data: Path, tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     lines = md.read_text().splitlines()
     assert lines[2].startswith("| model | run | inD ADE | inD FDE | inD MR | minJointADE")
-    assert [line.split("|")[1].strip() for line in lines[4:]] == ["cv", "joint-starnet"]
+    first = lines[4:lines.index("", 4)]
+    assert [line.split("|")[1].strip() for line in first] == ["cv", "joint-starnet"]
+    per_k = lines[lines.index("minJointFDE per scene size K (scenes)"):]
+    assert per_k[2].startswith("| model | run | K=1 (") and per_k[4].startswith("| joint-starnet |")
     rows = list(csv.DictReader(csv_file.open()))
     assert rows[1]["model"] == "joint-starnet" and float(rows[1]["scenes"]) == meta["joint_count"]
     assert float(rows[1]["inD minADE"]) == pytest.approx(results["overall"]["minADE"])
     _, scenes = evaluate_joint_run(tmp_path / "run", sim_data, "val")
     assert float(rows[1]["minJointADE"]) == pytest.approx(scenes["minJointADE"])  # the table shows the scene figure
+    ks = sorted(int(c.split()[0][2:]) for c in scenes if c.endswith(" minJointFDE"))
+    assert sum(scenes[f"K={k} scenes"] for k in ks) == scenes["scenes"]
+    assert [float(c) for c in per_k[4].strip("|").split("|")[2:]] == pytest.approx(
+        [scenes[f"K={k} minJointFDE"] for k in ks], abs=5e-4)
     sid = pq.read_table(sim_data / "store" / "val" / "index.parquet")["sample_id"][3].as_py()
     plot_prediction(tmp_path / "run", sim_data, sid, tmp_path / "p.png")
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
