@@ -203,7 +203,8 @@ def fit(
                                               "paper: the mlp baseline's wider body over its track and actions)."),
     context_residual: bool | None = typer.Option(None, "--context-residual/--no-context-residual",
                                                  help="Not in the paper: StarNet's decoder reads the target's "
-                                                 "embedding plus the map-dependent MHA's output."),
+                                                 "embedding plus the map-dependent MHA's reading of the rest "
+                                                 "(recipe cpu: on, paper: off)."),
     neighbours: int | None = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
                                           "(0: all; joint candidates are always kept)."),
     star_edges: str | None = typer.Option(None, "--star-edges", help="StarNet's star graph edges: undirected "
