@@ -20,8 +20,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 
+from model.predict import open_split
 from model.run import model_from_config
-from model.train import open_split, refresh_batchnorm
+from model.train import refresh_batchnorm
 from pipeline.tensor_store import store_dir
 
 

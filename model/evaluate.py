@@ -62,8 +62,8 @@ def evaluate_run_and_scenes(run: Path, data: Path, split: str, device: str = "cp
     """:func:`evaluate_run`, and for a single-agent model on a split sampled with ``--joint`` the
     scene metrics of its predictions, each scene's candidates predicted alone and joined by a
     common mode index (None without joint scenes; joint models: :func:`evaluate_joint_run`)."""
+    from model.predict import open_split, predict, sample_rows
     from model.run import load_run
-    from model.train import open_split, predict, sample_rows
 
     path, arrays = _split_arrays(data, split)
     model, config = load_run(run, device)
@@ -99,8 +99,8 @@ def evaluate_joint_run(run: Path, data: Path, split: str, device: str = "cpu", b
                        ) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
     """A joint run on every joint scene of a split, predicted once: the virtual egos' metrics
     (as :func:`evaluate_run`) and the scene metrics (model.metrics.joint_metrics)."""
+    from model.predict import predict_scenes
     from model.run import load_run
-    from model.train import predict_scenes
 
     path, arrays = _split_arrays(data, split)
     model, _ = load_run(run, device)

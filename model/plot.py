@@ -9,8 +9,8 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from model.data import JointStoreDataset, StoreDataset
+from model.predict import open_split, predict
 from model.run import load_run
-from model.train import open_split, predict
 from pipeline.errors import InputError
 from pipeline.plot import draw_local, finish_axes
 

@@ -13,7 +13,6 @@ import dataclasses
 import json
 import math
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,17 +22,16 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 
 from model.config import ModelConfig, TrainConfig
-from model.cpu_kernels import inference_kernels
-from model.data import JointStoreDataset, StoreDataset, identity_collate, without_context
+from model.data import JointStoreDataset, identity_collate, without_context
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
 from model.losses import wta_loss
-from model.metrics import summarize
+from model.predict import open_split, validate
 from model.registry import JOINT, build_model
 from model.run import load_checkpoint, read_run_config, save_checkpoint, warm_start
 from pipeline.errors import InputError
 from pipeline.lock import folder_lock
-from pipeline.progress import console, human_rate, labelled, progress_bar
-from pipeline.tensor_store import SCALARS, store_dir
+from pipeline.progress import console, labelled, progress_bar
+from pipeline.tensor_store import store_dir
 
 
 @dataclass
@@ -43,60 +41,6 @@ class FitReport:
     best_val: dict[str, float]
     samples_per_s: float
     stopped_by_budget: bool
-
-
-@dataclass
-class ScenePrediction:
-    """Every candidate row of some joint scenes: positions (R, m, F, 2), mode probabilities
-    (R, m), store row, scene (position in the scenes asked for) and candidate slot (0: the ego)."""
-
-    pos: np.ndarray
-    probs: np.ndarray
-    row: np.ndarray
-    scene: np.ndarray
-    cand: np.ndarray
-
-
-def _forward(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, size: int, device: str, label: str | None,
-             unit: str) -> Iterator[tuple[int, dict[str, torch.Tensor], torch.Tensor, torch.Tensor]]:
-    """(offset, batch, positions, mode probabilities) for ``size``-item batches of ``indices`` in
-    eval mode, under a progress bar when ``label`` is given (a whole split takes minutes on a CPU)."""
-    model.eval()
-    with torch.inference_mode(), progress_bar(transient=True, disable=label is None) as bar:
-        task = bar.add_task(label or "", total=len(indices), rate="")
-        t0 = time.perf_counter()
-        for start in range(0, len(indices), size):
-            batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + size].tolist()).items()}
-            with inference_kernels(len(batch["future"]), device):
-                pos, logits, _ = model(batch)
-            yield start, batch, pos, torch.softmax(logits, dim=-1)
-            done = min(start + size, len(indices))
-            bar.update(task, completed=done, rate=human_rate(done, time.perf_counter() - t0, unit))
-
-
-def predict_scenes(model: torch.nn.Module, ds: JointStoreDataset, scenes: np.ndarray, batch_scenes: int = 64,
-                   device: str = "cpu", label: str | None = None) -> ScenePrediction:
-    """All agents of the given joint scenes in one pass: the ego rows answer the per-agent
-    metrics and the whole scenes the joint ones, so an evaluation predicts each scene once
-    (``label``: show a progress bar)."""
-    parts = [(pos.cpu().numpy(), probs.cpu().numpy(), batch["row"].cpu().numpy(), batch["scene"].cpu().numpy() + start,
-              batch["cand"].cpu().numpy())
-             for start, batch, pos, probs in _forward(model, ds, scenes, batch_scenes, device, label, "scenes")]
-    return ScenePrediction(*(np.concatenate(column) for column in zip(*parts, strict=True)))
-
-
-def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size: int = 256,
-            device: str = "cpu", label: str | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Positions (S, m, F, 2) and mode probabilities (S, m) for the given samples, or for the
-    virtual ego of the given joint scenes (a JointStoreDataset: one prediction per scene);
-    ``label``: show a progress bar."""
-    if isinstance(ds, JointStoreDataset):
-        out = predict_scenes(model, ds, indices, max(1, batch_size // 4), device, label)  # ~4 rows a scene
-        ego = out.cand == 0
-        return out.pos[ego], out.probs[ego]
-    parts = [(pos.cpu().numpy(), probs.cpu().numpy())
-             for _, _, pos, probs in _forward(model, ds, indices, batch_size, device, label, "samples")]
-    return np.concatenate([p for p, _ in parts]), np.concatenate([q for _, q in parts])
 
 
 def refresh_batchnorm(model: torch.nn.Module, ds: Dataset, batch_size: int, batches: int = 100, seed: int = 0
@@ -127,25 +71,6 @@ def refresh_batchnorm(model: torch.nn.Module, ds: Dataset, batch_size: int, batc
     for m, momentum in zip(norms, momenta, strict=True):
         m.momentum = momentum
     model.eval()
-
-
-def sample_rows(ds: Dataset, indices: np.ndarray) -> np.ndarray:
-    """Store rows whose labels :func:`predict` answers for ``indices``."""
-    return ds.rows[indices, 0] if isinstance(ds, JointStoreDataset) else indices
-
-
-def open_split(model_name: str, path: Path) -> Dataset:
-    """The dataset a model trains on: joint scenes for joint models, single samples otherwise."""
-    return JointStoreDataset(path) if model_name in JOINT else StoreDataset(path)
-
-
-def validate(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, device: str) -> dict[str, float]:
-    pred, _ = predict(model, ds, indices, device=device)
-    rows = sample_rows(ds, indices)
-    arrays = ds.rows_ds.arrays if isinstance(ds, JointStoreDataset) else ds.arrays
-    sc = np.asarray(arrays["scalars"][rows], dtype=np.float64)
-    gt = np.asarray(arrays["future"][rows], dtype=np.float64) / 100.0
-    return summarize(pred, gt, sc[:, SCALARS.index("heading_end_local")], sc[:, SCALARS.index("speed_end")])
 
 
 def _val_indices(n: int, cap: int, seed: int) -> np.ndarray:

@@ -20,7 +20,8 @@ from model.evaluate import evaluate_joint_run, evaluate_run, evaluate_table
 from model.joint import JointStarNet, joint_attention_mask
 from model.metrics import joint_metrics
 from model.plot import plot_prediction
-from model.train import fit, predict
+from model.predict import predict
+from model.train import fit
 from pipeline.tensor_store import open_store
 from tests.fakes import CHEAP, SMALL
 

@@ -14,9 +14,10 @@ import torch
 
 from model.config import TrainConfig
 from model.data import StoreDataset
+from model.predict import predict
 from model.run import load_run
 from model.starnet import StarNet
-from model.train import fit, predict
+from model.train import fit
 from pipeline.errors import InputError
 from tests.fakes import CHEAP, SMALL, fit_batch
 
