@@ -152,6 +152,8 @@ class _Run:
     world: World
     unit: str  # "samples" or "scenes"
     total_steps: int
+    model_cfg: ModelConfig = dataclasses.field(default_factory=ModelConfig)  # as built (history from the store)
+    steps_per_epoch: int = 0
     done_steps: int = 0
     seen: int = 0
 
@@ -258,8 +260,17 @@ def _log_epoch(out: Path, row: dict, board) -> None:
     console.print("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
 
 
-def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,
-         resume: bool, world: World, init: Path | None) -> FitReport:
+@dataclass
+class _Best:
+    """The best validation so far: its minFDE and epoch (1-based; -1: none yet)."""
+
+    min_fde: float = float("inf")
+    epoch: int = -1
+
+
+def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,
+           world: World) -> tuple[_Run, Dataset | None]:
+    """The model, its optimiser and schedule, and the train and val datasets (val: None without one)."""
     train_ds = open_split(model_name, store_dir(data, "train"))
     val_path = store_dir(data, "val")
     val_ds = open_split(model_name, val_path) if (val_path / "meta.json").is_file() else None
@@ -275,18 +286,57 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
                                                        patience=train_cfg.patience - 1, threshold=1e-3)
     steps_per_epoch = len(train_ds) // world.size // train_cfg.batch_size
     run = _Run(model, net, opt, sched, train_ds, train_cfg, device, world,
-               "scenes" if model_name in JOINT else "samples", steps_per_epoch * train_cfg.epochs)
-    out.mkdir(parents=True, exist_ok=True)
-    start_epoch, best, best_epoch, clock = _start_or_resume(run, out, resume)
-    clock.budget, clock.cpu_budget = train_cfg.time_budget_min * 60.0, train_cfg.cpu_budget_min * 60.0
-    run.done_steps = start_epoch * steps_per_epoch
-    init_record = _initialise(run, out, init, fresh=start_epoch == 0)
-    if world.main:
+               "scenes" if model_name in JOINT else "samples", steps_per_epoch * train_cfg.epochs,
+               model_cfg=model_cfg, steps_per_epoch=steps_per_epoch)
+    return run, val_ds
+
+
+def _write_config(run: _Run, out: Path, data: Path, model_name: str, init_record: dict | None) -> None:
+    """config.json: what was trained, on what, how (rank 0 only)."""
+    if run.world.main:
         (out / "config.json").write_text(json.dumps({
-            "model": model_name, "model_config": dataclasses.asdict(model_cfg),
-            "train_config": dataclasses.asdict(train_cfg), "data": str(Path(data).resolve()), "device": device,
-            "world_size": world.size, "threads": torch.get_num_threads(), "init": init_record,
+            "model": model_name, "model_config": dataclasses.asdict(run.model_cfg),
+            "train_config": dataclasses.asdict(run.cfg), "data": str(Path(data).resolve()), "device": run.device,
+            "world_size": run.world.size, "threads": torch.get_num_threads(), "init": init_record,
         }, indent=1))
+
+
+def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | None, val_idx: np.ndarray | None,
+               best: _Best, clock: _Clock, board) -> None:
+    """Fresh BatchNorm statistics, validation, the plateau rule, best.pt and last.pt, the log row."""
+    cfg = run.cfg
+    refresh_batchnorm(run.model, run.train_ds, max(cfg.batch_size, 32), seed=cfg.seed * 1000 + epoch)
+    # Every rank validates the same subset with the same weights, so plateau decisions agree.
+    improved = val_ds is None
+    if val_ds is not None:
+        val = validate(run.model, val_ds, val_idx, run.device)
+        row |= {f"val_{k}": v for k, v in val.items()}
+        if cfg.schedule == "plateau":
+            run.sched.step(val["minFDE"])
+        improved = val["minFDE"] < best.min_fde
+        best.min_fde = min(best.min_fde, val["minFDE"])
+    if improved:
+        best.epoch = epoch + 1
+        if run.world.main:
+            save_checkpoint({"model": run.model.state_dict(), "epoch": epoch}, out / "best.pt")
+    if run.world.main:
+        save_checkpoint({"model": run.model.state_dict(), "optimizer": run.opt.state_dict(),
+                         "scheduler": run.sched.state_dict(), "epoch": epoch, "best": best.min_fde,
+                         "best_epoch": best.epoch, "rng": torch.get_rng_state(), "spent_s": clock.wall_s(),
+                         "cpu_s": clock.cpu_s()}, out / "last.pt")
+        _log_epoch(out, row, board)
+
+
+def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,
+         resume: bool, world: World, init: Path | None) -> FitReport:
+    """Build, start or resume, then one epoch after another until the epochs or the budget end."""
+    run, val_ds = _build(data, model_name, model_cfg, train_cfg, device, world)
+    out.mkdir(parents=True, exist_ok=True)
+    start_epoch, best_fde, best_epoch, clock = _start_or_resume(run, out, resume)
+    best = _Best(best_fde, best_epoch)
+    clock.budget, clock.cpu_budget = train_cfg.time_budget_min * 60.0, train_cfg.cpu_budget_min * 60.0
+    run.done_steps = start_epoch * run.steps_per_epoch
+    _write_config(run, out, data, model_name, _initialise(run, out, init, fresh=start_epoch == 0))
     val_idx = _val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
     board = _tensorboard(out) if world.main else None
     # A run resumed after its budget was spent has nothing left to do (and must not train a step).
@@ -296,36 +346,17 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
         t_epoch = time.perf_counter()
         steps, sums, by_budget = _train_epoch(run, epoch, clock)
         train_time += time.perf_counter() - t_epoch
-        refresh_batchnorm(model, train_ds, max(train_cfg.batch_size, 32), seed=train_cfg.seed * 1000 + epoch)
-        row = {"epoch": epoch + 1, "steps": steps, "lr": opt.param_groups[0]["lr"],
+        row = {"epoch": epoch + 1, "steps": steps, "lr": run.opt.param_groups[0]["lr"],
                "wall_s": round(clock.wall_s(), 1), "cpu_s": round(clock.cpu_s(), 1),
                **{f"train_{k}": v / max(steps, 1) for k, v in sums.items()}}
-        # Every rank validates the same subset with the same weights, so plateau decisions agree.
-        improved = val_ds is None
-        if val_ds is not None:
-            val = validate(model, val_ds, val_idx, device)
-            row |= {f"val_{k}": v for k, v in val.items()}
-            if train_cfg.schedule == "plateau":
-                sched.step(val["minFDE"])
-            improved = val["minFDE"] < best
-            best = min(best, val["minFDE"])
-        if improved:
-            best_epoch = epoch + 1
-            if world.main:
-                save_checkpoint({"model": model.state_dict(), "epoch": epoch}, out / "best.pt")
-        if world.main:
-            save_checkpoint({"model": model.state_dict(), "optimizer": opt.state_dict(),
-                             "scheduler": sched.state_dict(), "epoch": epoch, "best": best, "best_epoch": best_epoch,
-                             "rng": torch.get_rng_state(), "spent_s": clock.wall_s(), "cpu_s": clock.cpu_s()},
-                            out / "last.pt")
-            _log_epoch(out, row, board)
+        _end_epoch(run, out, epoch, row, val_ds, val_idx, best, clock, board)
         if by_budget:
             if world.main:
                 console.print("time budget reached")
             break
     barrier(world)  # rank 0's files are complete before any rank returns
-    best_row = _best_row(out / "metrics.csv", best_epoch)
-    return FitReport(epoch + 1, best_epoch, best_row, run.seen / max(train_time, 1e-9), by_budget)
+    return FitReport(epoch + 1, best.epoch, _best_row(out / "metrics.csv", best.epoch),
+                     run.seen / max(train_time, 1e-9), by_budget)
 
 
 def _tensorboard(out: Path):
