@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
+from typer.core import TyperGroup
 
 from pipeline.errors import InputError
 from pipeline.progress import console, labelled
@@ -19,13 +20,43 @@ from pipeline.progress import console, labelled
 if TYPE_CHECKING:
     from model.config import Recipe
 
+#: The commands in the order a user runs them (click would sort them by name).
+PIPELINE_ORDER = ("simulate", "prepare", "sample", "query", "fit", "evaluate", "plot", "demo")
+
+
+class _InPipelineOrder(TyperGroup):
+    def list_commands(self, ctx: typer.Context) -> list[str]:
+        names = super().list_commands(ctx)
+        return sorted(names, key=lambda n: PIPELINE_ORDER.index(n) if n in PIPELINE_ORDER else len(PIPELINE_ORDER))
+
+
 app = typer.Typer(
     name="starnet",
     help="StarNet: drone recordings (inD, INTERACTION) -> staged tables -> samples -> trained predictors.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    cls=_InPipelineOrder,
 )
+
+
+def _version(show: bool) -> None:
+    if show:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            sys.stdout.write(f"starnet {version('starnet')}\n")
+        except PackageNotFoundError:
+            sys.stdout.write("starnet (not installed: run from a source tree)\n")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main_options(
+    show_version: bool = typer.Option(False, "--version", metavar="", callback=_version, is_eager=True,
+                                      help="Print the installed version and exit."),
+) -> None:
+    """StarNet: drone recordings (inD, INTERACTION) -> staged tables -> samples -> trained predictors."""
 
 
 class DatasetName(str, Enum):
@@ -45,7 +76,7 @@ def prepare(
     raw: Path = typer.Option(..., "--raw", help="Folder of the raw release (official layout)."),
     out: Path = typer.Option(Path("staged"), "--out", help="Staged data folder (shared by all datasets)."),
     workers: int = typer.Option(0, "--workers", help="Worker processes; 0 = all cores."),
-    skip_bad: bool = typer.Option(False, "--skip-bad", help="Stage good recordings, list the bad ones."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", metavar="", help="Stage good recordings, list the bad ones."),
 ) -> None:
     """Stage raw CSV tracks and Lanelet2 maps as Parquet tables (tracks, recordings, polylines, lanelets).
 
@@ -114,7 +145,8 @@ app.add_typer(sample_app, name="sample")
 def sample(
     ctx: typer.Context,
     data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder (samples are written into it)."),
-    joint: bool = typer.Option(False, "--joint", help="Also write joint samples (virtual-ego candidate sets)."),
+    joint: bool = typer.Option(False, "--joint", metavar="",
+                               help="Also write joint samples (virtual-ego candidate sets)."),
     split: str = typer.Option("all", "--split", help="train, val, test or all."),
     workers: int = typer.Option(0, "--workers", help="Worker processes; 0 = all cores."),
 ) -> None:
@@ -177,20 +209,21 @@ def fit(
                                      help="Stop after this many CPU minutes of the process, all threads (0: none)."),
     seed: int = typer.Option(0, "--seed", help="Initial weights, batch order and validation subset."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
-    resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.pt."),
+    resume: bool = typer.Option(False, "--resume", metavar="", help="Continue from RUN/last.pt."),
     max_val_samples: int | None = typer.Option(None, "--max-val-samples", help="Validate each epoch on a fixed "
                                                "random subset (0: the whole split; recipe cpu: 3000, paper: 0)."),
-    no_map: bool = typer.Option(False, "--no-map", help="Ablation: mask the map out."),
-    no_neighbours: bool = typer.Option(False, "--no-neighbours", help="Ablation: mask the other agents out."),
+    no_map: bool = typer.Option(False, "--no-map", metavar="", help="Ablation: mask the map out."),
+    no_neighbours: bool = typer.Option(False, "--no-neighbours", metavar="",
+                                       help="Ablation: mask the other agents out."),
     schedule: str | None = typer.Option(None, "--schedule", help="plateau (the paper's x0.2 after two epochs without "
                                         "improvement) or cosine (anneal over epochs / budget; recipe cpu: cosine)."),
-    size: str | None = typer.Option(None, "--size", help="Model sizes: paper (DESIGN 8) or fast (half widths) "
-                                    "(recipe cpu: fast)."),
+    size: str | None = typer.Option(None, "--size", help="Model sizes: paper (the paper's widths) or fast (half "
+                                    "widths) (recipe cpu: fast)."),
     threads: int | None = typer.Option(None, "--threads", help="CPU threads of torch, its BLAS and the data loading "
                                        "(0: one per core; recipe cpu: 1, paper: 0)."),
     decoder_state: bool | None = typer.Option(None, "--decoder-state/--no-decoder-state",
-                                              help="Not in the paper: feed the target's v0 and length to the decoder "
-                                              "(recipe cpu: on, paper: off)."),
+                                              metavar="", help="Not in the paper: feed the target's v0 and length "
+                                              "to the decoder (recipe cpu: on, paper: off)."),
     map_chunks: int | None = typer.Option(None, "--map-chunks", help="StarNet reads the nearest N stored map chunks "
                                           "(0: all)."),
     context_warmup: float | None = typer.Option(None, "--context-warmup", help="Share of the run (epochs or "
@@ -202,8 +235,8 @@ def fit(
                                               "(the paper: the other agents' track encoder) or mlp (not in the "
                                               "paper: the mlp baseline's wider body over its track and actions)."),
     context_residual: bool | None = typer.Option(None, "--context-residual/--no-context-residual",
-                                                 help="Not in the paper: StarNet's decoder reads the target's "
-                                                 "embedding plus the map-dependent MHA's reading of the rest "
+                                                 metavar="", help="Not in the paper: StarNet's decoder reads the "
+                                                 "target's embedding plus the map-dependent MHA's reading of the rest "
                                                  "(recipe cpu: on, paper: off)."),
     neighbours: int | None = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
                                           "(0: all; joint candidates are always kept)."),
@@ -213,8 +246,8 @@ def fit(
                                      "whose name and shape match (joint-StarNet from a StarNet run gets all but "
                                      "the Joint MHA)."),
     joint_residual: bool | None = typer.Option(None, "--joint-residual/--no-joint-residual",
-                                               help="Not in the paper: joint-StarNet adds the Joint MHA's output to "
-                                               "z^k_k, starting as the identity (for --init from StarNet)."),
+                                               metavar="", help="Not in the paper: joint-StarNet adds the Joint MHA's "
+                                               "output to z^k_k, starting as the identity (for --init from StarNet)."),
 ) -> None:
     """Train a model under a CPU (or wall) budget: Adam, validation every epoch, checkpoints.
 
@@ -302,7 +335,7 @@ def demo(
     out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for everything the demo makes."),
     minutes: float = typer.Option(4.0, "--minutes", help="Simulated minutes per recording (3 recordings)."),
     train_minutes: float = typer.Option(4.0, "--train-minutes", help="CPU-minutes of StarNet training."),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", help="Seed of the simulation, the sampling order and the training."),
 ) -> None:
     """The whole tool on simulated data: simulate, prepare, sample, fit StarNet, evaluate vs cv, picture.
 
@@ -324,7 +357,7 @@ def evaluate(
                                      "each run's own training data)."),
     split: str = typer.Option("val", "--split", help="Split to evaluate."),
     model: str = typer.Option("cv", "--model", help="Without RUN: the baseline to evaluate (cv)."),
-    table: bool = typer.Option(False, "--table", help="The paper's Table I over every RUN, cv included."),
+    table: bool = typer.Option(False, "--table", metavar="", help="The paper's Table I over every RUN, cv included."),
     json_out: Path | None = typer.Option(None, "--json", help="Also write the metrics as JSON."),
     markdown: Path | None = typer.Option(None, "--markdown", help="With --table: also write it as Markdown."),
     csv_out: Path | None = typer.Option(None, "--csv", help="With --table: also write it as CSV."),
@@ -386,8 +419,8 @@ def query(
     data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder."),
     fmt: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table, csv (with header) or json."),
     output: Path | None = typer.Option(None, "--output", help="Write the result to this file instead of stdout."),
-    unsafe: bool = typer.Option(False, "--unsafe", help="Lift the read-only rules: any statement (COPY, ATTACH, "
-                                "INSTALL, ...) and any file on the machine."),
+    unsafe: bool = typer.Option(False, "--unsafe", metavar="", help="Lift the read-only rules: any statement (COPY, "
+                                "ATTACH, INSTALL, ...) and any file on the machine."),
 ) -> None:
     """Run SQL (DuckDB) over every staged table.
 
