@@ -110,3 +110,14 @@ def test_query_is_a_read_only_window(staged: Path, tmp_path: Path) -> None:
     assert ok.returncode == 0 and ok.stdout.splitlines() == ["b", "42"], ok.stderr
     explain = _cli("query", "EXPLAIN SELECT count(*) FROM tracks", "--data", str(staged))
     assert explain.returncode == 0, explain.stderr
+
+
+def test_version_pipeline_order_and_flags() -> None:
+    version = _cli("--version")
+    assert version.returncode == 0 and version.stdout.startswith("starnet ")
+    listing = _cli("--help").stdout
+    order = [listing.index(f"│ {name} ") for name in ("simulate", "prepare", "sample", "query", "fit", "evaluate")]
+    assert order == sorted(order)
+    sample_help = _cli("sample", "--help").stdout
+    joint = next(line for line in sample_help.splitlines() if "--joint" in line)
+    assert "<bool>" not in joint
