@@ -274,8 +274,9 @@ def fit(
     from model.train import fit as run
 
     report = run(data, out, model, chosen.model, chosen.train, device, resume, init)
-    console.print(f"{report.epochs_run} epochs, best epoch {report.best_epoch}: {report.best_val}; "
-                  f"{report.samples_per_s:.0f} samples/s -> {out}")
+    best = ", ".join(f"{k} {v:.4g}" for k, v in report.best_val.items() if k.startswith("val_"))
+    best = f"best epoch {report.best_epoch}: {best}" if best else "no val split: best.pt is the last epoch"
+    console.print(f"{report.epochs_run} epochs, {best}; {report.samples_per_s:.0f} samples/s -> {out}")
 
 
 def _fit_recipe(recipe: str, model: str, size: str | None, threads: int | None, model_settings: dict,

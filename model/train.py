@@ -331,6 +331,9 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
          resume: bool, world: World, init: Path | None) -> FitReport:
     """Build, start or resume, then one epoch after another until the epochs or the budget end."""
     run, val_ds = _build(data, model_name, model_cfg, train_cfg, device, world)
+    if val_ds is None and world.main:
+        console.print(labelled("warning:", "yellow", f"{store_dir(data, 'val')}: no val split in this data (no "
+                               "recording fell into it); training without validation, best.pt is the last epoch"))
     out.mkdir(parents=True, exist_ok=True)
     start_epoch, best_fde, best_epoch, clock = _start_or_resume(run, out, resume)
     best = _Best(best_fde, best_epoch)

@@ -205,6 +205,10 @@ def open_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
     path = Path(path)
     meta_file = path / "meta.json"
     if not meta_file.is_file():
+        others = sorted(p.parent.name for p in path.parent.glob("*/meta.json")) if path.parent.is_dir() else []
+        if others:  # sampled, but no recording fell into this split
+            raise InputError(path, f"no {path.name} split in this data (its stores: {', '.join(others)}); "
+                                   f"evaluate with --split {others[0]}, or stage recordings into {path.name}")
         raise InputError(path, "no tensor store here (run 'starnet sample')")
     meta = json.loads(meta_file.read_text())
     if meta.get("version") != STORE_VERSION:

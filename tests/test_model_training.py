@@ -217,3 +217,30 @@ def test_foreign_checkpoints_and_corrupt_run_folders_are_one_line(sim_data: Path
                               capture_output=True, text=True, cwd=REPO, timeout=300)
         lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
         assert proc.returncode == 1 and len(lines) == 1 and why in lines[0], proc.stderr
+
+
+def test_data_without_a_val_split(sim_data: Path, tmp_path: Path) -> None:
+    """Issue 17: fit says once that it trains without validation and still writes best.pt;
+    evaluate names the missing split and the ones there are."""
+    import shutil
+
+    data = tmp_path / "staged"
+    shutil.copytree(sim_data, data)
+    shutil.rmtree(data / "store" / "val")
+    for shard in (data / "samples").rglob("split=val"):
+        shutil.rmtree(shard)
+    for shard in (data / "joint_samples").rglob("split=val"):
+        shutil.rmtree(shard)
+    cli = [sys.executable, str(REPO / "cli.py")]
+    run = tmp_path / "run"
+    proc = subprocess.run([*cli, "fit", "--data", str(data), "--out", str(run), "--model", "mlp", "--epochs", "1"],
+                          capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    said = proc.stdout + proc.stderr
+    assert said.count("no val split in this data") == 1
+    assert "no val split: best.pt is the last epoch" in said and "{}" not in said
+    assert (run / "best.pt").is_file()
+    proc = subprocess.run([*cli, "evaluate", str(run), "--data", str(data)], capture_output=True, text=True, cwd=REPO,
+                          timeout=600)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 1 and len(lines) == 1 and "no val split in this data (its stores: train)" in lines[0]
