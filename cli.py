@@ -18,6 +18,8 @@ from pipeline.errors import InputError
 from pipeline.progress import console, labelled
 
 if TYPE_CHECKING:
+    import polars
+
     from model.config import Recipe
 
 #: The commands in the order a user runs them (click would sort them by name).
@@ -434,8 +436,6 @@ def query(
 
       starnet query "SELECT * FROM tracks LIMIT 5" --format csv --output head.csv
     """
-    import polars as pl
-
     from pipeline.query import run_query
 
     if output is not None and not output.parent.is_dir():
@@ -448,9 +448,7 @@ def query(
     elif fmt is OutputFormat.json:
         text = df.write_json()
     else:
-        with pl.Config(tbl_rows=50, tbl_cols=-1, fmt_str_lengths=40, tbl_width_chars=200,
-                       tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True):
-            text = str(df)
+        text = _terminal_table(df)
     if output is None:
         sys.stdout.write(text if text.endswith("\n") else text + "\n")
     else:
@@ -459,6 +457,29 @@ def query(
         tmp = atomic_path(output)
         tmp.write_text(text)
         tmp.replace(output)
+
+
+#: A result this wide or wider is printed one row at a time, a column per line.
+VERTICAL_COLUMNS = 8
+
+
+def _terminal_table(df: polars.DataFrame) -> str:
+    """A query result for a terminal: a table (lists cut to their first 4 items, strings to 40
+    characters), or, for a few rows of many columns, each row vertically (column, value)."""
+    import polars as pl
+
+    with pl.Config(tbl_rows=50, tbl_cols=-1, fmt_str_lengths=40, fmt_table_cell_list_len=4, tbl_width_chars=200,
+                   tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True):
+        if df.width < VERTICAL_COLUMNS or df.height > 5:
+            return str(df)
+        rows = []
+        for i, row in enumerate(df.iter_rows(named=True)):
+            rows.append(f"-- row {i + 1} --")
+            width = max(len(c) for c in df.columns)
+            for name, value in row.items():
+                shown = str(value if not isinstance(value, list) or len(value) <= 4 else [*value[:4], "..."])
+                rows.append(f"{name:<{width}}  {shown[:100]}")
+        return "\n".join(rows)
 
 
 def main() -> None:

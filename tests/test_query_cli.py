@@ -121,3 +121,12 @@ def test_version_pipeline_order_and_flags() -> None:
     sample_help = _cli("sample", "--help").stdout
     joint = next(line for line in sample_help.splitlines() if "--joint" in line)
     assert "<bool>" not in joint
+
+
+def test_wide_results_print_vertically(staged: Path) -> None:
+    wide = _cli("query", "SELECT * FROM tracks LIMIT 2", "--data", str(staged))
+    lines = wide.stdout.splitlines()
+    assert wide.returncode == 0 and lines[0] == "-- row 1 --" and lines.count("-- row 2 --") == 1
+    assert any(line.split()[:2] == ["recording", "000"] for line in lines)
+    narrow = _cli("query", "SELECT recording, count(*) AS n FROM tracks GROUP BY 1 ORDER BY 1", "--data", str(staged))
+    assert "-- row" not in narrow.stdout and "320" in narrow.stdout
