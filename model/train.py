@@ -22,6 +22,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 
 from model.config import ModelConfig, TrainConfig
+from model.curve import draw_training_curve
 from model.data import JointStoreDataset, identity_collate, without_context
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
 from model.losses import wta_loss
@@ -357,6 +358,8 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
             if world.main:
                 console.print("time budget reached")
             break
+    if world.main and (out / "metrics.csv").is_file():
+        draw_training_curve(out / "metrics.csv", out / "curve.png")
     barrier(world)  # rank 0's files are complete before any rank returns
     return FitReport(epoch + 1, best.epoch, _best_row(out / "metrics.csv", best.epoch),
                      run.seen / max(train_time, 1e-9), by_budget)

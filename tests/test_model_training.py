@@ -150,7 +150,8 @@ def test_cli_fit_evaluate_plot(sim_data: Path, tmp_path: Path) -> None:
     proc = subprocess.run([*cli, "fit", "--data", str(sim_data), "--out", str(run), "--epochs", "1", "--batch-size",
                            "32"], capture_output=True, text=True, cwd=REPO, timeout=600)
     assert proc.returncode == 0, proc.stderr
-    assert {"config.json", "metrics.csv", "best.pt", "last.pt"} <= {p.name for p in run.iterdir()}
+    assert {"config.json", "metrics.csv", "best.pt", "last.pt", "curve.png"} <= {p.name for p in run.iterdir()}
+    assert (run / "curve.png").read_bytes()[:4] == b"\x89PNG"
     proc = subprocess.run([*cli, "evaluate", str(run), "--data", str(sim_data), "--json", str(tmp_path / "m.json")],
                           capture_output=True, text=True, cwd=REPO, timeout=600)
     assert proc.returncode == 0, proc.stderr
@@ -239,7 +240,7 @@ def test_data_without_a_val_split(sim_data: Path, tmp_path: Path) -> None:
     said = proc.stdout + proc.stderr
     assert said.count("no val split in this data") == 1
     assert "no val split: best.pt is the last epoch" in said and "{}" not in said
-    assert (run / "best.pt").is_file()
+    assert (run / "best.pt").is_file() and (run / "curve.png").is_file()
     proc = subprocess.run([*cli, "evaluate", str(run), "--data", str(data)], capture_output=True, text=True, cwd=REPO,
                           timeout=600)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
