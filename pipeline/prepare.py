@@ -35,7 +35,7 @@ from pipeline.lanelet_map import LaneletMap
 from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
 from pipeline.progress import console, human_rate, labelled, progress_bar
-from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, write_parquet
+from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, stamp_files, write_parquet
 
 
 def partition(table: str, dataset: str, location: str) -> str:
@@ -177,13 +177,15 @@ class _Job:
         return f"split={src.split};rate={src.frame_rate};shift={src.shift_xy}"
 
 
-def _run_job(job: _Job, root: Path, cfg: PrepareConfig) -> dict[str, Any]:
+def _run_job(job: _Job, root: Path, cfg: PrepareConfig) -> tuple[dict[str, list], dict[str, Any]]:
+    """(the inputs' stamps, taken before they are read; the job's manifest meta)."""
+    stamps = stamp_files(job.inputs)
     if job.kind == "map":
         assert isinstance(job.source, MapSource)
         a, b = map_outputs(job.source)
-        return stage_map(job.source, (root / a, root / b), cfg)
+        return stamps, stage_map(job.source, (root / a, root / b), cfg)
     assert isinstance(job.source, RecordingSource)
-    return stage_recording(job.source, root / job.output, cfg)
+    return stamps, stage_recording(job.source, root / job.output, cfg)
 
 
 def recordings_output(dataset: str, location: str) -> str:
@@ -247,7 +249,6 @@ def _run_all(todo: list[_Job], name: str, staging: StagingArea, chash: str, work
              skip: Callable[[Exception], None] | None, cfg: PrepareConfig, report: PrepareReport) -> None:
     """Run ``todo`` into the staging area, recording each finished job in its manifest."""
     t0 = time.perf_counter()
-    stamps = {job.output: staging.manifest.stamps(job.inputs) for job in todo}  # before the jobs read them
     with progress_bar() as bar:
         task = bar.add_task(f"prepare {name}", total=len(todo), rate="")
         run = partial(_run_job, root=staging.folder, cfg=cfg)
@@ -257,11 +258,12 @@ def _run_all(todo: list[_Job], name: str, staging: StagingArea, chash: str, work
                     raise result
                 skip(result)
             else:
+                stamps, meta = result
                 for output in job.outputs:
-                    staging.manifest.record(output, chash, stamps[job.output], job.settings, result)
+                    staging.manifest.record(output, chash, stamps, job.settings, meta)
                 staging.manifest.save()
                 report.staged.append(job.output)
-                report.rows += int(result.get("num_rows", 0))
+                report.rows += int(meta.get("num_rows", 0))
             bar.update(task, advance=1, rate=human_rate(report.rows, time.perf_counter() - t0, "rows"))
 
 

@@ -26,7 +26,7 @@ from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
 from pipeline.progress import human_rate, progress_bar
 from pipeline.samples import RecordingInfo, build_samples
-from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, write_parquet
+from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, stamp_files, write_parquet
 from pipeline.tensor_store import build_store, shard_paths, store_dir
 from pipeline.vectorize import KINDS, vectorize
 from pipeline.windows import build_grid
@@ -82,7 +82,9 @@ def check_staged(data: Path) -> None:
                                           f"{expected}): rerun 'starnet prepare'")
 
 
-def _run(job: _Job, root: Path, cfg: SampleConfig) -> dict[str, int]:
+def _run(job: _Job, root: Path, cfg: SampleConfig, data: Path) -> dict:
+    """One recording's shards under ``root``; its counts and its inputs' stamps (taken first)."""
+    stamps = stamp_files(job.inputs(data))
     tracks = pl.read_parquet(job.tracks)
     pol = pl.read_parquet(job.polylines)
     chunks = vectorize([np.column_stack([x, y]) for x, y in zip(pol["x"].to_list(), pol["y"].to_list(), strict=True)],
@@ -97,7 +99,7 @@ def _run(job: _Job, root: Path, cfg: SampleConfig) -> dict[str, int]:
             write_parquet(tab, root / out, cfg.row_group_bytes)
         elif wanted:
             (root / out).unlink(missing_ok=True)  # nothing to sample now: no stale shard
-    return {"samples": n, "joint_samples": 0 if joint is None or not job.joint else joint.num_rows}
+    return {"samples": n, "joint_samples": 0 if joint is None or not job.joint else joint.num_rows, "stamps": stamps}
 
 
 def sample(data: Path, joint: bool = False, split: str = "all", workers: int | None = None,
@@ -139,18 +141,17 @@ def _run_all(todo: list[_Job], data: Path, staging: StagingArea, chash: str, wor
              cfg: SampleConfig, report: SampleReport) -> None:
     """Sample ``todo`` into the staging area, recording each finished job in its manifest."""
     t0 = time.perf_counter()
-    stamps = {job.outputs()[0]: staging.manifest.stamps(job.inputs(data)) for job in todo}
     with progress_bar() as bar:
         task = bar.add_task("sample", total=len(todo), rate="")
         done = 0
-        run = partial(_run, root=staging.folder, cfg=cfg)
+        run = partial(_run, root=staging.folder, cfg=cfg, data=data)
         for job, result in run_jobs(run, todo, workers, size=lambda j: j.tracks.stat().st_size):
             if isinstance(result, InputError):
                 raise result
             single_out, joint_out = job.outputs()
-            staging.manifest.record(single_out, chash, stamps[single_out], meta={"rows": result["samples"]})
+            staging.manifest.record(single_out, chash, result["stamps"], meta={"rows": result["samples"]})
             if job.joint:
-                staging.manifest.record(joint_out, chash, stamps[single_out], meta={"rows": result["joint_samples"]})
+                staging.manifest.record(joint_out, chash, result["stamps"], meta={"rows": result["joint_samples"]})
             staging.manifest.save()
             report.staged += 1
             report.samples += result["samples"]

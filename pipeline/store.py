@@ -84,6 +84,16 @@ class Inputs:
         return out
 
 
+def stamp_files(inputs: Inputs) -> dict[str, list]:
+    """Each input's [size, mtime_ns, sha256], read now (in the worker that stages from them, so the
+    hashing runs in parallel and stamps the content the job is about to read)."""
+    out = {}
+    for name, path in zip(inputs.names(), inputs.paths, strict=True):
+        st = Path(path).stat()
+        out[name] = [st.st_size, st.st_mtime_ns, _sha256(path)]
+    return out
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with Path(path).open("rb") as fh:
