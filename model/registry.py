@@ -6,12 +6,12 @@ from dataclasses import replace
 
 from torch import nn
 
+from model.baselines.ffw_asp import FFWASP
+from model.baselines.vectornet import VectorNet
 from model.config import ModelConfig, Recipe
-from model.ffw_asp import FFWASP
 from model.joint import JointStarNet
 from model.mlp import PastMLP
 from model.starnet import StarNet
-from model.vectornet import VectorNet
 from pipeline.errors import InputError
 
 MODELS = {"starnet": StarNet, "joint-starnet": JointStarNet, "joint-starnet-no-mask": JointStarNet,

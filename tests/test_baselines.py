@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
+from model.baselines.ffw_asp import CELL, X_RANGE, Y_RANGE, rasterize
+from model.baselines.vectornet import track_vectors
 from model.config import TrainConfig
 from model.data import StoreDataset
-from model.ffw_asp import CELL, X_RANGE, Y_RANGE, rasterize
 from model.registry import build_model
 from model.train import fit
-from model.vectornet import track_vectors
 from tests.fakes import SMALL
 
 

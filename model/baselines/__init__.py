@@ -1,1 +1,1 @@
-"""Baselines of the paper's Table I (constant velocity here; learned ones with the models)."""
+"""Baselines of the paper's Table I: constant velocity (cv.py), VectorNet (vectornet.py) and FFW-ASP (ffw_asp.py)."""
