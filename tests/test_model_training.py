@@ -245,3 +245,18 @@ def test_data_without_a_val_split(sim_data: Path, tmp_path: Path) -> None:
                           timeout=600)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 1 and len(lines) == 1 and "no val split in this data (its stores: train)" in lines[0]
+
+
+def test_import_starnet_is_the_python_entry_point(sim_data: Path, tmp_path: Path) -> None:
+    """The calls of starnet.py's docstring, on simulated data (a tiny model and one epoch)."""
+    import starnet
+
+    n = starnet.query(sim_data, "SELECT count(*) AS n FROM samples WHERE split = 'val'")["n"][0]
+    starnet.fit(sim_data, tmp_path / "run", "starnet", CHEAP, TrainConfig(epochs=1, batch_size=16, lr=1e-3))
+    model, config = starnet.load_run(tmp_path / "run")
+    ds = starnet.StoreDataset(sim_data / "store" / "val")
+    positions, probabilities = starnet.predict(model, ds, np.arange(len(ds)))
+    assert len(ds) == n and config["model"] == "starnet"
+    assert positions.shape == (n, 3, 30, 2) and np.allclose(probabilities.sum(axis=1), 1.0, atol=1e-5)
+    with pytest.raises(InputError, match="statements are refused"):
+        starnet.query(sim_data, "COPY (SELECT 1) TO 'x.csv'")

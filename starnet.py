@@ -1,0 +1,40 @@
+"""``import starnet``: the Python entry point, a thin index of the functions a notebook needs (each
+lives in its own module; nothing is defined here).
+
+    from dataclasses import replace
+    import numpy as np
+    import starnet
+
+    starnet.prepare("interaction", "raw", "staged")          # raw CSV + maps -> staged Parquet
+    starnet.sample("staged", joint=True)                     # samples, shards, tensor stores
+    starnet.query("staged", "SELECT count(*) FROM samples")  # a polars DataFrame
+    cpu = starnet.RECIPES["cpu"]                             # what `starnet fit` trains by default
+    starnet.fit("staged", "runs/starnet", "starnet", cpu.model, replace(cpu.train, cpu_budget_min=10))
+    model, config = starnet.load_run("runs/starnet")
+    ds = starnet.StoreDataset("staged/store/val")
+    positions, probabilities = starnet.predict(model, ds, np.arange(len(ds)))  # (S, 3, 30, 2), (S, 3)
+
+Positions are in each target's local frame (x along its heading at t0), in metres.
+"""
+
+from __future__ import annotations
+
+from model.config import RECIPES
+from model.data import JointStoreDataset, StoreDataset
+from model.evaluate import evaluate_run
+from model.predict import predict, predict_scenes
+from model.run import load_run
+from model.train import fit
+from pipeline.prepare import prepare
+from pipeline.query import run_query as _run_query
+from pipeline.sampler import sample
+
+
+def query(data, sql: str, unsafe: bool = False):
+    """The result of ``sql`` over the staged views of ``data`` as a polars DataFrame (read-only
+    unless ``unsafe``; see pipeline.query.run_query)."""
+    return _run_query(data, sql, unsafe)
+
+
+__all__ = ["RECIPES", "JointStoreDataset", "StoreDataset", "evaluate_run", "fit", "load_run", "predict",
+           "predict_scenes", "prepare", "query", "sample"]
