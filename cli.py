@@ -265,14 +265,7 @@ def fit(
 
       starnet fit --data staged --out runs/starnet --resume
     """
-    chosen = _fit_recipe(recipe, model, size, threads,
-                         {"use_map": not no_map, "use_neighbours": not no_neighbours, "decoder_state": decoder_state,
-                          "map_chunks": map_chunks, "neighbours": neighbours, "track_encoder": track_encoder,
-                          "joint_residual": joint_residual, "star_edges": star_edges,
-                          "target_encoder": target_encoder, "context_residual": context_residual},
-                         {"epochs": epochs, "batch_size": batch_size, "lr": lr, "schedule": schedule, "seed": seed,
-                          "time_budget_min": time_budget, "cpu_budget_min": cpu_budget,
-                          "max_val_samples": max_val_samples, "context_warmup": context_warmup})
+    chosen = _fit_recipe(recipe, model, size, threads, locals())
     from model.train import fit as run
 
     report = run(data, out, model, chosen.model, chosen.train, device, resume, init)
@@ -281,11 +274,24 @@ def fit(
     console.print(f"{report.epochs_run} epochs, {best}; {report.samples_per_s:.0f} samples/s -> {out}")
 
 
-def _fit_recipe(recipe: str, model: str, size: str | None, threads: int | None, model_settings: dict,
-                train_settings: dict) -> Recipe:
-    """The named recipe as it applies to ``model``, every given option (not None) replacing one
-    setting; sets the recipe's threads before torch loads."""
+#: `fit` options that set one ModelConfig / TrainConfig field (option parameter -> field);
+#: the ablation flags --no-map / --no-neighbours set use_map / use_neighbours to their negation.
+FIT_MODEL_OPTIONS = {name: name for name in ("decoder_state", "map_chunks", "neighbours", "track_encoder",
+                                             "joint_residual", "star_edges", "target_encoder", "context_residual")}
+FIT_TRAIN_OPTIONS = {name: name for name in ("epochs", "batch_size", "lr", "schedule", "seed", "max_val_samples",
+                                             "context_warmup")} | {"time_budget": "time_budget_min",
+                                                                   "cpu_budget": "cpu_budget_min"}
+
+
+def _fit_recipe(recipe: str, model: str, size: str | None, threads: int | None, options: dict) -> Recipe:
+    """The named recipe as it applies to ``model``, every given `fit` option (``options``: the
+    command's parameters; None: not given) replacing one setting; sets the recipe's threads
+    before torch loads."""
     from model.config import RECIPES, apply_recipe
+
+    model_settings = {field: options[name] for name, field in FIT_MODEL_OPTIONS.items()}
+    model_settings |= {"use_map": not options["no_map"], "use_neighbours": not options["no_neighbours"]}
+    train_settings = {field: options[name] for name, field in FIT_TRAIN_OPTIONS.items()}
 
     if recipe not in RECIPES:
         raise InputError("--recipe", f"unknown recipe {recipe!r}: one of {', '.join(RECIPES)}")
