@@ -26,15 +26,8 @@ from model.predict import predict, predict_scenes
 from model.run import load_run
 from model.train import fit
 from pipeline.prepare import prepare
-from pipeline.query import run_query as _run_query
+from pipeline.query import run_query as query
 from pipeline.sampler import sample
-
-
-def query(data, sql: str, unsafe: bool = False):
-    """The result of ``sql`` over the staged views of ``data`` as a polars DataFrame (read-only
-    unless ``unsafe``; see pipeline.query.run_query)."""
-    return _run_query(data, sql, unsafe)
-
 
 __all__ = ["RECIPES", "JointStoreDataset", "StoreDataset", "evaluate_run", "fit", "load_run", "predict",
            "predict_scenes", "prepare", "query", "sample"]

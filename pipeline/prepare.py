@@ -53,15 +53,6 @@ def map_outputs(src: MapSource) -> tuple[str, str]:
     )
 
 
-def _sha256(paths: tuple[Path, ...]) -> str:
-    h = hashlib.sha256()
-    for p in paths:
-        with p.open("rb") as fh:
-            while chunk := fh.read(1 << 22):
-                h.update(chunk)
-    return h.hexdigest()
-
-
 #: Column order of the ``recordings`` table (the rows come from the manifest's JSON).
 RECORDING_COLUMNS = [
     "recording", "split", "source_frame_rate", "first_step", "last_step", "num_steps", "num_tracks",
@@ -69,8 +60,9 @@ RECORDING_COLUMNS = [
 ]
 
 
-def stage_recording(rec: RecordingSource, target: Path, cfg: PrepareConfig) -> dict[str, Any]:
-    """Read, validate and write one recording's tracks; returns its ``recordings`` row."""
+def stage_recording(rec: RecordingSource, target: Path, cfg: PrepareConfig, fingerprint: str) -> dict[str, Any]:
+    """Read, validate and write one recording's tracks; returns its ``recordings`` row
+    (``fingerprint``: the sha256 of its raw files' bytes, taken as the job stamped them)."""
     df = read_recording(rec)
     write_parquet(df.to_arrow(), target, cfg.row_group_bytes)
     steps = df["step"]
@@ -86,7 +78,7 @@ def stage_recording(rec: RecordingSource, target: Path, cfg: PrepareConfig) -> d
         "num_vehicles": vehicles,
         "num_rows": df.height,
         "source_files": [p.name for p in rec.files],
-        "source_fingerprint": _sha256(rec.files),
+        "source_fingerprint": fingerprint,
     }
 
 
@@ -179,13 +171,14 @@ class _Job:
 
 def _run_job(job: _Job, root: Path, cfg: PrepareConfig) -> tuple[dict[str, list], dict[str, Any]]:
     """(the inputs' stamps, taken before they are read; the job's manifest meta)."""
-    stamps = stamp_files(job.inputs)
+    combined = hashlib.sha256()  # all the inputs' bytes in order: a recording's source_fingerprint
+    stamps = stamp_files(job.inputs, combined)
     if job.kind == "map":
         assert isinstance(job.source, MapSource)
         a, b = map_outputs(job.source)
         return stamps, stage_map(job.source, (root / a, root / b), cfg)
     assert isinstance(job.source, RecordingSource)
-    return stamps, stage_recording(job.source, root / job.output, cfg)
+    return stamps, stage_recording(job.source, root / job.output, cfg, combined.hexdigest())
 
 
 def recordings_output(dataset: str, location: str) -> str:

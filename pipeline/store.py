@@ -84,21 +84,25 @@ class Inputs:
         return out
 
 
-def stamp_files(inputs: Inputs) -> dict[str, list]:
+def stamp_files(inputs: Inputs, combined: Any = None) -> dict[str, list]:
     """Each input's [size, mtime_ns, sha256], read now (in the worker that stages from them, so the
-    hashing runs in parallel and stamps the content the job is about to read)."""
+    hashing runs in parallel and stamps the content the job is about to read). ``combined`` (a
+    hashlib object), when given, is fed every input's bytes in order in the same read."""
     out = {}
     for name, path in zip(inputs.names(), inputs.paths, strict=True):
         st = Path(path).stat()
-        out[name] = [st.st_size, st.st_mtime_ns, _sha256(path)]
+        out[name] = [st.st_size, st.st_mtime_ns, _sha256(path, combined)]
     return out
 
 
-def _sha256(path: Path) -> str:
+def _sha256(path: Path, also: Any = None) -> str:
+    """The file's sha256 (and its bytes fed to ``also``, a hashlib object, when given)."""
     h = hashlib.sha256()
     with Path(path).open("rb") as fh:
         while chunk := fh.read(1 << 22):
             h.update(chunk)
+            if also is not None:
+                also.update(chunk)
     return h.hexdigest()
 
 
