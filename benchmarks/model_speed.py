@@ -1,8 +1,8 @@
 """Benchmark: StarNet training throughput, inference latency and peak memory on this CPU.
 
-Targets (issue 5): training >= 150 samples/s with the default config (else a documented
-faster CPU config); inference < 5 ms per sample at batch 1 (with the kernels of
-model.cpu_kernels); samples/s at batch 256; peak memory of training. Issue 6: training
+Targets (issues 5 and 14): training samples/s of the default (cpu) recipe's model, the paper's
+sizes and the fast size with the paper's encoders; inference ms per sample at batch 1 (with the
+kernels of model.cpu_kernels); samples/s at batch 256; peak memory of training. Issue 6: training
 throughput of all five models side by side in the same run (joint models per scene and per
 agent row). Runs on any tensor store sampled with --joint
 (default: a fresh simulated one; --data for real data).
@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import torch
 
-from model.config import SIZES, ModelConfig
+from model.config import RECIPES, SIZES, ModelConfig
 from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset
 from model.losses import wta_loss
@@ -95,7 +95,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         store = _store(args.data, Path(tmp))
         ds = StoreDataset(store)
-        for name, cfg in (("default (paper sizes)", SIZES["paper"]), ("fast CPU config (--size fast)", SIZES["fast"])):
+        configs = (("the cpu recipe (the default)", RECIPES["cpu"].model), ("--recipe paper", SIZES["paper"]),
+                   ("--size fast, ActorNet encoders, all context", SIZES["fast"]))
+        for name, cfg in configs:
             for batch in (32, 64):
                 print(f"train {name}, batch {batch}: {train_rate(ds, cfg, batch, 20)[0]:.0f} samples/s")
             one = inference(ds, cfg, 1, 200)

@@ -9,9 +9,9 @@ from torch import nn
 
 from model.config import ModelConfig
 from model.kinematics import bound_actions, rollout
-from pipeline.tensor_store import SCALARS
+from pipeline.tensor_store import SCALAR_INDEX
 
-V0, LENGTH = SCALARS.index("v0"), SCALARS.index("length")
+V0, LENGTH = SCALAR_INDEX["v0"], SCALAR_INDEX["length"]
 #: v0 (m/s) and length (m) -> O(1) decoder inputs.
 STATE_SCALE = (0.1, 0.2)
 

@@ -11,7 +11,7 @@ from model.baselines import cv
 from model.data import JointStoreDataset
 from model.metrics import joint_metrics, joint_metrics_by_k, summarize
 from pipeline.errors import InputError
-from pipeline.tensor_store import SCALARS, open_joint, open_store, store_dir
+from pipeline.tensor_store import decoded, open_joint, open_store, scalar, store_dir
 
 
 def _split_arrays(data: Path, split: str) -> tuple[Path, dict[str, np.ndarray]]:
@@ -27,9 +27,8 @@ def _grouped(path: Path, arrays: dict[str, np.ndarray], pred: np.ndarray, rows: 
     """{'overall': metrics, '<dataset>/<location>': metrics, ...} of predictions for the store
     rows ``rows`` (default: the whole split, in store order); ``by="dataset"``: {'<dataset>': ...}."""
     rows = np.arange(len(arrays["scalars"])) if rows is None else rows
-    sc = np.asarray(arrays["scalars"][rows], dtype=np.float64)
-    gt = np.asarray(arrays["future"][rows], dtype=np.float64) / 100.0
-    heading, speed = sc[:, SCALARS.index("heading_end_local")], sc[:, SCALARS.index("speed_end")]
+    gt = decoded(arrays, "future", rows)
+    heading, speed = scalar(arrays, "heading_end_local", rows), scalar(arrays, "speed_end", rows)
     index = pq.read_table(path / "index.parquet", columns=["dataset", "location"])
     groups = index["dataset"].to_numpy().astype(str)
     if by == "location":
@@ -45,8 +44,7 @@ def _grouped(path: Path, arrays: dict[str, np.ndarray], pred: np.ndarray, rows: 
 def evaluate_cv(data: Path, split: str, by: str = "location") -> dict[str, dict[str, float]]:
     """Constant velocity from the dataset's velocity at t0."""
     path, arrays = _split_arrays(data, split)
-    sc = np.asarray(arrays["scalars"], dtype=np.float64)
-    v = np.stack([sc[:, SCALARS.index("vx0_local")], sc[:, SCALARS.index("vy0_local")]], axis=-1)
+    v = np.stack([scalar(arrays, "vx0_local"), scalar(arrays, "vy0_local")], axis=-1)
     return _grouped(path, arrays, cv.predict(v, arrays["future"].shape[1]), by=by)
 
 
@@ -85,11 +83,11 @@ def _scene_metrics(arrays: dict[str, np.ndarray], pos: np.ndarray, rows: np.ndar
     """model.metrics.joint_metrics of predictions ``pos`` (R, M, F, 2), each in its store row's frame."""
     from pipeline.frames import to_global
 
-    origin = np.asarray(arrays["origin"][rows])
+    origin = decoded(arrays, "origin", rows)
     r, m, f, _ = pos.shape
     pred_map = to_global(pos.reshape(r, m * f, 2), origin[:, :2], origin[:, 2]).reshape(pos.shape)
-    gt = np.asarray(arrays["future"][rows], dtype=np.float64) / 100.0
-    width = np.asarray(arrays["scalars"][rows, SCALARS.index("width")], dtype=np.float64)
+    gt = decoded(arrays, "future", rows)
+    width = scalar(arrays, "width", rows)
     by_k = joint_metrics_by_k(pos, gt, scene, pred_map, width)
     per_k = {f"K={k} {name}": v for k, r in by_k.items() for name, v in r.items()}
     return joint_metrics(pos, gt, scene, pred_map, width) | per_k

@@ -18,7 +18,7 @@ from model.data import JointStoreDataset, StoreDataset
 from model.metrics import summarize
 from model.registry import JOINT
 from pipeline.progress import human_rate, progress_bar
-from pipeline.tensor_store import SCALARS
+from pipeline.tensor_store import decoded, scalar
 
 
 @dataclass
@@ -89,6 +89,5 @@ def validate(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, device: s
     pred, _ = predict(model, ds, indices, device=device)
     rows = sample_rows(ds, indices)
     arrays = ds.rows_ds.arrays if isinstance(ds, JointStoreDataset) else ds.arrays
-    sc = np.asarray(arrays["scalars"][rows], dtype=np.float64)
-    gt = np.asarray(arrays["future"][rows], dtype=np.float64) / 100.0
-    return summarize(pred, gt, sc[:, SCALARS.index("heading_end_local")], sc[:, SCALARS.index("speed_end")])
+    return summarize(pred, decoded(arrays, "future", rows), scalar(arrays, "heading_end_local", rows),
+                     scalar(arrays, "speed_end", rows))

@@ -14,6 +14,7 @@ import polars as pl
 from pipeline.config import SampleConfig
 from pipeline.errors import InputError
 from pipeline.frames import to_global, to_local
+from pipeline.partitions import find
 from pipeline.vectorize import KINDS
 
 KIND_STYLE = {"road_boundary": dict(color="0.25", lw=1.4), "centerline": dict(color="#7fb3d5", lw=0.8, ls="--")}
@@ -30,7 +31,7 @@ def _parse(sample_id: str) -> tuple[str, str, str]:
 
 def _rows(data: Path, table: str, column: str, ids: list[str]) -> pl.DataFrame:
     dataset, location, recording = _parse(ids[0])
-    files = sorted(Path(data).glob(f"{table}/dataset={dataset}/location={location}/split=*/{recording}.parquet"))
+    files = find(data, table, dataset, location, name=recording)
     if not files:
         raise InputError(data, f"no {table} shard for {dataset}/{location}/{recording} (run 'starnet sample"
                                f"{' --joint' if table == 'joint_samples' else ''}')")

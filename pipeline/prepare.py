@@ -34,23 +34,18 @@ from pipeline.geometry import polyline_length
 from pipeline.lanelet_map import LaneletMap
 from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
+from pipeline.partitions import STAGED_TABLES, Partition, find
 from pipeline.progress import console, human_rate, labelled, progress_bar
 from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, stamp_files, write_parquet
 
 
-def partition(table: str, dataset: str, location: str) -> str:
-    return f"{table}/dataset={dataset}/location={location}"
-
-
 def track_output(rec: RecordingSource) -> str:
-    return f"{partition('tracks', rec.dataset, rec.location)}/{rec.recording}.parquet"
+    return Partition("tracks", rec.dataset, rec.location).file(rec.recording)
 
 
 def map_outputs(src: MapSource) -> tuple[str, str]:
-    return (
-        f"{partition('polylines', src.dataset, src.location)}/map.parquet",
-        f"{partition('lanelets', src.dataset, src.location)}/map.parquet",
-    )
+    return (Partition("polylines", src.dataset, src.location).file("map"),
+            Partition("lanelets", src.dataset, src.location).file("map"))
 
 
 #: Column order of the ``recordings`` table (the rows come from the manifest's JSON).
@@ -182,7 +177,7 @@ def _run_job(job: _Job, root: Path, cfg: PrepareConfig) -> tuple[dict[str, list]
 
 
 def recordings_output(dataset: str, location: str) -> str:
-    return f"{partition('recordings', dataset, location)}/recordings.parquet"
+    return Partition("recordings", dataset, location).file("recordings")
 
 
 def _write_recordings_tables(dataset: str, recs: list[RecordingSource], entries: dict[str, dict[str, Any]],
@@ -206,8 +201,7 @@ def _write_recordings_tables(dataset: str, recs: list[RecordingSource], entries:
 
 def _stale_files(dataset: str, keep: set[str], root: Path) -> list[str]:
     """Staged files of this dataset that no current input produces (their raw inputs are gone)."""
-    found = (p.relative_to(root).as_posix() for table in ("tracks", "polylines", "lanelets", "recordings")
-             for p in (root / table / f"dataset={dataset}").rglob("*.parquet"))
+    found = (p.relative_to(root).as_posix() for table in STAGED_TABLES for p in find(root, table, dataset=dataset))
     return sorted(rel for rel in found if rel not in keep)
 
 

@@ -24,6 +24,7 @@ from pipeline.config import SAMPLE_SCHEMA_VERSION, PrepareConfig, SampleConfig, 
 from pipeline.errors import InputError
 from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
+from pipeline.partitions import SAMPLE_TABLES, Partition, find
 from pipeline.progress import human_rate, progress_bar
 from pipeline.samples import RecordingInfo, build_samples
 from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, stamp_files, write_parquet
@@ -47,10 +48,9 @@ class _Job:
     def inputs(self, data: Path) -> Inputs:
         return Inputs(data, (self.tracks, self.polylines))
 
-    def outputs(self) -> tuple[str, str]:
-        part = f"dataset={self.info.dataset}/location={self.info.location}/split={self.info.split}"
-        name = f"{self.info.recording}.parquet"
-        return f"samples/{part}/{name}", f"joint_samples/{part}/{name}"
+    def outputs(self) -> tuple[str, ...]:
+        i = self.info
+        return tuple(Partition(t, i.dataset, i.location, i.split).file(i.recording) for t in SAMPLE_TABLES)
 
 
 @dataclass
@@ -121,9 +121,8 @@ def _jobs(data: Path, joint: bool) -> list[_Job]:
     recs = pl.read_parquet(data / "recordings" / "**" / "*.parquet", hive_partitioning=True)
     jobs = []
     for r in recs.iter_rows(named=True):
-        base = f"dataset={r['dataset']}/location={r['location']}"
-        pol = data / "polylines" / base / "map.parquet"
-        trk = data / "tracks" / base / f"{r['recording']}.parquet"
+        pol = data / Partition("polylines", r["dataset"], r["location"]).file("map")
+        trk = data / Partition("tracks", r["dataset"], r["location"]).file(r["recording"])
         for p in (pol, trk):
             if not p.is_file():
                 raise InputError(p, "missing staged file (rerun 'starnet prepare')")
@@ -165,8 +164,8 @@ def _prune(data: Path, jobs: list[_Job], manifest: Manifest, chash: str) -> list
     joint shard left from an earlier ``--joint`` run whose tracks changed since)."""
     expected = {o: job for job in jobs for o in job.outputs()}
     removed = []
-    for table in ("samples", "joint_samples"):
-        for path in sorted((data / table).rglob("*.parquet")) if (data / table).is_dir() else []:
+    for table in SAMPLE_TABLES:
+        for path in find(data, table):
             rel = path.relative_to(data).as_posix()
             job = expected.get(rel)
             if job is None or not manifest.is_current(rel, chash, job.inputs(data), empty_ok=True):

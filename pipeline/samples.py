@@ -84,7 +84,7 @@ def _neighbour_lists(grid: Grid, t0: int, tgt: np.ndarray, required: list[set[in
 def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: SampleConfig
                   ) -> tuple[pa.Table | None, pa.Table | None]:
     """All single-agent samples and joint samples of one recording (None when it has none)."""
-    h, f, n_agents = cfg.history, cfg.future, cfg.max_agents
+    h = cfg.history
     rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     joints: list[dict[str, list]] = []
     for start in window_starts(grid, cfg):
@@ -121,40 +121,54 @@ def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: Sampl
     cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     t0s = t0_all + grid.first_step
     ids = [sample_id(info, int(t), int(tid)) for t, tid in zip(t0s, cat["track_id"], strict=True)]
-    f32 = pa.float32()
-
-    def fixed(arr: np.ndarray) -> pa.FixedSizeListArray:
-        flat = arr.reshape(len(arr), -1).astype(np.float32)
-        return pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel(), f32), flat.shape[1])
-
-    table = pa.table({
-        "sample_id": ids,
-        "recording": [info.recording] * len(ids),
-        "t0_step": pa.array(t0s, pa.int32()),
-        "track_id": pa.array(cat["track_id"], pa.int64()),
-        "agent_class": cat["agent_class"].tolist(),
-        "length": pa.array(cat["length"], f32),
-        "width": pa.array(cat["width"], f32),
-        "v0": pa.array(cat["v0"], f32),
+    n_rows = len(ids)
+    columns = {
+        "sample_id": ids, "recording": [info.recording] * n_rows, "t0_step": t0s, "track_id": cat["track_id"],
+        "agent_class": cat["agent_class"].tolist(), "length": cat["length"], "width": cat["width"], "v0": cat["v0"],
         "x0": cat["x0"], "y0": cat["y0"], "psi0": cat["psi0"],
-        "vx0_local": pa.array(cat["vel"][:, 0], f32), "vy0_local": pa.array(cat["vel"][:, 1], f32),
-        "past_psi_start": pa.array(cat["past_psi_start"], f32),
-        "past_v_start": pa.array(cat["past_v_start"], f32),
-        "heading_end_local": pa.array(cat["heading_end"], f32),
-        "speed_end": pa.array(cat["speed_end"], f32),
-        "num_neighbours": pa.array(context_all, pa.int16()),
-        "num_joint_only": pa.array(cat["rows"] - 1 - context_all, pa.int16()),
-        "num_polylines": pa.array(cat["num_polylines"], pa.int16()),
-        "neighbour_ids": pa.FixedSizeListArray.from_arrays(pa.array(cat["neighbour_ids"].ravel(), pa.int64()),
-                                                           n_agents),
-        "tracks": fixed(cat["tracks"]),  # (N, 3, H): x, y, present
-        "actions": fixed(cat["actions"]),  # (H-1, 2): acceleration m/s^2, steering rad
-        "future": fixed(cat["future"]),  # (F, 2)
-        "map": fixed(cat["map"]),  # (Q, L, 4 + len(KINDS))
-    })
-    assert table["tracks"].type.list_size == n_agents * 3 * h and table["future"].type.list_size == f * 2
+        "vx0_local": cat["vel"][:, 0], "vy0_local": cat["vel"][:, 1],
+        "past_psi_start": cat["past_psi_start"], "past_v_start": cat["past_v_start"],
+        "heading_end_local": cat["heading_end"], "speed_end": cat["speed_end"],
+        "num_neighbours": context_all, "num_joint_only": cat["rows"] - 1 - context_all,
+        "num_polylines": cat["num_polylines"], "neighbour_ids": cat["neighbour_ids"],
+        "tracks": cat["tracks"], "actions": cat["actions"], "future": cat["future"], "map": cat["map"],
+    }
+    schema = sample_schema(cfg)
+    table = pa.table([_column(columns[f.name], f.type) for f in schema], schema=schema)
     joint = pa.Table.from_pylist(joints, schema=JOINT_SCHEMA) if joints else None
     return table, joint
+
+
+def sample_schema(cfg: SampleConfig) -> pa.Schema:
+    """The ``samples`` table: one row per (target, t0), in the target's local frame at t0. The
+    tensor columns are flat fixed-size lists of float32 (shapes in the comments; N = max_agents,
+    H = history, F = future, Q = max_chunks, L = chunk_vectors)."""
+    f32, n, h = pa.float32(), cfg.max_agents, cfg.history
+    return pa.schema([
+        ("sample_id", pa.string()), ("recording", pa.string()), ("t0_step", pa.int32()), ("track_id", pa.int64()),
+        ("agent_class", pa.string()), ("length", f32), ("width", f32),
+        ("v0", f32),  # speed at t0, m/s
+        ("x0", pa.float64()), ("y0", pa.float64()), ("psi0", pa.float64()),  # the local frame in the map frame
+        ("vx0_local", f32), ("vy0_local", f32),  # velocity at t0 in the local frame
+        ("past_psi_start", f32), ("past_v_start", f32),  # heading and speed at the first past step
+        ("heading_end_local", f32), ("speed_end", f32),  # at the last future step
+        ("num_neighbours", pa.int16()),  # the context: rows 1..num_neighbours of tracks
+        ("num_joint_only", pa.int16()),  # joint co-candidates outside the context, after it
+        ("num_polylines", pa.int16()),  # valid map chunks
+        ("neighbour_ids", pa.list_(pa.int64(), n)),  # (N,) track id of each row, -1: padding
+        ("tracks", pa.list_(f32, n * 3 * h)),  # (N, 3, H): x, y, present
+        ("actions", pa.list_(f32, (h - 1) * 2)),  # (H-1, 2): acceleration m/s^2, steering rad
+        ("future", pa.list_(f32, cfg.future * 2)),  # (F, 2)
+        ("map", pa.list_(f32, cfg.max_chunks * cfg.chunk_vectors * (4 + len(KINDS)))),  # (Q, L, 4 + kinds)
+    ])
+
+
+def _column(values: object, kind: pa.DataType) -> pa.Array:
+    """``values`` (a list, or an array of one row per sample) as a column of type ``kind``."""
+    if isinstance(kind, pa.FixedSizeListType):
+        flat = np.asarray(values, dtype=kind.value_type.to_pandas_dtype()).reshape(-1)
+        return pa.FixedSizeListArray.from_arrays(pa.array(flat, kind.value_type), kind.list_size)
+    return pa.array(values, kind)
 
 
 JOINT_SCHEMA = pa.schema([

@@ -7,11 +7,9 @@ centimetres (at most 5 mm rounding error; int32 when the map radius allows coord
 default sample instead of 25 KB of float32. ``meta.json`` carries the fingerprint of the shards
 it was built from, so a stale store is detected and rebuilt.
 
-Layout of ``store/<split>/``: tracks_xy (S, N, H, 2), tracks_mask (S, N, H), context_rows (S,) (the
-target and its context: the rows a single-agent model reads; the rest are joint-only), actions (S, H-1, 2),
-future (S, F, 2), map_xy (S, Q, L, 4), map_kind (S, Q) (-1: padding), map_len (S, Q),
-scalars (S, len(SCALARS)), origin (S, 3) (x0, y0, psi0, float64), index.parquet (ids; not read
-while training), meta.json. With joint samples (``starnet sample --joint``) also joint_rows
+Layout of ``store/<split>/``: one .npy per entry of ``LAYOUT`` (declared there, with its dims,
+dtype and scale; ``decoded`` and ``scalar`` read them back in the model's units), index.parquet
+(ids; not read while training), meta.json. With joint samples (``starnet sample --joint``) also joint_rows
 (J, K_max) (the store row of each candidate's own sample, -1: padding), joint_context
 (J, K_max, K_max) (row of candidate j in candidate k's track list, -1: padding) and
 joint_index.parquet (joint_id, k): a joint scene is then K rows of the single-agent arrays.
@@ -23,6 +21,7 @@ import hashlib
 import json
 import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,20 +30,71 @@ import pyarrow.parquet as pq
 
 from pipeline.config import SampleConfig
 from pipeline.errors import InputError
+from pipeline.partitions import Partition, find
 from pipeline.vectorize import KINDS
 
 SCALARS = ("v0", "vx0_local", "vy0_local", "length", "width", "past_psi_start", "past_v_start",
            "heading_end_local", "speed_end")
+#: Column of each scalar in the ``scalars`` array.
+SCALAR_INDEX = {name: i for i, name in enumerate(SCALARS)}
 INDEX_COLUMNS = ("sample_id", "recording", "track_id", "t0_step", "agent_class", "num_neighbours", "num_joint_only",
                  "num_polylines")
 #: 2: context_rows (the rows a single-agent model reads) apart from the joint-only rows.
 STORE_VERSION = 2
-ARRAYS = ("tracks_xy", "tracks_mask", "context_rows", "actions", "future", "map_xy", "map_kind", "map_len", "scalars",
-          "origin")
+#: Stored centimetres -> metres.
+CENTIMETRE = 0.01
+#: The dtype of every coordinate array: int16 centimetres, int32 when the map radius allows
+#: coordinates beyond 327 m.
+XY = "xy"
+
+
+@dataclass(frozen=True)
+class StoreArray:
+    """One array of the store: the dims of a sample's slice (names of SampleConfig sizes, or
+    numbers), its stored dtype (``XY``: the coordinate dtype), and the factor that turns stored
+    values into the model's units (1: stored as they are)."""
+
+    dims: tuple[str | int, ...]
+    dtype: str
+    scale: float = 1.0
+
+    def shape(self, count: int, sizes: dict[str, int]) -> tuple[int, ...]:
+        return (count, *(sizes[d] if isinstance(d, str) else d for d in self.dims))
+
+
+#: The store's arrays, each ``store/<split>/<name>.npy`` of shape (S, *dims). N agents (the
+#: target first, then its context, then joint-only rows), H past steps, F future steps, Q map
+#: chunks of L vectors.
+LAYOUT = {
+    "tracks_xy": StoreArray(("N", "H", 2), XY, CENTIMETRE),  # local x, y of every row's past
+    "tracks_mask": StoreArray(("N", "H"), "uint8"),  # 1: present at that step
+    "context_rows": StoreArray((), "uint8"),  # target + context: the rows a single-agent model reads
+    "actions": StoreArray(("H-1", 2), "float16"),  # the target's acceleration m/s^2, steering rad
+    "future": StoreArray(("F", 2), XY, CENTIMETRE),  # the label
+    "map_xy": StoreArray(("Q", "L", 4), XY, CENTIMETRE),  # xs, ys, xe, ye; padding 0
+    "map_kind": StoreArray(("Q",), "int8"),  # index into KINDS; -1: padding chunk
+    "map_len": StoreArray(("Q",), "uint8"),  # valid vectors of each chunk
+    "scalars": StoreArray(("scalars",), "float32"),  # SCALARS
+    "origin": StoreArray((3,), "float64"),  # x0, y0, psi0 of the local frame in the map frame
+}
+ARRAYS = tuple(LAYOUT)
+
+
+def decoded(arrays: dict[str, np.ndarray], name: str, rows: np.ndarray | None = None) -> np.ndarray:
+    """Array ``name`` of a store opened by :func:`open_store` (its ``rows``; default all) in the
+    model's units, float64."""
+    raw = arrays[name] if rows is None else arrays[name][rows]
+    return np.asarray(raw, dtype=np.float64) * LAYOUT[name].scale
+
+
+def scalar(arrays: dict[str, np.ndarray], name: str, rows: np.ndarray | None = None) -> np.ndarray:
+    """One of SCALARS (``rows``; default all), float64."""
+    column = arrays["scalars"][:, SCALAR_INDEX[name]]
+    return np.asarray(column if rows is None else column[rows], dtype=np.float64)
 
 
 def shard_paths(data: Path, split: str, table: str = "samples") -> list[Path]:
-    return sorted((data / table).glob(f"dataset=*/location=*/split={split}/*.parquet"))
+    return find(data, table, split=split)
 
 
 def _all_shards(data: Path, split: str) -> list[Path]:
@@ -106,20 +156,15 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
     tmp = target.with_name(f".tmp-{os.getpid()}-{split}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    shapes = {
-        "tracks_xy": ((total, n, h, 2), xy_t), "tracks_mask": ((total, n, h), np.uint8),
-        "context_rows": ((total,), np.uint8),
-        "actions": ((total, h - 1, 2), np.float16), "future": ((total, f, 2), xy_t),
-        "map_xy": ((total, q, l_, 4), xy_t), "map_kind": ((total, q), np.int8), "map_len": ((total, q), np.uint8),
-        "scalars": ((total, len(SCALARS)), np.float32), "origin": ((total, 3), np.float64),
-    }
-    assert set(shapes) == set(ARRAYS)
+    sizes = {"N": n, "H": h, "H-1": h - 1, "F": f, "Q": q, "L": l_, "scalars": len(SCALARS)}
     try:
-        arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", mode="w+", dtype=dt, shape=shape)
-                  for k, (shape, dt) in shapes.items()}
+        arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", mode="w+", shape=spec.shape(total, sizes),
+                                               dtype=xy_t if spec.dtype == XY else np.dtype(spec.dtype))
+                  for k, spec in LAYOUT.items()}
         index_parts = []
         at = 0
         for path in paths:
+            part = Partition.of(path, data)
             for batch in pq.ParquetFile(path).iter_batches(batch_size=2048):
                 m = batch.num_rows
                 sl = slice(at, at + m)
@@ -141,8 +186,7 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
                 arrays["scalars"][sl] = np.stack([batch.column(s).to_numpy() for s in SCALARS], axis=-1)
                 arrays["origin"][sl] = np.stack([batch.column(s).to_numpy() for s in ("x0", "y0", "psi0")], -1)
                 index_parts.append(pa.Table.from_batches([batch.select(list(INDEX_COLUMNS))]).append_column(
-                    "location", pa.array([path.parent.parent.name.split("=", 1)[1]] * m)).append_column(
-                    "dataset", pa.array([path.parent.parent.parent.name.split("=", 1)[1]] * m)))
+                    "location", pa.array([part.location] * m)).append_column("dataset", pa.array([part.dataset] * m)))
                 at += m
         for arr in arrays.values():
             arr.flush()

@@ -1,0 +1,56 @@
+"""Where the files of every staged table live: hive partitions, built and parsed here only.
+
+    DATA/<table>/dataset=<dataset>/location=<location>/<name>.parquet               prepare's tables
+    DATA/<table>/dataset=<dataset>/location=<location>/split=<split>/<name>.parquet  sample's tables
+
+The ``key=value`` folder levels are what DuckDB's and polars' hive partitioning read back as
+columns (``starnet query``, the sampler's recordings listing), so a file's partition is part of
+its data: prepare's tables (tracks, polylines, lanelets, recordings) have no split level, since
+a recording's split is a column of ``recordings``; sample's tables (samples, joint_samples) do,
+so a split's shards are one glob.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+#: Tables that ``starnet prepare`` writes, and those ``starnet sample`` writes (split level).
+STAGED_TABLES = ("tracks", "polylines", "lanelets", "recordings")
+SAMPLE_TABLES = ("samples", "joint_samples")
+
+
+@dataclass(frozen=True)
+class Partition:
+    """One partition folder of a table; ``split`` is None for prepare's tables."""
+
+    table: str
+    dataset: str
+    location: str
+    split: str | None = None
+
+    @property
+    def folder(self) -> str:
+        """The folder, relative to the data folder (POSIX separators, as manifests record it)."""
+        levels = [self.table, f"dataset={self.dataset}", f"location={self.location}"]
+        if self.split is not None:
+            levels.append(f"split={self.split}")
+        return "/".join(levels)
+
+    def file(self, name: str) -> str:
+        """The file ``name``.parquet of this partition, relative to the data folder."""
+        return f"{self.folder}/{name}.parquet"
+
+    @classmethod
+    def of(cls, path: Path, root: Path) -> Partition:
+        """The partition of a file under ``root`` (a staged table's file)."""
+        table, *levels = Path(path).relative_to(root).parts[:-1]
+        keys = dict(level.split("=", 1) for level in levels)
+        return cls(table, keys["dataset"], keys["location"], keys.get("split"))
+
+
+def find(root: Path, table: str, dataset: str = "*", location: str = "*", split: str = "*", name: str = "*"
+         ) -> list[Path]:
+    """The table's files under ``root`` that match (glob patterns; ``split`` only for sample's tables)."""
+    part = Partition(table, dataset, location, split if table in SAMPLE_TABLES else None)
+    return sorted(Path(root).glob(part.file(name)))
