@@ -413,9 +413,9 @@ def evaluate(
     data = data or Path("staged")
     results = {}
     for run in runs:
-        from model.run import read_run_config
+        from model.run import RunConfig
 
-        results[f"{read_run_config(run)['model']} ({run.name})"] = evaluate_run(run, data, split, device)
+        results[f"{RunConfig.load(run).model} ({run.name})"] = evaluate_run(run, data, split, device)
     results["cv"] = evaluate_cv(data, split)
     sys.stdout.write(format_table(split, results) + "\n")
     if json_out is not None:

@@ -79,10 +79,12 @@ def overall(run: Path) -> dict[str, float]:
 
 def steps_per_epoch(run: Path) -> int:
     """Training steps in one epoch of a run: its train store's samples (or scenes) over its batch size."""
-    config = json.loads((run / "config.json").read_text())
-    meta = json.loads((Path(config["data"]) / "store" / "train" / "meta.json").read_text())
-    count = meta["joint_count"] if config["model"].startswith("joint-") else meta["count"]
-    return max(int(count) // int(config["train_config"]["batch_size"]), 1)
+    from model.run import RunConfig
+
+    config = RunConfig.load(run)
+    meta = json.loads((Path(config.data) / "store" / "train" / "meta.json").read_text())
+    count = meta["joint_count"] if config.model.startswith("joint-") else meta["count"]
+    return max(int(count) // config.train_config.batch_size, 1)
 
 
 def write_outputs(runs: Path, labels: list[str], budgets: list[float], gflops: float, png: Path | None) -> str:

@@ -12,16 +12,14 @@ best-stale-bn.pt), so that `starnet evaluate RUN` measures the final weights pro
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import torch
 
 from model.predict import open_split
-from model.run import model_from_config
+from model.run import RunConfig, load_checkpoint, model_from_config, save_checkpoint
 from model.train import refresh_batchnorm
 from pipeline.tensor_store import store_dir
 
@@ -31,16 +29,16 @@ def main() -> None:
     ap.add_argument("run", type=Path)
     ap.add_argument("--data", type=Path, required=True)
     args = ap.parse_args()
-    config = json.loads((args.run / "config.json").read_text())
+    config = RunConfig.load(args.run)
     model = model_from_config(config)
-    state = torch.load(args.run / "last.pt", weights_only=True)
+    state = load_checkpoint(args.run / "last.pt")
     model.load_state_dict(state["model"])
-    refresh_batchnorm(model, open_split(config["model"], store_dir(args.data, "train")),
-                      max(config["train_config"]["batch_size"], 32))
+    refresh_batchnorm(model, open_split(config.model, store_dir(args.data, "train")),
+                      max(config.train_config.batch_size, 32))
     best = args.run / "best.pt"
     if best.is_file():
         best.replace(args.run / "best-stale-bn.pt")
-    torch.save({"model": model.state_dict(), "epoch": state["epoch"]}, best)
+    save_checkpoint({"model": model.state_dict(), "epoch": state["epoch"]}, best)
     print(f"{best}: weights of epoch {state['epoch'] + 1} with refreshed BatchNorm statistics")
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Literal, get_args
 
 from pipeline.errors import InputError
 
@@ -64,6 +65,11 @@ class ModelConfig:
     context_residual: bool = False
 
 
+#: The learning-rate rules of ``TrainConfig.schedule``.
+Schedule = Literal["plateau", "cosine"]
+SCHEDULES: tuple[str, ...] = get_args(Schedule)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     epochs: int = 10
@@ -74,7 +80,7 @@ class TrainConfig:
     #: "plateau" (the paper's: x lr_factor after `patience` epochs without improvement) or
     #: "cosine" (anneals per step to 0 over the epochs or the time budget, whichever ends first;
     #: what a fixed CPU budget wants, since a plateau schedule rarely fires within a few epochs).
-    schedule: str = "plateau"
+    schedule: Schedule = "plateau"
     beta: float = 1.0  # weight of the mode classification loss
     seed: int = 0
     time_budget_min: float = 0.0  # wall-clock minutes; 0: no limit
@@ -86,6 +92,10 @@ class TrainConfig:
     #: schedule counts it) trains on the target's own past, map and neighbours masked out,
     #: at a fraction of a full step's CPU; then on whole samples.
     context_warmup: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.schedule not in SCHEDULES:
+            raise InputError("--schedule", f"unknown schedule {self.schedule!r}: {' or '.join(SCHEDULES)}")
 
 
 #: Named sizes for ``starnet fit --size``: the paper's, and a faster CPU configuration

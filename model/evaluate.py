@@ -65,7 +65,7 @@ def evaluate_run_and_scenes(run: Path, data: Path, split: str, device: str = "cp
 
     path, arrays = _split_arrays(data, split)
     model, config = load_run(run, device)
-    ds = open_split(config["model"], path)
+    ds = open_split(config.model, path)
     scenes = np.arange(len(ds))
     pred, _ = predict(model, ds, scenes, device=device, label=f"predict {Path(run).name} ({split})")
     rows = sample_rows(ds, scenes)
@@ -126,16 +126,16 @@ def evaluate_table(runs: list[Path], split: str, data: Path | None = None, devic
     """The paper's Table I as rows: cv on every data folder involved, then each run on its own data
     (``data`` overrides), with minADE/minFDE/MR per dataset and the joint metrics of joint runs."""
     from model.registry import JOINT
-    from model.run import read_run_config
+    from model.run import RunConfig
 
-    configs = [read_run_config(run) for run in runs]
-    folders = [Path(data or c["data"]) for c in configs]
+    configs = [RunConfig.load(run) for run in runs]
+    folders = [Path(data or c.data) for c in configs]
     table = []
     for folder in dict.fromkeys(folders):
         table.append({"model": "cv", "run": "", "data": str(folder), **_flat(evaluate_cv(folder, split, "dataset"))})
     for run, cfg, folder in zip(runs, configs, folders, strict=True):
-        row = {"model": cfg["model"], "run": Path(run).name, "data": str(folder)}
-        if cfg["model"] in JOINT:
+        row = {"model": cfg.model, "run": Path(run).name, "data": str(folder)}
+        if cfg.model in JOINT:
             per_agent, scene_metrics = evaluate_joint_run(run, folder, split, device, "dataset")
             row |= _flat(per_agent) | scene_metrics
         else:

@@ -36,7 +36,7 @@ def plot_prediction(run: Path, data: Path, sample_id: str, png: Path) -> None:
 
     store, row = find_sample(data, sample_id)
     model, config = load_run(run)
-    source = open_split(config["model"], store)
+    source = open_split(config.model, store)
     ds = StoreDataset(store, joint_rows=isinstance(source, JointStoreDataset))  # draw what the model reads
     batch = ds.__getitems__([row])
     if isinstance(source, JointStoreDataset):  # the scene whose virtual ego this sample is
@@ -56,7 +56,7 @@ def plot_prediction(run: Path, data: Path, sample_id: str, png: Path) -> None:
         ax.plot(p[:, 0], p[:, 1], color=MODE_COLOURS[k % len(MODE_COLOURS)], lw=1.8, zorder=6,
                 label=f"mode {k + 1}: p = {prob[0, k]:.2f}, ADE {err:.2f} m")
         ax.scatter(p[-1:, 0], p[-1:, 1], s=25, color=MODE_COLOURS[k % len(MODE_COLOURS)], zorder=7)
-    finish_axes(ax, f"{config['model']} ({Path(run).name}) on {sample_id}", 40.0)
+    finish_axes(ax, f"{config.model} ({Path(run).name}) on {sample_id}", 40.0)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)

@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from model.config import ModelConfig
+from model.config import ModelConfig, TrainConfig
 from model.registry import build_model
 from pipeline.errors import InputError
 from pipeline.store import atomic_path
@@ -45,28 +45,69 @@ def load_checkpoint(path: Path, device: str = "cpu", remedy: str = "train the ru
     return state
 
 
-def read_run_config(run: Path) -> dict:
-    """A run folder's config.json, or one line naming it when it is missing, not JSON or not a
-    'starnet fit' config (no model, no model settings, settings this version does not know)."""
-    cfg_file = Path(run) / "config.json"
-    if not cfg_file.is_file():
-        raise InputError(cfg_file, "missing: not a 'starnet fit' run folder")
-    try:
-        config = json.loads(cfg_file.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputError(cfg_file, f"corrupt ({err}); train the run again") from None
-    if not isinstance(config, dict) or not isinstance(config.get("model"), str) \
-            or not isinstance(config.get("model_config"), dict):
-        raise InputError(cfg_file, "not a 'starnet fit' config (no model or model_config)")
-    unknown = sorted(set(config["model_config"]) - {f.name for f in dataclasses.fields(ModelConfig)})
+def _settings(cls: type, values: object, what: str, source: Path) -> object:
+    """A ModelConfig or TrainConfig from its config.json entry: JSON lists back to tuples, settings
+    the entry lacks (a run of an older starnet) at their defaults, unknown ones refused."""
+    if not isinstance(values, dict):
+        raise InputError(source, f"not a 'starnet fit' config (no {what})")
+    unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)})
     if unknown:
-        raise InputError(cfg_file, f"model setting {unknown[0]!r} is unknown to this starnet (a newer run?)")
-    return config
+        kind = what.split("_")[0]
+        raise InputError(source, f"{kind} setting {unknown[0]!r} is unknown to this starnet (a newer run?)")
+    try:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+    except (TypeError, ValueError, InputError) as err:
+        raise InputError(source, f"{what} does not hold valid settings ({err})") from None
 
 
-def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, dict]:
+@dataclass(frozen=True)
+class RunConfig:
+    """RUN/config.json: what ``starnet fit`` trained, on what data, and how."""
+
+    model: str  # a registry name (--model)
+    model_config: ModelConfig  # as built (history from the store)
+    train_config: TrainConfig
+    data: str  # the staged data folder, absolute
+    device: str = "cpu"
+    world_size: int = 1
+    threads: int = 0  # torch intra-op threads of the run
+    init: dict | None = None  # WarmStart.record() of a warm-started run
+
+    def save(self, run: Path) -> None:
+        """Write RUN/config.json atomically."""
+        path = Path(run) / "config.json"
+        tmp = atomic_path(path)
+        try:
+            tmp.write_text(json.dumps(dataclasses.asdict(self), indent=1), encoding="utf-8")
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    @classmethod
+    def load(cls, run: Path) -> RunConfig:
+        """A run folder's config.json, or one line naming it when it is missing, not JSON or not a
+        'starnet fit' config (no model, no model settings, settings this version does not know)."""
+        source = Path(run) / "config.json"
+        if not source.is_file():
+            raise InputError(source, "missing: not a 'starnet fit' run folder")
+        try:
+            raw = json.loads(source.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise InputError(source, f"corrupt ({err}); train the run again") from None
+        if not isinstance(raw, dict) or not isinstance(raw.get("model"), str) or not isinstance(raw.get("data"), str):
+            raise InputError(source, "not a 'starnet fit' config (no model or data)")
+        unknown = sorted(set(raw) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise InputError(source, f"entry {unknown[0]!r} is unknown to this starnet (a newer run?)")
+        model_config = _settings(ModelConfig, raw.get("model_config"), "model_config", source)
+        train_config = _settings(TrainConfig, raw.get("train_config", {}), "train_config", source)
+        return cls(**(raw | {"model_config": model_config, "train_config": train_config}))
+
+
+def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, RunConfig]:
+    """A finished run's model (its best weights, eval mode) and its config."""
     run = Path(run)
-    config = read_run_config(run)
+    config = RunConfig.load(run)
     weights = run / "best.pt"
     if not weights.is_file():
         raise InputError(weights, "missing: not a finished 'starnet fit' run folder")
@@ -80,12 +121,10 @@ def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, dict]:
     return model, config
 
 
-def model_from_config(config: dict, source: Path | str = "config.json") -> nn.Module:
-    """A fresh (untrained) model of a run's config.json (``source`` names it in errors)."""
-    # JSON turns the config's tuples into lists; settings a run's config lacks take their defaults.
-    mc = {k: tuple(v) if isinstance(v, list) else v for k, v in config["model_config"].items()}
+def model_from_config(config: RunConfig, source: Path | str = "config.json") -> nn.Module:
+    """A fresh (untrained) model of a run's config (``source`` names it in errors)."""
     try:
-        return build_model(config["model"], ModelConfig(**mc))
+        return build_model(config.model, config.model_config)
     except (TypeError, ValueError) as err:
         raise InputError(source, f"model settings do not build a model ({err})") from None
 

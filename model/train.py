@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -28,7 +27,7 @@ from model.distributed import World, any_rank, barrier, epoch_batches, join, lea
 from model.losses import wta_loss
 from model.predict import open_split, validate
 from model.registry import JOINT, build_model
-from model.run import load_checkpoint, read_run_config, save_checkpoint, warm_start
+from model.run import RunConfig, load_checkpoint, save_checkpoint, warm_start
 from pipeline.errors import InputError
 from pipeline.lock import folder_lock
 from pipeline.progress import console, labelled, progress_bar
@@ -164,8 +163,6 @@ def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfi
         raise InputError(store_dir(data, "train"), f"only {len(train_ds)} samples, fewer than one batch")
     if train_cfg.context_warmup > 0 and model_name in JOINT:
         raise InputError("--context-warmup", "joint models need their context (candidates) from the first step")
-    if train_cfg.schedule not in ("plateau", "cosine"):
-        raise InputError("--schedule", f"unknown schedule {train_cfg.schedule!r}: plateau or cosine")
 
 
 def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, int, _Clock]:
@@ -194,7 +191,7 @@ def _initialise(run: _Run, out: Path, init: Path | None, fresh: bool) -> dict | 
     """A fresh run with ``init`` takes that run's matching weights; a resumed one keeps the record
     of what it was initialised from (its weights come from last.pt). config.json's "init"."""
     if not fresh:
-        return read_run_config(out).get("init") if (out / "config.json").is_file() else None
+        return RunConfig.load(out).init if (out / "config.json").is_file() else None
     if init is None:
         return None
     warm = warm_start(run.model, init)
@@ -295,11 +292,8 @@ def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: Train
 def _write_config(run: _Run, out: Path, data: Path, model_name: str, init_record: dict | None) -> None:
     """config.json: what was trained, on what, how (rank 0 only)."""
     if run.world.main:
-        (out / "config.json").write_text(json.dumps({
-            "model": model_name, "model_config": dataclasses.asdict(run.model_cfg),
-            "train_config": dataclasses.asdict(run.cfg), "data": str(Path(data).resolve()), "device": run.device,
-            "world_size": run.world.size, "threads": torch.get_num_threads(), "init": init_record,
-        }, indent=1))
+        RunConfig(model_name, run.model_cfg, run.cfg, str(Path(data).resolve()), run.device, run.world.size,
+                  torch.get_num_threads(), init_record).save(out)
 
 
 def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | None, val_idx: np.ndarray | None,

@@ -207,7 +207,7 @@ def test_learning_curve_tables_every_finished_run(tmp_path: Path) -> None:
         run.mkdir()
         (run / "best.pt").write_bytes(b"")
         (run / "config.json").write_text(json.dumps({"model": label, "data": str(tmp_path / "staged"),
-                                                     "train_config": {"batch_size": 10}}))
+                                                     "model_config": {}, "train_config": {"batch_size": 10}}))
         rows = "\n".join(f"{i + 1},{s},{60.0 * budget * (i + 1) / len(steps)}" for i, s in enumerate(steps))
         (run / "metrics.csv").write_text("epoch,steps,cpu_s\n" + rows + "\n")
         (run / "val.json").write_text(json.dumps({"split": "val", "results": {

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import subprocess
 import sys
 from dataclasses import replace
@@ -12,10 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from model.config import TrainConfig
+from model.config import RECIPES, TrainConfig
 from model.data import StoreDataset
 from model.predict import predict
-from model.run import load_run
+from model.run import RunConfig, load_run
 from model.starnet import StarNet
 from model.train import fit
 from pipeline.errors import InputError
@@ -256,7 +257,35 @@ def test_import_starnet_is_the_python_entry_point(sim_data: Path, tmp_path: Path
     model, config = starnet.load_run(tmp_path / "run")
     ds = starnet.StoreDataset(sim_data / "store" / "val")
     positions, probabilities = starnet.predict(model, ds, np.arange(len(ds)))
-    assert len(ds) == n and config["model"] == "starnet"
+    assert len(ds) == n and config.model == "starnet" and config.train_config.epochs == 1
     assert positions.shape == (n, 3, 30, 2) and np.allclose(probabilities.sum(axis=1), 1.0, atol=1e-5)
     with pytest.raises(InputError, match="statements are refused"):
         starnet.query(sim_data, "COPY (SELECT 1) TO 'x.csv'")
+
+
+def test_run_config_round_trips_and_refuses_what_it_does_not_know(tmp_path: Path) -> None:
+    """RUN/config.json is a typed RunConfig: saved and loaded back equal (tuples, not JSON lists),
+    older runs' missing settings at their defaults, unknown or invalid ones one line."""
+    cpu = RECIPES["cpu"]
+    cfg = RunConfig("starnet", cpu.model, cpu.train, str(tmp_path), threads=1,
+                    init={"run": "/runs/a", "checkpoint_sha256": "ab12", "loaded": 3, "new": ["mha.in_proj_weight"]})
+    cfg.save(tmp_path)
+    again = RunConfig.load(tmp_path)
+    assert again == cfg and isinstance(again.model_config.track_widths, tuple)
+    assert again.train_config.schedule == "cosine" and not list(tmp_path.glob(".*"))
+    raw = json.loads((tmp_path / "config.json").read_text())
+    del raw["model_config"]["context_residual"], raw["train_config"]["context_warmup"]  # an older run
+    (tmp_path / "config.json").write_text(json.dumps(raw))
+    old = RunConfig.load(tmp_path)
+    assert old.model_config.context_residual is False and old.train_config.context_warmup == 0.0
+    for edit, why in ((lambda r: r["train_config"].update(schedule="step"), "unknown schedule 'step'"),
+                      (lambda r: r["train_config"].update(warmup=1), "train setting 'warmup' is unknown"),
+                      (lambda r: r.update(recipe="cpu"), "entry 'recipe' is unknown")):
+        bad = json.loads(json.dumps(raw))
+        edit(bad)
+        (tmp_path / "config.json").write_text(json.dumps(bad))
+        with pytest.raises(InputError, match=why) as err:
+            RunConfig.load(tmp_path)
+        assert str(tmp_path / "config.json") in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(InputError, match="--schedule: unknown schedule 'step': plateau or cosine"):
+        TrainConfig(schedule="step")
