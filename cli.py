@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+from dataclasses import replace
 from enum import Enum
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -129,10 +130,9 @@ def simulate(
     from pipeline.simulate.run import default_config
     from pipeline.simulate.run import simulate as run
 
-    cfg = default_config(map_spec)
-    cfg.arrivals_per_minute = rate or cfg.arrivals_per_minute
-    cfg.truck_share = trucks
-    cfg.pedestrians_per_minute = pedestrians
+    base = default_config(map_spec)
+    cfg = replace(base, arrivals_per_minute=rate or base.arrivals_per_minute, truck_share=trucks,
+                  pedestrians_per_minute=pedestrians)
     report = run(out, map_spec, minutes, recordings, seed, first_recording, cfg)
     console.print(f"wrote {len(report.recordings)} recordings ({report.tracks:,} tracks, "
                   f"{report.rows:,} rows at 25 Hz) on location {report.location_id} -> {out}")

@@ -10,7 +10,7 @@ active vehicles at once.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -23,14 +23,38 @@ from pipeline.simulate.routes import DS, Conflicts, Route
 MAX_STEER = 0.7  # rad (40 degrees)
 STOP_MARGIN = 4.5  # m between a yielding vehicle's front and the conflict zone
 HORIZON = 50.0  # m: two vehicles decide who goes first when both are this close to their zones
-IDM = {"a": 1.5, "b": 2.0, "s0": 2.0, "T": 1.2}
+#: Vehicles longer than this sweep the wide conflict zones (trucks and buses swing out in turns).
+LONG_VEHICLE_M = 5.5
+#: An arrival waits while a vehicle of its entry lanelet is still within this of the entry.
+ENTRY_CLEARANCE_M = 14.0
+#: Deceleration (m/s^2) a vehicle still counts as a comfortable stop before its zone.
+COMFORT_DECEL = 3.0
+#: Seconds standing still after which a vehicle that must wait may take its turn (deadlock breaker).
+PATIENCE_S = 3.0
+#: Seconds by which a vehicle must clear a zone before another arrives to go first against priority.
+CLEAR_MARGIN_S = 2.0
+#: Below this speed (m/s) a vehicle counts as standing.
+STANDING = 0.1
+
+
+@dataclass(frozen=True)
+class IDMParams:
+    """The intelligent driver model's parameters."""
+
+    a: float = 1.5  # m/s^2, maximum acceleration
+    b: float = 2.0  # m/s^2, comfortable deceleration
+    s0: float = 2.0  # m, standstill gap
+    headway: float = 1.2  # s, desired time gap
+
+
+IDM = IDMParams()
 VEHICLE_TYPES = {  # class -> (length range, width range)
     "car": ((4.0, 4.9), (1.75, 1.95)),
     "truck_bus": ((6.0, 8.0), (2.3, 2.5)),
 }
 
 
-@dataclass
+@dataclass(frozen=True)
 class TrafficConfig:
     """Tunables of one simulated recording."""
 
@@ -56,6 +80,48 @@ class AgentLog:
     v: list[float] = field(default_factory=list)
 
 
+@dataclass
+class Vehicles:
+    """The active vehicles as parallel arrays, one entry per vehicle (struct of arrays): every
+    per-step operation of :class:`Traffic` works on all of them at once."""
+
+    x: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    y: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    psi: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    v: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # arc length along its route
+    route: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    length: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    width: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    factor: np.ndarray = field(default_factory=lambda: np.zeros(0))  # desired speed / route speed
+    waited: np.ndarray = field(default_factory=lambda: np.zeros(0))  # seconds standing still
+    ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # agent id of its log
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+    def append(self, **one: float) -> None:
+        """Add one vehicle (every field, a scalar each)."""
+        for f in fields(self):
+            setattr(self, f.name, np.append(getattr(self, f.name), one[f.name]).astype(getattr(self, f.name).dtype))
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Drop the vehicles where ``mask`` (N,) is False."""
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name)[mask])
+
+
+@dataclass
+class Walker:
+    """A pedestrian or cyclist walking a path at a constant speed."""
+
+    id: int
+    path: np.ndarray  # (P, 2)
+    cum: np.ndarray  # (P,) cumulative length along the path
+    speed: float
+    s: float = 0.0
+
+
 class Traffic:
     def __init__(self, lmap: LaneletMap, routes: list[Route], conflicts: Conflicts, cfg: TrafficConfig,
                  rng: np.random.Generator) -> None:
@@ -78,32 +144,22 @@ class Traffic:
         self.walks = _walk_paths(lmap)
         self.next_walker = rng.exponential(60.0 / max(cfg.pedestrians_per_minute, 1e-9)) if self.walks else np.inf
         self.next_bike = rng.exponential(60.0 / max(cfg.bicycles_per_minute, 1e-9)) if self.walks else np.inf
-        n = 0
-        self.x = np.zeros(n)
-        self.y = np.zeros(n)
-        self.psi = np.zeros(n)
-        self.v = np.zeros(n)
-        self.s = np.zeros(n)
-        self.route = np.zeros(n, dtype=np.int64)
-        self.length = np.zeros(n)
-        self.width = np.zeros(n)
-        self.factor = np.zeros(n)
-        self.waited = np.zeros(n)
+        self.veh = Vehicles()
         self.order = np.zeros((0, 0), dtype=np.int8)  # order[i, j] = 1: i goes first at our zone
-        self.ids: list[int] = []
         self.logs: dict[int, AgentLog] = {}
-        self.walkers: list[dict] = []
+        self.walkers: list[Walker] = []
         self.step_index = 0
         self._next_id = 0
 
     # ---------------------------------------------------------------- spawning
     def _spawn_vehicles(self, t: float) -> None:
+        veh = self.veh
         for entry, due in list(self.next_arrival.items()):
             if t < due:
                 continue
             r = int(self.rng.choice(self.entry_routes[entry]))
-            same_entry = np.array([self.routes[k].lanelets[0] == entry for k in self.route], dtype=bool)
-            if same_entry.size and (same_entry & (self.s < 14.0)).any():
+            same_entry = np.array([self.routes[k].lanelets[0] == entry for k in veh.route], dtype=bool)
+            if same_entry.size and (same_entry & (veh.s < ENTRY_CLEARANCE_M)).any():
                 continue  # entry blocked: the arrival waits (queues upstream)
             self.next_arrival[entry] = t + self.rng.exponential(60.0 / self.cfg.arrivals_per_minute)
             cls = "truck_bus" if self.rng.random() < self.cfg.truck_share else "car"
@@ -112,30 +168,23 @@ class Traffic:
             k = self.offset[r]
             leader_gap = self._entry_gap(r)
             v0 = min(self.rspeed[k], max(0.0, leader_gap - 4.0) / 2.0)
-            self._append(self.rxy[k, 0], self.rxy[k, 1], self.rhead[k], v0, 0.0, r, length, width,
-                         self.rng.uniform(0.9, 1.05), cls)
+            factor = self.rng.uniform(0.9, 1.05)
+            veh.append(x=self.rxy[k, 0], y=self.rxy[k, 1], psi=self.rhead[k], v=v0, s=0.0, route=r, length=length,
+                       width=width, factor=factor, waited=0.0, ids=self._new_agent(cls, length, width))
+            self.order = np.pad(self.order, ((0, 1), (0, 1)))
 
     def _entry_gap(self, r: int) -> float:
-        if not len(self.s):
+        if not len(self.veh):
             return np.inf
         gaps = self._rear_distances(np.array([r]), np.array([0.0]))[0]
         return float(np.nanmin(np.where(gaps > 0, gaps, np.nan), initial=np.inf))
 
-    def _append(self, x, y, psi, v, s, r, length, width, factor, cls) -> None:
-        self.x = np.append(self.x, x)
-        self.y = np.append(self.y, y)
-        self.psi = np.append(self.psi, psi)
-        self.v = np.append(self.v, v)
-        self.s = np.append(self.s, s)
-        self.route = np.append(self.route, r)
-        self.length = np.append(self.length, length)
-        self.width = np.append(self.width, width)
-        self.factor = np.append(self.factor, factor)
-        self.waited = np.append(self.waited, 0.0)
-        self.order = np.pad(self.order, ((0, 1), (0, 1)))
-        self.ids.append(self._next_id)
-        self.logs[self._next_id] = AgentLog(cls, length, width, self.step_index)
+    def _new_agent(self, cls: str, length: float, width: float) -> int:
+        """A fresh agent id, with its (empty) log."""
+        vid = self._next_id
         self._next_id += 1
+        self.logs[vid] = AgentLog(cls, length, width, self.step_index)
+        return vid
 
     # ---------------------------------------------------------------- interaction
     def _index(self, s: np.ndarray, route: np.ndarray) -> np.ndarray:
@@ -150,40 +199,42 @@ class Traffic:
         A vehicle occupies the lanelets under its front and under its rear (plus a margin), so
         one that has just turned off a shared lane still holds back the vehicle behind it.
         """
+        veh = self.veh
         st = self.c.lanelet_start
-        out = np.full((len(routes), len(self.s)), np.nan)
-        half = self.length / 2
+        out = np.full((len(routes), len(veh.s)), np.nan)
+        half = veh.length / 2
         # (probe arc length on the vehicle's own route, offset from the probe to its rear); the
         # probe 8 m ahead of the front makes a merging vehicle a leader before it arrives.
-        probes = ((self.s, -half), (self.s - half - 2.0, half + 2.0 - half),
-                  (self.s + half, -self.length), (self.s + half + 8.0, -self.length - 8.0))
+        probes = ((veh.s, -half), (veh.s - half - 2.0, half + 2.0 - half),
+                  (veh.s + half, -veh.length), (veh.s + half + 8.0, -veh.length - 8.0))
         for probe, to_rear in probes:
-            lane = self.rlane[self._index(probe, self.route)]
-            here = st[routes[:, None], lane[None, :]] + (probe - st[self.route, lane] + to_rear)[None, :]
+            lane = self.rlane[self._index(probe, veh.route)]
+            here = st[routes[:, None], lane[None, :]] + (probe - st[veh.route, lane] + to_rear)[None, :]
             out = np.fmin(out, here - s[:, None])
         return out
 
     def _accelerations(self) -> np.ndarray:
-        n = len(self.s)
-        half = self.length / 2
-        along = self._rear_distances(self.route, self.s)
+        veh = self.veh
+        n = len(veh.s)
+        half = veh.length / 2
+        along = self._rear_distances(veh.route, veh.s)
         np.fill_diagonal(along, np.nan)
         ahead = along + half[None, :] > 0.0  # the other's centre is ahead of mine
         gap_lead = np.where(ahead, along - half[:, None], np.inf)
         lead = np.argmin(gap_lead, axis=1)
         g = gap_lead[np.arange(n), lead]
-        v_lead = np.where(np.isfinite(g), self.v[lead], 0.0)
+        v_lead = np.where(np.isfinite(g), veh.v[lead], 0.0)
 
         stop = self._yield_stop_gaps(half, queued=g < 10.0)
         use_stop = stop < g
         g = np.where(use_stop, stop, g)
         v_lead = np.where(use_stop, 0.0, v_lead)
 
-        v0 = np.maximum(self.rspeed[self._index(self.s, self.route)] * self.factor, 0.5)
-        a, b, s0, headway = IDM["a"], IDM["b"], IDM["s0"], IDM["T"]
-        s_star = s0 + np.maximum(0.0, self.v * headway + self.v * (self.v - v_lead) / (2 * np.sqrt(a * b)))
+        v0 = np.maximum(self.rspeed[self._index(veh.s, veh.route)] * veh.factor, 0.5)
+        a, b, s0, headway = IDM.a, IDM.b, IDM.s0, IDM.headway
+        s_star = s0 + np.maximum(0.0, veh.v * headway + veh.v * (veh.v - v_lead) / (2 * np.sqrt(a * b)))
         interaction = np.where(np.isfinite(g), (s_star / np.maximum(g, 0.1)) ** 2, 0.0)
-        acc = a * (1 - (self.v / v0) ** 4 - interaction)
+        acc = a * (1 - (veh.v / v0) ** 4 - interaction)
         return np.clip(acc, -8.0, a)
 
     def _yield_stop_gaps(self, half: np.ndarray, queued: np.ndarray) -> np.ndarray:
@@ -197,33 +248,35 @@ class Traffic:
         vehicles never both drive into a zone; if the one going first is itself stuck for
         long outside the zone, the waiting one gets the turn (no deadlock).
         """
-        n = len(self.s)
-        ri, rj = self.route[:, None], self.route[None, :]
-        long_pair = (self.length[:, None] > 5.5) | (self.length[None, :] > 5.5)
+        veh = self.veh
+        n = len(veh.s)
+        ri, rj = veh.route[:, None], veh.route[None, :]
+        long_pair = (veh.length[:, None] > LONG_VEHICLE_M) | (veh.length[None, :] > LONG_VEHICLE_M)
         zone = np.where(long_pair, self.c.wide_enter[ri, rj], self.c.enter[ri, rj])
         leave = np.where(long_pair, self.c.wide_leave[ri, rj], self.c.leave[ri, rj])
         prio = self.c.priority[ri, rj]
-        s_i, h_i, v_i = self.s[:, None], half[:, None], self.v[:, None]
+        s_i, h_i, v_i = veh.s[:, None], half[:, None], veh.v[:, None]
         d_in = zone - (s_i + h_i)  # my front to my zone entry
         d_out = leave - (s_i - h_i)  # my rear to my zone exit
         valid = np.isfinite(zone) & ~np.eye(n, dtype=bool)
         d_in_t, d_out_t = d_in.T, d_out.T  # the same seen from the other vehicle
         cand = valid & (d_out > 0) & (d_out_t > 0) & (d_in < HORIZON) & (d_in_t < HORIZON)
         # A vehicle standing in a queue takes part when it leads (decisions lapse meanwhile).
-        parked = queued & (self.v < 0.1)
+        parked = queued & (veh.v < STANDING)
         cand &= ~parked[:, None] & ~parked[None, :]
-        a = IDM["a"]
+        a = IDM.a
         t_arrive = np.maximum(d_in, 0.0) / np.maximum(v_i, 1.0)
         t_clear = (np.sqrt(v_i**2 + 2 * a * np.maximum(d_out, 0.0)) - v_i) / a
-        can_stop = d_in > v_i**2 / (2 * 3.0) + 1.0
+        can_stop = d_in > v_i**2 / (2 * COMFORT_DECEL) + 1.0
         t_arrive_t, t_clear_t, can_stop_t = t_arrive.T, t_clear.T, can_stop.T
-        first = np.where(prio & ~prio.T, ~(t_clear_t + 2.0 < t_arrive),
-                         np.where(prio.T & ~prio, t_clear + 2.0 < t_arrive_t, t_arrive <= t_arrive_t))
+        first = np.where(prio & ~prio.T, ~(t_clear_t + CLEAR_MARGIN_S < t_arrive),
+                         np.where(prio.T & ~prio, t_clear + CLEAR_MARGIN_S < t_arrive_t, t_arrive <= t_arrive_t))
         first = np.where(can_stop & ~can_stop_t, False, np.where(~can_stop & can_stop_t, True, first))
         first = np.where(d_in <= 0, True, np.where(d_in_t <= 0, False, first))
         # Inside a junction (past my route's first conflict zone) I go before those outside it.
-        first_zone = np.where(self.length > 5.5, self.first_conflict_wide[self.route], self.first_conflict[self.route])
-        inside = self.s + half > first_zone
+        first_zone = np.where(veh.length > LONG_VEHICLE_M, self.first_conflict_wide[veh.route],
+                              self.first_conflict[veh.route])
+        inside = veh.s + half > first_zone
         first = np.where(inside[:, None] & ~inside[None, :], True,
                          np.where(~inside[:, None] & inside[None, :], False, first))
         new = cand & (self.order == 0) & np.triu(np.ones((n, n), dtype=bool), 1)
@@ -237,8 +290,8 @@ class Traffic:
         # Deadlock breaker: between two standing vehicles (the first outside its zone), the one
         # that has waited longer goes first. Waiting times order vehicles strictly, so no cycle
         # of vehicles waiting for each other survives.
-        key = self.waited + 1e-6 * np.arange(n)
-        stuck = (self.order == -1) & (self.waited[:, None] > 3.0) & (self.v[None, :] < 0.1)
+        key = veh.waited + 1e-6 * np.arange(n)
+        stuck = (self.order == -1) & (veh.waited[:, None] > PATIENCE_S) & (veh.v[None, :] < STANDING)
         in_zone = (valid & (d_in <= 0) & (d_out > 0)).any(axis=1)
         stuck &= (key[:, None] > key[None, :]) & (d_in_t > 0) & ~in_zone[None, :]
         stuck &= ~(inside[None, :] & ~inside[:, None])  # never hold up one inside for one outside
@@ -259,55 +312,53 @@ class Traffic:
         The slip angle acts within the step, so the target direction is the path heading half a
         step ahead, turned towards the path to remove lateral offset within about a second.
         """
-        here = self._index(self.s, self.route)
-        ahead = self._index(self.s + 0.5 * self.v * DT, self.route)
+        veh = self.veh
+        here = self._index(veh.s, veh.route)
+        ahead = self._index(veh.s + 0.5 * veh.v * DT, veh.route)
         h = self.rhead[here]
-        dx, dy = self.x - self.rxy[here, 0], self.y - self.rxy[here, 1]
+        dx, dy = veh.x - self.rxy[here, 0], veh.y - self.rxy[here, 1]
         lateral = -np.sin(h) * dx + np.cos(h) * dy  # > 0: left of the path
-        target = self.rhead[ahead] - np.arctan(lateral / np.maximum(3.0, self.v))
-        beta = (target - self.psi + np.pi) % (2 * np.pi) - np.pi
+        target = self.rhead[ahead] - np.arctan(lateral / np.maximum(3.0, veh.v))
+        beta = (target - veh.psi + np.pi) % (2 * np.pi) - np.pi
         steer = np.arctan(2.0 * np.tan(np.clip(beta, -1.2, 1.2)))
         return np.clip(steer, -MAX_STEER, MAX_STEER)
 
     def _advance_s(self) -> None:
         """Project positions back onto the route near the predicted arc length."""
-        base = ((self.s + self.v * DT) / DS).astype(np.int64)
+        veh = self.veh
+        base = ((veh.s + veh.v * DT) / DS).astype(np.int64)
         window = np.arange(-6, 10)
         cand = base[:, None] + window[None, :]
-        n_pts = (self.offset[self.route + 1] - self.offset[self.route])[:, None]
+        n_pts = (self.offset[veh.route + 1] - self.offset[veh.route])[:, None]
         cand = np.clip(cand, 0, n_pts - 1)
-        pts = self.rxy[self.offset[self.route][:, None] + cand]
-        d = np.hypot(pts[..., 0] - self.x[:, None], pts[..., 1] - self.y[:, None])
+        pts = self.rxy[self.offset[veh.route][:, None] + cand]
+        d = np.hypot(pts[..., 0] - veh.x[:, None], pts[..., 1] - veh.y[:, None])
         best = cand[np.arange(len(cand)), np.argmin(d, axis=1)]
-        self.s = np.maximum(self.s, best * DS)
+        veh.s = np.maximum(veh.s, best * DS)
 
     def step(self) -> None:
         t = self.step_index * DT
         self._spawn_vehicles(t)
         self._spawn_walkers(t)
-        if len(self.s):
+        veh = self.veh
+        if len(veh):
             acc = self._accelerations()
             steer = self._steering()
-            acc = np.maximum(acc, -self.v / DT)  # never reverse
-            self.x, self.y, self.psi, self.v = kinematics.step(self.x, self.y, self.psi, self.v, acc, steer,
-                                                               self.length / 2)
-            self.psi = (self.psi + np.pi) % (2 * np.pi) - np.pi
+            acc = np.maximum(acc, -veh.v / DT)  # never reverse
+            veh.x, veh.y, veh.psi, veh.v = kinematics.step(veh.x, veh.y, veh.psi, veh.v, acc, steer, veh.length / 2)
+            veh.psi = (veh.psi + np.pi) % (2 * np.pi) - np.pi
             self._advance_s()
-            stopped = self.v < 0.1
-            self.waited = np.where(stopped, self.waited + DT, 0.0)
-            for i, vid in enumerate(self.ids):
+            veh.waited = np.where(veh.v < STANDING, veh.waited + DT, 0.0)
+            for i, vid in enumerate(veh.ids.tolist()):
                 log = self.logs[vid]
-                log.x.append(float(self.x[i]))
-                log.y.append(float(self.y[i]))
-                log.psi.append(float(self.psi[i]))
-                log.v.append(float(self.v[i]))
-            done = self.s >= self.rlen[self.route] - 1.0
+                log.x.append(float(veh.x[i]))
+                log.y.append(float(veh.y[i]))
+                log.psi.append(float(veh.psi[i]))
+                log.v.append(float(veh.v[i]))
+            done = veh.s >= self.rlen[veh.route] - 1.0
             if done.any():
-                keep = ~done
-                for name in ("x", "y", "psi", "v", "s", "route", "length", "width", "factor", "waited"):
-                    setattr(self, name, getattr(self, name)[keep])
-                self.order = self.order[np.ix_(keep, keep)]
-                self.ids = [vid for vid, k in zip(self.ids, keep, strict=True) if k]
+                veh.keep(~done)
+                self.order = self.order[np.ix_(~done, ~done)]
         self._move_walkers()
         self.step_index += 1
 
@@ -322,24 +373,21 @@ class Traffic:
             if self.rng.random() < 0.5:
                 path = path[::-1]
             length, width = (0.5, 0.5) if kind == "pedestrian" else (1.8, 0.6)
-            vid = self._next_id
-            self._next_id += 1
-            self.logs[vid] = AgentLog(kind, length, width, self.step_index)
-            self.walkers.append({"id": vid, "path": path, "cum": cumulative_length(path), "s": 0.0,
-                                 "speed": self.rng.uniform(*speed)})
+            vid = self._new_agent(kind, length, width)
+            self.walkers.append(Walker(vid, path, cumulative_length(path), self.rng.uniform(*speed)))
 
     def _move_walkers(self) -> None:
         alive = []
         for w in self.walkers:
-            w["s"] += w["speed"] * DT
-            if w["s"] >= w["cum"][-1]:
+            w.s += w.speed * DT
+            if w.s >= w.cum[-1]:
                 continue
-            p = resample_at(w["path"], np.array([w["s"], min(w["s"] + 0.5, w["cum"][-1])]))
-            log = self.logs[w["id"]]
+            p = resample_at(w.path, np.array([w.s, min(w.s + 0.5, w.cum[-1])]))
+            log = self.logs[w.id]
             log.x.append(float(p[0, 0]))
             log.y.append(float(p[0, 1]))
             log.psi.append(float(np.arctan2(p[1, 1] - p[0, 1], p[1, 0] - p[0, 0] + 1e-12)))
-            log.v.append(w["speed"])
+            log.v.append(w.speed)
             alive.append(w)
         self.walkers = alive
 
