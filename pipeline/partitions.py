@@ -49,6 +49,17 @@ class Partition:
         return cls(table, keys["dataset"], keys["location"], keys.get("split"))
 
 
+@dataclass(frozen=True)
+class RecordingInfo:
+    """Which recording a row comes from and where it belongs: the partition keys and the
+    recording's name (its files' name in every table's partition)."""
+
+    dataset: str
+    location: str
+    recording: str
+    split: str
+
+
 def find(root: Path, table: str, dataset: str = "*", location: str = "*", split: str = "*", name: str = "*"
          ) -> list[Path]:
     """The table's files under ``root`` that match (glob patterns; ``split`` only for sample's tables)."""

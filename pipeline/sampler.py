@@ -24,9 +24,9 @@ from pipeline.config import SAMPLE_SCHEMA_VERSION, PrepareConfig, SampleConfig, 
 from pipeline.errors import InputError
 from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
-from pipeline.partitions import SAMPLE_TABLES, Partition, find
+from pipeline.partitions import SAMPLE_TABLES, Partition, RecordingInfo, find
 from pipeline.progress import human_rate, progress_bar
-from pipeline.samples import RecordingInfo, build_samples
+from pipeline.samples import build_samples
 from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, stamp_files, write_parquet
 from pipeline.tensor_store import build_store, shard_paths, store_dir
 from pipeline.vectorize import KINDS, vectorize

@@ -16,8 +16,6 @@ future included, so only joint models may read those rows.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pyarrow as pa
 
@@ -25,16 +23,9 @@ from pipeline import kinematics
 from pipeline.config import DT, SampleConfig
 from pipeline.errors import InputError
 from pipeline.frames import rotate, to_local, wrap
+from pipeline.partitions import RecordingInfo
 from pipeline.vectorize import KINDS, MapChunks, chunk_distances
 from pipeline.windows import Grid, joint_candidates, targets, window_starts
-
-
-@dataclass(frozen=True)
-class RecordingInfo:
-    dataset: str
-    location: str
-    recording: str
-    split: str
 
 
 def sample_id(info: RecordingInfo, t0_step: int, track_id: int) -> str:

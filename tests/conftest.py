@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from pipeline.datasets.ind import LOCATIONS as IND_LOCATIONS
+
 # One BLAS/OpenMP thread per test process (and the CLI subprocesses it starts): the suite runs two
 # processes on two cores (pytest-xdist), where two threads each would only contend.
 for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
@@ -28,13 +30,9 @@ INTERACTION = SHARED_DATA / "INTERACTION-Dataset-DR-v1_1"
 IND_MAPS = SHARED_DATA / "inD-maps" / "lanelets"
 TEST_SCENARIO = SHARED_DATA / "interaction-test-scenario"
 
-#: inD per-location constants of the real recordingMeta files (../shared/data/README.md).
-IND_ORIGINS = {
-    1: (293487.1224, 5629711.58163, 0.00814636091724916),
-    2: (295620.9575, 5628102.04258, 0.00814636091724502),
-    3: (300127.0853, 5629091.0587, 0.00814635379575616),
-    4: (297631.3187, 5629917.34465, 0.0126999352667008),
-}
+#: inD per-location (xUtmOrigin, yUtmOrigin, orthoPxToMeter) of the real recordingMeta files: the
+#: project's one table of them (pipeline.datasets.ind.LOCATIONS).
+IND_ORIGINS = {k: (loc.x_utm_origin, loc.y_utm_origin, loc.ortho_px_to_meter) for k, loc in IND_LOCATIONS.items()}
 
 
 def need(path: Path) -> Path:

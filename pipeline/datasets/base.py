@@ -15,6 +15,7 @@ import polars as pl
 from pipeline.config import MapConfig
 from pipeline.lanelet_map import LaneletMap, build_lanelet_map
 from pipeline.osm import read_osm, utm_projector
+from pipeline.partitions import RecordingInfo
 
 
 @dataclass(frozen=True)
@@ -37,13 +38,9 @@ class MapSource:
 
 
 @dataclass(frozen=True)
-class RecordingSource:
-    """One continuous recording: the files it is read from and where its rows belong."""
+class RecordingSource(RecordingInfo):
+    """One continuous recording: where its rows belong (RecordingInfo) and the files it is read from."""
 
-    dataset: str
-    location: str
-    recording: str
-    split: str
     files: tuple[Path, ...]
     frame_rate: float
     #: Added to raw positions to reach the location's map frame (inD recordings whose UTM

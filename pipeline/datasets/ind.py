@@ -10,6 +10,7 @@ by its map folder (e.g. ``01_bendplatz``). Splits by recording id (``PrepareConf
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,25 @@ from pipeline.tracks import POSITION_BOUNDS, SIZE_BOUNDS, VELOCITY_BOUNDS, canon
 
 NAME = "inD"
 UTM_ZONE = 32
+
+
+@dataclass(frozen=True)
+class IndLocation:
+    """Constants of one real inD location, as its recordingMeta files state them."""
+
+    x_utm_origin: float
+    y_utm_origin: float
+    ortho_px_to_meter: float
+
+
+#: The four locations of the real inD release (locationId -> constants): what ``starnet simulate``
+#: writes for a recording on a real inD map, and what the tests check staged real maps against.
+LOCATIONS = {
+    1: IndLocation(293487.1224, 5629711.58163, 0.00814636091724916),
+    2: IndLocation(295620.9575, 5628102.04258, 0.00814636091724502),
+    3: IndLocation(300127.0853, 5629091.0587, 0.00814635379575616),
+    4: IndLocation(297631.3187, 5629917.34465, 0.0126999352667008),
+}
 
 TRACKS_SCHEMA = {
     "recordingId": pl.Int64, "trackId": pl.Int64, "frame": pl.Int64,

@@ -18,6 +18,7 @@ import numpy as np
 
 from pipeline.config import MapConfig
 from pipeline.datasets.base import MapSource
+from pipeline.datasets.ind import LOCATIONS as IND_LOCATIONS
 from pipeline.datasets.ind import UTM_ZONE
 from pipeline.datasets.ind_format import IndRecordingMeta, IndTrack, write_ind_recording
 from pipeline.errors import InputError
@@ -29,13 +30,6 @@ from pipeline.simulate.traffic import AgentLog, Traffic, TrafficConfig
 
 FPS = 25.0
 STEPS_PER_MINUTE = 600
-#: (xUtmOrigin, yUtmOrigin, orthoPxToMeter) of the real inD locations' recordingMeta files.
-IND_LOCATIONS = {
-    1: (293487.1224, 5629711.58163, 0.00814636091724916),
-    2: (295620.9575, 5628102.04258, 0.00814636091724502),
-    3: (300127.0853, 5629091.0587, 0.00814635379575616),
-    4: (297631.3187, 5629917.34465, 0.0126999352667008),
-}
 NOISE_SIGMA_M = 0.012
 NOISE_CLIP_M = 0.03
 HEADING_JITTER_RAD = 0.004
@@ -71,8 +65,8 @@ def place_map(spec: str, out: Path) -> SimMap:
     if src.resolve() != target.resolve():
         shutil.copyfile(src, target)
     if location_id in IND_LOCATIONS and match:
-        ox, oy, px = IND_LOCATIONS[location_id]
-        return SimMap(location_id, target, (ox, oy), px)
+        loc = IND_LOCATIONS[location_id]
+        return SimMap(location_id, target, (loc.x_utm_origin, loc.y_utm_origin), loc.ortho_px_to_meter)
     # Any other map: the origin is the UTM position of its first node, rounded to a metre.
     data = read_osm(target, utm_projector(UTM_ZONE, offset_xy=(0.0, 0.0)))
     x0, y0 = next(iter(data.node_xy.values()))
