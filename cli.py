@@ -27,10 +27,28 @@ if TYPE_CHECKING:
 PIPELINE_ORDER = ("simulate", "prepare", "sample", "query", "fit", "evaluate", "plot", "demo")
 
 
+def _flags_read_as_flags(command: typer.core.TyperCommand | TyperGroup, ctx: typer.Context) -> None:
+    """Boolean flags (--help included) show no value placeholder: typer would print ``--joint <bool>``,
+    which reads as if the flag took a value."""
+    for param in command.get_params(ctx):
+        if getattr(param, "is_flag", False):
+            param.metavar = ""
+    if isinstance(command, TyperGroup):
+        for name in command.list_commands(ctx):
+            _flags_read_as_flags(command.get_command(ctx, name), ctx)
+
+
 class _InPipelineOrder(TyperGroup):
+    """The root command: subcommands listed in pipeline order, every flag shown as a flag."""
+
     def list_commands(self, ctx: typer.Context) -> list[str]:
         names = super().list_commands(ctx)
         return sorted(names, key=lambda n: PIPELINE_ORDER.index(n) if n in PIPELINE_ORDER else len(PIPELINE_ORDER))
+
+    def make_context(self, info_name: str | None, args: list[str], parent: typer.Context | None = None,
+                     **extra: object) -> typer.Context:
+        _flags_read_as_flags(self, typer.Context(self, info_name=info_name))
+        return super().make_context(info_name, args, parent, **extra)
 
 
 app = typer.Typer(
@@ -56,7 +74,7 @@ def _version(show: bool) -> None:
 
 @app.callback()
 def _main_options(
-    show_version: bool = typer.Option(False, "--version", metavar="", callback=_version, is_eager=True,
+    show_version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
                                       help="Print the installed version and exit."),
 ) -> None:
     """StarNet: drone recordings (inD, INTERACTION) -> staged tables -> samples -> trained predictors."""
@@ -79,7 +97,7 @@ def prepare(
     raw: Path = typer.Option(..., "--raw", help="Folder of the raw release (official layout)."),
     out: Path = typer.Option(Path("staged"), "--out", help="Staged data folder (shared by all datasets)."),
     workers: int = typer.Option(0, "--workers", help="Worker processes; 0 = all cores."),
-    skip_bad: bool = typer.Option(False, "--skip-bad", metavar="", help="Stage good recordings, list the bad ones."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Stage good recordings, list the bad ones."),
 ) -> None:
     """Stage raw CSV tracks and Lanelet2 maps as Parquet tables (tracks, recordings, polylines, lanelets).
 
@@ -138,8 +156,7 @@ def simulate(
                   f"{report.rows:,} rows at 25 Hz) on location {report.location_id} -> {out}")
 
 
-sample_app = typer.Typer(help="Samples: windows, local frames, actions, map vectors -> shards and tensor store.",
-                         no_args_is_help=False)
+sample_app = typer.Typer(no_args_is_help=False)  # its help: the docstring of sample() below
 app.add_typer(sample_app, name="sample")
 
 
@@ -147,7 +164,7 @@ app.add_typer(sample_app, name="sample")
 def sample(
     ctx: typer.Context,
     data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder (samples are written into it)."),
-    joint: bool = typer.Option(False, "--joint", metavar="",
+    joint: bool = typer.Option(False, "--joint",
                                help="Also write joint samples (virtual-ego candidate sets)."),
     split: str = typer.Option("all", "--split", help="train, val, test or all."),
     workers: int = typer.Option(0, "--workers", help="Worker processes; 0 = all cores."),
@@ -211,11 +228,11 @@ def fit(
                                      help="Stop after this many CPU minutes of the process, all threads (0: none)."),
     seed: int = typer.Option(0, "--seed", help="Initial weights, batch order and validation subset."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
-    resume: bool = typer.Option(False, "--resume", metavar="", help="Continue from RUN/last.pt."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.pt."),
     max_val_samples: int | None = typer.Option(None, "--max-val-samples", help="Validate each epoch on a fixed "
                                                "random subset (0: the whole split; recipe cpu: 3000, paper: 0)."),
-    no_map: bool = typer.Option(False, "--no-map", metavar="", help="Ablation: mask the map out."),
-    no_neighbours: bool = typer.Option(False, "--no-neighbours", metavar="",
+    no_map: bool = typer.Option(False, "--no-map", help="Ablation: mask the map out."),
+    no_neighbours: bool = typer.Option(False, "--no-neighbours",
                                        help="Ablation: mask the other agents out."),
     schedule: str | None = typer.Option(None, "--schedule", help="plateau (the paper's x0.2 after two epochs without "
                                         "improvement) or cosine (anneal over epochs / budget; recipe cpu: cosine)."),
@@ -224,7 +241,7 @@ def fit(
     threads: int | None = typer.Option(None, "--threads", help="CPU threads of torch, its BLAS and the data loading "
                                        "(0: one per core; recipe cpu: 1, paper: 0)."),
     decoder_state: bool | None = typer.Option(None, "--decoder-state/--no-decoder-state",
-                                              metavar="", help="Not in the paper: feed the target's v0 and length "
+                                              help="Not in the paper: feed the target's v0 and length "
                                               "to the decoder (recipe cpu: on, paper: off)."),
     map_chunks: int | None = typer.Option(None, "--map-chunks", help="StarNet reads the nearest N stored map chunks "
                                           "(0: all)."),
@@ -237,7 +254,7 @@ def fit(
                                               "(the paper: the other agents' track encoder) or mlp (not in the "
                                               "paper: the mlp baseline's wider body over its track and actions)."),
     context_residual: bool | None = typer.Option(None, "--context-residual/--no-context-residual",
-                                                 metavar="", help="Not in the paper: StarNet's decoder reads the "
+                                                 help="Not in the paper: StarNet's decoder reads the "
                                                  "target's embedding plus the map-dependent MHA's reading of the rest "
                                                  "(recipe cpu: on, paper: off)."),
     neighbours: int | None = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
@@ -248,7 +265,7 @@ def fit(
                                      "whose name and shape match (joint-StarNet from a StarNet run gets all but "
                                      "the Joint MHA)."),
     joint_residual: bool | None = typer.Option(None, "--joint-residual/--no-joint-residual",
-                                               metavar="", help="Not in the paper: joint-StarNet adds the Joint MHA's "
+                                               help="Not in the paper: joint-StarNet adds the Joint MHA's "
                                                "output to z^k_k, starting as the identity (for --init from StarNet)."),
 ) -> None:
     """Train a model under a CPU (or wall) budget: Adam, validation every epoch, checkpoints.
@@ -366,7 +383,7 @@ def evaluate(
                                      "each run's own training data)."),
     split: str = typer.Option("val", "--split", help="Split to evaluate."),
     model: str = typer.Option("cv", "--model", help="Without RUN: the baseline to evaluate (cv)."),
-    table: bool = typer.Option(False, "--table", metavar="", help="The paper's Table I over every RUN, cv included."),
+    table: bool = typer.Option(False, "--table", help="The paper's Table I over every RUN, cv included."),
     json_out: Path | None = typer.Option(None, "--json", help="Also write the metrics as JSON."),
     markdown: Path | None = typer.Option(None, "--markdown", help="With --table: also write it as Markdown."),
     csv_out: Path | None = typer.Option(None, "--csv", help="With --table: also write it as CSV."),
@@ -428,7 +445,7 @@ def query(
     data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder."),
     fmt: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table, csv (with header) or json."),
     output: Path | None = typer.Option(None, "--output", help="Write the result to this file instead of stdout."),
-    unsafe: bool = typer.Option(False, "--unsafe", metavar="", help="Lift the read-only rules: any statement (COPY, "
+    unsafe: bool = typer.Option(False, "--unsafe", help="Lift the read-only rules: any statement (COPY, "
                                 "ATTACH, INSTALL, ...) and any file on the machine."),
 ) -> None:
     """Run SQL (DuckDB) over every staged table.

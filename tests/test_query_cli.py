@@ -73,10 +73,47 @@ def test_bad_sql_and_missing_data_are_one_line_errors(staged: Path, tmp_path: Pa
     assert empty.returncode == 1 and "no staged tables here" in empty.stderr
 
 
-@pytest.mark.parametrize("command", ["prepare", "query"])
-def test_help_has_examples(command: str) -> None:
-    res = _cli(command, "--help")
-    assert res.returncode == 0 and "Examples" in res.stdout and "starnet " + command in res.stdout
+def _commands() -> list[list[str]]:
+    """Every command path of the CLI (``sample show`` included), from the click tree typer builds."""
+    import typer.main
+
+    import cli
+
+    root = typer.main.get_command(cli.app)
+    ctx = typer.Context(root)
+    paths = []
+    for name in root.list_commands(ctx):
+        cmd = root.get_command(ctx, name)
+        paths.append([name])
+        if isinstance(cmd, typer.core.TyperGroup):
+            paths += [[name, sub] for sub in cmd.list_commands(ctx)]
+    return paths
+
+
+def test_every_command_has_examples_help_on_every_option_and_flags_as_flags() -> None:
+    """Issue 17: ``--help`` of every command has examples and help on each option; boolean flags
+    (``--help`` too) show no ``<bool>`` value placeholder."""
+    from typer.testing import CliRunner
+
+    import cli
+
+    paths = _commands()
+    assert ["sample", "show"] in paths and len(paths) >= 9
+    runner = CliRunner()
+    for path in paths:
+        res = runner.invoke(cli.app, [*path, "--help"], terminal_width=200)
+        assert res.exit_code == 0 and "Examples" in res.output and f"starnet {' '.join(path)}" in res.output, path
+        assert "<bool>" not in res.output, path
+    import typer.main
+
+    root = typer.main.get_command(cli.app)
+    ctx = typer.Context(root)
+    for path in paths:
+        cmd = root
+        for name in path:
+            cmd = cmd.get_command(ctx, name)
+        for param in cmd.params:
+            assert param.param_type_name != "option" or param.help, (path, param.name)
 
 
 def _one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
