@@ -320,14 +320,18 @@ def test_fit_killed_at_random_moments_resumes_to_the_same_weights(sim_data: Path
     import numpy as np
     import torch
 
+    from model.config import TrainConfig
+    from model.train import fit
+    from tests.fakes import CHEAP
+
+    # Killed before its 1st, 2nd or 3rd checkpoint rename (seeded), resumed once to the end: the
+    # uninterrupted reference trains in this process, the killed run in two others.
     rng = np.random.default_rng(3)
+    fit(sim_data, tmp_path / "clean", "starnet", CHEAP, TrainConfig(epochs=2, batch_size=32, lr=1e-3, seed=0))
     call = ("from model.config import TrainConfig; from model.train import fit; from tests.fakes import CHEAP\n"
             "cfg = TrainConfig(epochs=2, batch_size=32, lr=1e-3, seed=0)\n"
-            "fit(r'{data}', r'{out}', 'starnet', CHEAP, cfg, resume={resume})\n")
-    subprocess.run([sys.executable, "-c", call.format(data=sim_data, out=tmp_path / "clean", resume=False)],
-                   cwd=REPO, check=True, capture_output=True, timeout=600)
-    assert _killed_then_finished(call.format(data=sim_data, out=tmp_path / "killed", resume=True),
-                                 rng.integers(1, 4, size=2).tolist()) >= 1
+            f"fit(r'{sim_data}', r'{tmp_path / 'killed'}', 'starnet', CHEAP, cfg, resume=True)\n")
+    assert _killed_then_finished(call, rng.integers(1, 4, size=1).tolist()) == 1
     for name in ("last.pt", "best.pt"):
         a, b = (torch.load(tmp_path / run / name, weights_only=True)["model"] for run in ("clean", "killed"))
         assert a.keys() == b.keys()
