@@ -7,7 +7,8 @@ not the 10-minute point of a 120-minute run), evaluated on the whole val split b
 CPU seconds, so sharing the machine only stretches wall time. Interrupted curves resume:
 finished runs and evaluations are kept (`fit --resume`, RUN/val.json). Prints the machine's
 fp32 matmul rate, the figure every CPU budget depends on, and writes RUNS/curve.md, curve.csv
-and the picture.
+and the picture. ``--no-train`` only tabulates and draws the runs already evaluated (a curve put
+together from runs of several sessions, linked into one RUNS folder).
 
     python benchmarks/learning_curve.py --data STAGED --runs runs/curve --budgets 5 10 30 120 --jobs 2 \\
         --png docs/learning_curve.png
@@ -144,6 +145,8 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2, help="runs trained (and evaluated) at the same time")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--png", type=Path, default=None, help="also draw the curves here")
+    ap.add_argument("--no-train", action="store_true",
+                    help="train and evaluate nothing: tabulate (and draw) the runs already evaluated")
     ap.add_argument("--fit-args", nargs=argparse.REMAINDER, default=[],
                     help="further `starnet fit` options for every run (last on the line)")
     args = ap.parse_args()
@@ -152,6 +155,9 @@ def main() -> None:
     args.runs.mkdir(parents=True, exist_ok=True)
     os.environ["OMP_NUM_THREADS"] = "1"  # evaluations too: one thread per job
     pairs = [(lab, b) for b in args.budgets for lab in args.models]
+    if args.no_train:
+        print(write_outputs(args.runs, args.models, args.budgets, gflops, args.png))
+        return
     run_parallel([fit_job(args.data, args.runs, lab, b, args.seed, args.fit_args) for lab, b in pairs], args.jobs)
     evals = [["evaluate", str(run_dir(args.runs, lab, b)), "--data", str(args.data), "--split", "val", "--json",
               str(run_dir(args.runs, lab, b) / "val.json")] for lab, b in pairs

@@ -141,6 +141,30 @@ def _centimetres(a: np.ndarray, dtype: np.dtype, what: str) -> np.ndarray:
     return cm.astype(dtype)
 
 
+def _encode(batch: pa.RecordBatch, arrays: dict[str, np.ndarray], rows: slice, cfg: SampleConfig, xy_t: np.dtype,
+            where: str) -> None:
+    """Write one record batch of the ``samples`` table (samples.sample_schema) into the store's
+    ``rows`` of every LAYOUT array (``where`` names the shard in errors)."""
+    m, n, h, q, l_ = batch.num_rows, cfg.max_agents, cfg.history, cfg.max_chunks, cfg.chunk_vectors
+
+    def col(name: str) -> np.ndarray:
+        return batch.column(name).values.to_numpy(zero_copy_only=False)
+
+    tracks = col("tracks").reshape(m, n, 3, h)
+    arrays["tracks_xy"][rows] = _centimetres(tracks[:, :, :2].transpose(0, 1, 3, 2), xy_t, where)
+    arrays["tracks_mask"][rows] = tracks[:, :, 2] > 0.5
+    arrays["context_rows"][rows] = batch.column("num_neighbours").to_numpy() + 1
+    arrays["actions"][rows] = col("actions").reshape(m, h - 1, 2)
+    arrays["future"][rows] = _centimetres(col("future").reshape(m, cfg.future, 2), xy_t, where)
+    mp = col("map").reshape(m, q, l_, 4 + len(KINDS))
+    arrays["map_xy"][rows] = _centimetres(mp[..., :4], xy_t, where)
+    valid = mp[..., 4:].sum(-1) > 0.5  # (m, q, l)
+    arrays["map_len"][rows] = valid.sum(-1)
+    arrays["map_kind"][rows] = np.where(valid[..., 0], mp[:, :, 0, 4:].argmax(-1), -1)
+    arrays["scalars"][rows] = np.stack([batch.column(s).to_numpy() for s in SCALARS], axis=-1)
+    arrays["origin"][rows] = np.stack([batch.column(s).to_numpy() for s in ("x0", "y0", "psi0")], -1)
+
+
 def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
     """(Re)build the store of one split unless current; returns its number of samples."""
     data = Path(data)
@@ -151,12 +175,12 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
         return int(json.loads((target / "meta.json").read_text())["count"])
     counts = [pq.ParquetFile(p).metadata.num_rows for p in paths]
     total = int(sum(counts))
-    n, h, f, q, l_ = cfg.max_agents, cfg.history, cfg.future, cfg.max_chunks, cfg.chunk_vectors
     xy_t = _xy_dtype(cfg)
     tmp = target.with_name(f".tmp-{os.getpid()}-{split}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    sizes = {"N": n, "H": h, "H-1": h - 1, "F": f, "Q": q, "L": l_, "scalars": len(SCALARS)}
+    sizes = {"N": cfg.max_agents, "H": cfg.history, "H-1": cfg.history - 1, "F": cfg.future, "Q": cfg.max_chunks,
+             "L": cfg.chunk_vectors, "scalars": len(SCALARS)}
     try:
         arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", mode="w+", shape=spec.shape(total, sizes),
                                                dtype=xy_t if spec.dtype == XY else np.dtype(spec.dtype))
@@ -167,24 +191,7 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
             part = Partition.of(path, data)
             for batch in pq.ParquetFile(path).iter_batches(batch_size=2048):
                 m = batch.num_rows
-                sl = slice(at, at + m)
-
-                def col(name: str, b: pa.RecordBatch = batch) -> np.ndarray:
-                    return b.column(name).values.to_numpy(zero_copy_only=False)
-
-                tracks = col("tracks").reshape(m, n, 3, h)
-                arrays["tracks_xy"][sl] = _centimetres(tracks[:, :, :2].transpose(0, 1, 3, 2), xy_t, str(path))
-                arrays["tracks_mask"][sl] = tracks[:, :, 2] > 0.5
-                arrays["context_rows"][sl] = batch.column("num_neighbours").to_numpy() + 1
-                arrays["actions"][sl] = col("actions").reshape(m, h - 1, 2)
-                arrays["future"][sl] = _centimetres(col("future").reshape(m, f, 2), xy_t, str(path))
-                mp = col("map").reshape(m, q, l_, 4 + len(KINDS))
-                arrays["map_xy"][sl] = _centimetres(mp[..., :4], xy_t, str(path))
-                valid = mp[..., 4:].sum(-1) > 0.5  # (m, q, l)
-                arrays["map_len"][sl] = valid.sum(-1)
-                arrays["map_kind"][sl] = np.where(valid[..., 0], mp[:, :, 0, 4:].argmax(-1), -1)
-                arrays["scalars"][sl] = np.stack([batch.column(s).to_numpy() for s in SCALARS], axis=-1)
-                arrays["origin"][sl] = np.stack([batch.column(s).to_numpy() for s in ("x0", "y0", "psi0")], -1)
+                _encode(batch, arrays, slice(at, at + m), cfg, xy_t, str(path))
                 index_parts.append(pa.Table.from_batches([batch.select(list(INDEX_COLUMNS))]).append_column(
                     "location", pa.array([part.location] * m)).append_column("dataset", pa.array([part.dataset] * m)))
                 at += m
