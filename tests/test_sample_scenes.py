@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import polars as pl
+import pyarrow.parquet as pq
 import pytest
 
 from model.data import StoreDataset
@@ -18,7 +19,8 @@ from pipeline.errors import InputError
 from pipeline.prepare import prepare
 from pipeline.query import connect
 from pipeline.sampler import sample
-from pipeline.tensor_store import is_current, open_store
+from pipeline.samples import sample_schema
+from pipeline.tensor_store import ARRAYS, LAYOUT, SCALAR_INDEX, SCALARS, XY, decoded, is_current, open_store, scalar
 from tests.fakes import HEADER, killed_at_rename, write_interaction_release
 
 REPO = Path(__file__).resolve().parents[1]
@@ -112,6 +114,10 @@ def _single_agent_models_do_not_read_joint_only_rows(data: Path, con) -> None:
                                torch.full((2, 25), 3.0), atol=1e-4, rtol=0)
 
 
+def shard_path_of(data: Path) -> Path:
+    return next((data / "samples").rglob("*.parquet"))
+
+
 def test_store_size_precision_and_staleness(tmp_path: Path) -> None:
     n = 120
     t = np.arange(n)
@@ -137,6 +143,22 @@ def test_store_size_precision_and_staleness(tmp_path: Path) -> None:
     assert np.abs(batch["map"].numpy() - mp).max() <= 0.005 + 1e-6
     single = ds[3]
     assert np.array_equal(single["future"].numpy(), batch["future"][len(ds) - 1 - 3].numpy())
+    # The layout is declared once: the files are LAYOUT's (shapes, dtypes), decoded() gives what the
+    # Dataset gives, the shards are sample_schema's, and data/README.md tables the same arrays.
+    sizes = {"N": CFG.max_agents, "H": CFG.history, "H-1": CFG.history - 1, "F": CFG.future, "Q": CFG.max_chunks,
+             "L": CFG.chunk_vectors, "scalars": len(SCALARS)}
+    for name, spec in LAYOUT.items():
+        arr = _arrays[name]
+        assert arr.shape == spec.shape(meta["count"], sizes), name
+        assert arr.dtype == (np.int16 if spec.dtype == XY else np.dtype(spec.dtype)), name
+    assert np.allclose(decoded(_arrays, "future")[order], batch["future"].numpy(), atol=1e-6)
+    assert np.array_equal(scalar(_arrays, "v0")[order], batch["scalars"][:, SCALAR_INDEX["v0"]].numpy())
+    assert pq.read_schema(shard_path_of(data)).remove_metadata() == sample_schema(CFG)
+    store_doc = (REPO / "data" / "README.md").read_text().split("### The tensor store", 1)[1].split("\n## ", 1)[0]
+    documented = {c.strip() for row in store_doc.splitlines() if row.startswith("| ")
+                  for c in row.split("|")[1].split(",")} - {"file"}
+    assert set(ARRAYS) <= documented and documented - set(ARRAYS) <= {
+        "index.parquet", "joint_rows", "joint_context", "joint_index.parquet", "meta.json"}
     # Touching a shard makes the store stale; the next sample run rebuilds it.
     shard_path = next((data / "samples").rglob("*.parquet"))
     st = shard_path.stat()
