@@ -3,9 +3,10 @@
 Forward, backward and Adam on shuffled batches of a real tensor store, one torch thread, process
 CPU time per step. Variants: the track encoder (the paper's ActorNet CNN or the flat MLP), how
 many of the stored map chunks and neighbours are read, the map and neighbours masked, the
-context warm-up's cut batch, and the map-less `mlp` baseline.
+context warm-up's cut batch, the map-less `mlp` baseline, and the decoder's share of a step.
 
     python benchmarks/step_cost.py --data STAGED                 # the shared INTERACTION store
+    python benchmarks/step_cost.py --data STAGED --only decoder  # the decoder variants alone
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import torch
 
-from model.config import SIZES
+from model.config import RECIPES, SIZES
 from model.data import StoreDataset, without_context
 from model.losses import wta_loss
 from model.registry import build_model
@@ -46,6 +47,14 @@ VARIANTS = {
     "MLP track encoders, map and neighbours masked": (
         "starnet", replace(BASE, track_encoder="mlp", use_map=False, use_neighbours=False), None),
     "mlp (the map-less baseline)": ("mlp", BASE, None),
+    # The decoder's share (issue 14): the cpu recipe's model on target-only batches, the GRU halved,
+    # and the baseline with a direct position head instead of the decoder and kinematic layer.
+    "cpu recipe, warm-up step (target only)": ("starnet", RECIPES["cpu"].model, without_context),
+    "cpu recipe, warm-up step, decoder GRU 128": ("starnet", replace(RECIPES["cpu"].model, gru_hidden=128),
+                                                  without_context),
+    "mlp, decoder GRU 128": ("mlp", replace(BASE, gru_hidden=128), None),
+    "mlp, decoder 128/64, GRU 128": ("mlp", replace(BASE, decoder_widths=(128, 64), gru_hidden=128), None),
+    "mlp-xy (direct position head)": ("mlp-xy", BASE, None),
 }
 
 
@@ -75,6 +84,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, required=True, help="staged data with a train tensor store")
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--steps", type=int, default=6, help="timed steps per variant (after one warm-up step)")
+    ap.add_argument("--only", default="", help="run the variants whose label contains this text (default: all)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     ds = StoreDataset(args.data / "store" / "train")
@@ -88,6 +98,8 @@ def main() -> None:
     print("| variant | CPU ms / step | samples / CPU-s |")
     print("|---|---|---|")
     for label, (name, cfg, cut) in VARIANTS.items():
+        if args.only not in label:
+            continue
         ms = step_ms(name, cfg, cut, batches)
         print(f"| {label} | {ms:.0f} | {args.batch_size / ms * 1000:.0f} |", flush=True)
 
