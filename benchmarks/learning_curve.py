@@ -88,12 +88,15 @@ def steps_per_epoch(run: Path) -> int:
     return max(int(count) // config.train_config.batch_size, 1)
 
 
-def write_outputs(runs: Path, labels: list[str], budgets: list[float], gflops: float, png: Path | None) -> str:
+def write_outputs(runs: Path, labels: list[str], budgets: list[float], gflops: float, png: Path | None,
+                  rate_when: str = "") -> str:
+    """RUNS/curve.md, curve.csv (and the picture) of every evaluated run; ``rate_when`` says when the
+    matmul rate was measured when it was not during training (``--no-train``)."""
     table = {(lab, b): overall(run_dir(runs, lab, b)) for lab in labels for b in budgets
              if (run_dir(runs, lab, b) / "val.json").is_file()}
     head = "| model | " + " | ".join(f"{b:g} CPU-min" for b in budgets) + " |"
     lines = [f"val minFDE3 / minADE3 (whole val split), one thread per run; fp32 matmul {gflops:.0f} GFLOP/s "
-             "on one thread", "", head, "|---" * (len(budgets) + 1) + "|"]
+             f"on one thread{rate_when}", "", head, "|---" * (len(budgets) + 1) + "|"]
     for lab in labels:
         cells = [f"{table[lab, b]['minFDE3']:.3f} / {table[lab, b]['minADE3']:.3f} ({table[lab, b]['epochs']:.1f} ep)"
                  if (lab, b) in table else "" for b in budgets]
@@ -106,11 +109,11 @@ def write_outputs(runs: Path, labels: list[str], budgets: list[float], gflops: f
         for (lab, b), m in table.items():
             writer.writerow([lab, b, m["minADE3"], m["minFDE3"], m["MR"], round(m["epochs"], 2), m["cpu_s"]])
     if png is not None:
-        draw(table, labels, budgets, gflops, png)
+        draw(table, labels, budgets, gflops, png, " now" if rate_when else "")
     return text
 
 
-def draw(table: dict, labels: list[str], budgets: list[float], gflops: float, png: Path) -> None:
+def draw(table: dict, labels: list[str], budgets: list[float], gflops: float, png: Path, when: str = "") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -127,7 +130,7 @@ def draw(table: dict, labels: list[str], budgets: list[float], gflops: float, pn
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("training budget, CPU-minutes (one thread)")
     ax.set_ylabel("val minFDE3 (m)")
-    ax.set_title(f"Learning per CPU-second (fp32 matmul {gflops:.0f} GFLOP/s per thread)", fontsize=10)
+    ax.set_title(f"Learning per CPU-second (fp32 matmul {gflops:.0f} GFLOP/s per thread{when})", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -156,7 +159,8 @@ def main() -> None:
     os.environ["OMP_NUM_THREADS"] = "1"  # evaluations too: one thread per job
     pairs = [(lab, b) for b in args.budgets for lab in args.models]
     if args.no_train:
-        print(write_outputs(args.runs, args.models, args.budgets, gflops, args.png))
+        print(write_outputs(args.runs, args.models, args.budgets, gflops, args.png,
+                            " now (the runs may have trained at other rates)"))
         return
     run_parallel([fit_job(args.data, args.runs, lab, b, args.seed, args.fit_args) for lab, b in pairs], args.jobs)
     evals = [["evaluate", str(run_dir(args.runs, lab, b)), "--data", str(args.data), "--split", "val", "--json",
