@@ -80,6 +80,12 @@ LAYOUT = {
 ARRAYS = tuple(LAYOUT)
 
 
+def dim_sizes(cfg: SampleConfig) -> dict[str, int]:
+    """The size of each named dim of LAYOUT under a sampling config."""
+    return {"N": cfg.max_agents, "H": cfg.history, "H-1": cfg.history - 1, "F": cfg.future, "Q": cfg.max_chunks,
+            "L": cfg.chunk_vectors, "scalars": len(SCALARS)}
+
+
 def decoded(arrays: dict[str, np.ndarray], name: str, rows: np.ndarray | None = None) -> np.ndarray:
     """Array ``name`` of a store opened by :func:`open_store` (its ``rows``; default all) in the
     model's units, float64."""
@@ -179,8 +185,7 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
     tmp = target.with_name(f".tmp-{os.getpid()}-{split}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    sizes = {"N": cfg.max_agents, "H": cfg.history, "H-1": cfg.history - 1, "F": cfg.future, "Q": cfg.max_chunks,
-             "L": cfg.chunk_vectors, "scalars": len(SCALARS)}
+    sizes = dim_sizes(cfg)
     try:
         arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", mode="w+", shape=spec.shape(total, sizes),
                                                dtype=xy_t if spec.dtype == XY else np.dtype(spec.dtype))

@@ -20,7 +20,7 @@ from pipeline.prepare import prepare
 from pipeline.query import connect
 from pipeline.sampler import sample
 from pipeline.samples import sample_schema
-from pipeline.tensor_store import ARRAYS, LAYOUT, SCALAR_INDEX, SCALARS, XY, decoded, is_current, open_store, scalar
+from pipeline.tensor_store import ARRAYS, LAYOUT, SCALAR_INDEX, XY, decoded, dim_sizes, is_current, open_store, scalar
 from tests.fakes import HEADER, killed_at_rename, write_interaction_release
 
 REPO = Path(__file__).resolve().parents[1]
@@ -145,11 +145,9 @@ def test_store_size_precision_and_staleness(tmp_path: Path) -> None:
     assert np.array_equal(single["future"].numpy(), batch["future"][len(ds) - 1 - 3].numpy())
     # The layout is declared once: the files are LAYOUT's (shapes, dtypes), decoded() gives what the
     # Dataset gives, the shards are sample_schema's, and data/README.md tables the same arrays.
-    sizes = {"N": CFG.max_agents, "H": CFG.history, "H-1": CFG.history - 1, "F": CFG.future, "Q": CFG.max_chunks,
-             "L": CFG.chunk_vectors, "scalars": len(SCALARS)}
     for name, spec in LAYOUT.items():
         arr = _arrays[name]
-        assert arr.shape == spec.shape(meta["count"], sizes), name
+        assert arr.shape == spec.shape(meta["count"], dim_sizes(CFG)), name
         assert arr.dtype == (np.int16 if spec.dtype == XY else np.dtype(spec.dtype)), name
     assert np.allclose(decoded(_arrays, "future")[order], batch["future"].numpy(), atol=1e-6)
     assert np.array_equal(scalar(_arrays, "v0")[order], batch["scalars"][:, SCALAR_INDEX["v0"]].numpy())
