@@ -248,6 +248,10 @@ def fit(
     context_warmup: float | None = typer.Option(None, "--context-warmup", help="Share of the run (epochs or "
                                                 "budget) that trains with map and neighbours masked, at a fraction "
                                                 "of the CPU (not joint models)."),
+    context_warmup_epochs: float | None = typer.Option(None, "--context-warmup-epochs", help="End the context "
+                                                       "warm-up after this many epochs at most (0: no cap)."),
+    gru_hidden: int | None = typer.Option(None, "--gru-hidden", help="Width of the decoder's GRU (recipe cpu: "
+                                          "256, paper: 512)."),
     track_encoder: str | None = typer.Option(None, "--track-encoder", help="actornet (the paper's 1D CNN) or mlp "
                                              "(not in the paper: a fraction of the CPU per track)."),
     target_encoder: str | None = typer.Option(None, "--target-encoder", help="StarNet's target encoder: shared "
@@ -294,10 +298,11 @@ def fit(
 #: `fit` options that set one ModelConfig / TrainConfig field (option parameter -> field);
 #: the ablation flags --no-map / --no-neighbours set use_map / use_neighbours to their negation.
 FIT_MODEL_OPTIONS = {name: name for name in ("decoder_state", "map_chunks", "neighbours", "track_encoder",
-                                             "joint_residual", "star_edges", "target_encoder", "context_residual")}
+                                             "joint_residual", "star_edges", "target_encoder", "context_residual",
+                                             "gru_hidden")}
 FIT_TRAIN_OPTIONS = {name: name for name in ("epochs", "batch_size", "lr", "schedule", "seed", "max_val_samples",
-                                             "context_warmup")} | {"time_budget": "time_budget_min",
-                                                                   "cpu_budget": "cpu_budget_min"}
+                                             "context_warmup", "context_warmup_epochs")}
+FIT_TRAIN_OPTIONS |= {"time_budget": "time_budget_min", "cpu_budget": "cpu_budget_min"}
 
 
 def _fit_recipe(recipe: str, model: str, size: str | None, threads: int | None, options: dict) -> Recipe:

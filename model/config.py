@@ -92,10 +92,22 @@ class TrainConfig:
     #: schedule counts it) trains on the target's own past, map and neighbours masked out,
     #: at a fraction of a full step's CPU; then on whole samples.
     context_warmup: float = 0.0
+    #: Not in the paper: the warm-up ends after this many epochs even where its share of a long
+    #: budget runs on (0: no cap). The target's own past plateaus within tens of epochs, and
+    #: every warm-up epoch is one the context phase does not get.
+    context_warmup_epochs: float = 0.0
 
     def __post_init__(self) -> None:
         if self.schedule not in SCHEDULES:
             raise InputError("--schedule", f"unknown schedule {self.schedule!r}: {' or '.join(SCHEDULES)}")
+        if self.context_warmup_epochs < 0:
+            raise InputError("--context-warmup-epochs", f"must be 0 (no cap) or more, not {self.context_warmup_epochs}")
+
+    def warming_up(self, progress: float, epochs_done: float) -> bool:
+        """Whether a step at ``progress`` (0..1 of the run) after ``epochs_done`` epochs (fractional)
+        trains on the target's own past only."""
+        capped = self.context_warmup_epochs > 0 and epochs_done >= self.context_warmup_epochs
+        return progress < self.context_warmup and not capped
 
 
 #: Named sizes for ``starnet fit --size``: the paper's, and a faster CPU configuration

@@ -228,7 +228,7 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
             if lr is not None:
                 for group in run.opt.param_groups:
                     group["lr"] = lr
-            if progress < cfg.context_warmup:
+            if cfg.warming_up(progress, run.done_steps / run.steps_per_epoch):
                 batch = without_context(batch)
             pred, logits, _ = run.net(batch)
             loss, info = wta_loss(pred, logits, batch["future"], cfg.beta)

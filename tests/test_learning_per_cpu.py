@@ -68,13 +68,15 @@ def test_cli_fit_recipe_errors_and_threads(sim_data: Path, tmp_path: Path) -> No
     # threads (the recipe's one, whatever the environment asks for).
     run = tmp_path / "mlp"
     two = os.environ | {"OMP_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"}
-    proc = subprocess.run([*cli, "--out", str(run), "--model", "mlp", "--epochs", "1", "--batch-size", "16"],
+    proc = subprocess.run([*cli, "--out", str(run), "--model", "mlp", "--epochs", "1", "--batch-size", "16",
+                           "--gru-hidden", "48", "--context-warmup-epochs", "3"],
                           capture_output=True, text=True, cwd=REPO, timeout=600, env=two)
     assert proc.returncode == 0, proc.stderr
     config = json.loads((run / "config.json").read_text())
     assert config["model"] == "mlp" and config["train_config"]["batch_size"] == 16
     assert config["train_config"]["schedule"] == "cosine" and config["model_config"]["decoder_state"] is True
     assert config["threads"] == 1
+    assert config["model_config"]["gru_hidden"] == 48 and config["train_config"]["context_warmup_epochs"] == 3
     assert config["model_config"]["track_encoder"] == "actornet"  # the StarNet levers stay StarNet's
     model, _ = load_run(run)
     assert sum(p.numel() for p in model.parameters()) > 0
@@ -173,6 +175,27 @@ def test_context_warmup_trains_and_refuses_joint_models(sim_data: Path, tmp_path
     assert report.epochs_run == 2
     with pytest.raises(InputError, match="context-warmup"):
         fit(sim_data, tmp_path / "joint", "joint-starnet", SMALL, cfg)
+
+
+def test_context_warmup_ends_at_its_share_or_its_epoch_cap(sim_data: Path, tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    cfg = TrainConfig(context_warmup=0.5, context_warmup_epochs=2.5)
+    assert cfg.warming_up(0.49, 2.4) and not cfg.warming_up(0.5, 0.0) and not cfg.warming_up(0.1, 2.5)
+    assert TrainConfig(context_warmup=0.5).warming_up(0.49, 400.0)  # no cap: the share alone
+    with pytest.raises(InputError, match="context-warmup-epochs"):
+        TrainConfig(context_warmup_epochs=-1)
+    # In a run: a warm-up share of the whole run, capped at one epoch, masks exactly one epoch's steps.
+    import model.train as train
+
+    masked_steps = []
+    real = train.without_context
+    monkeypatch.setattr(train, "without_context", lambda batch: masked_steps.append(1) or real(batch))
+    cfg = TrainConfig(epochs=3, batch_size=16, lr=1e-3, schedule="cosine", context_warmup=1.0,
+                      context_warmup_epochs=1)
+    fit(sim_data, tmp_path / "capped", "starnet", CHEAP, cfg)
+    with (tmp_path / "capped" / "metrics.csv").open() as fh:
+        steps = [int(row["steps"]) for row in csv.DictReader(fh)]
+    assert len(steps) == 3 and len(masked_steps) == steps[0]
 
 
 def test_flat_track_encoder_reads_present_agents_only(sim_data: Path) -> None:
