@@ -1,11 +1,13 @@
-"""Benchmark: cost of joint-StarNet per scene as K grows from 1 to 8 (issue 6).
+"""Benchmark: cost of joint-StarNet per scene as K grows from 1 to 8 (issues 6 and 15).
 
-For one real scene of each K: inference time of the whole model at batch 1 (target < 50 ms at
-K = 8), split into the single-agent part (track encoders, star graphs and MHA of the K frames,
-linear in K) and the Joint MHA over K^2 tokens (quadratic), and the activation memory a training
-step keeps for backward (bytes of the tensors autograd saves), split the same way.
+For one real scene of each K: inference time of the whole model at batch 1 (issue 15's target:
+under 20 ms at K = 8), split into the single-agent part (track encoders, star graphs and MHA of the
+K frames, linear in K) and the Joint MHA over K^2 tokens (quadratic), and the activation memory a
+training step keeps for backward (bytes of the tensors autograd saves), split the same way. Then
+training throughput per CPU-second of this process: joint-StarNet's agent rows against StarNet's
+samples, same recipe and threads (issue 15's target: joint at least StarNet's).
 
-    python benchmarks/joint_cost.py --data STAGED [--threads 2]
+    python benchmarks/joint_cost.py --data STAGED [--threads 1] [--recipe cpu|paper]
 """
 
 from __future__ import annotations
@@ -22,9 +24,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import torch
 
-from model.config import ModelConfig
-from model.data import JointStoreDataset
+from model.config import RECIPES
+from model.cpu_kernels import inference_kernels
+from model.data import JointStoreDataset, StoreDataset
 from model.joint import JointStarNet
+from model.losses import wta_loss
+from model.registry import build_model, recipe_for
 
 
 @contextmanager
@@ -50,14 +55,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, required=True, help="staged folder sampled with --joint")
     ap.add_argument("--split", default="val")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--recipe", choices=sorted(RECIPES), default="cpu", help="model sizes and switches")
+    ap.add_argument("--train-steps", type=int, default=30, help="training steps timed per model (0: skip)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"machine: {platform.machine()}, torch {torch.__version__}, {args.threads} threads, paper sizes")
+    print(f"machine: {platform.machine()}, torch {torch.__version__}, {args.threads} threads, "
+          f"recipe {args.recipe}")
     ds = JointStoreDataset(args.data / "store" / args.split)
+    recipe = recipe_for(RECIPES[args.recipe], "joint-starnet")
     torch.manual_seed(0)
-    model = JointStarNet(ModelConfig()).eval()
+    model = JointStarNet(recipe.model).eval()
     print("K | inference ms, whole model | single-agent part (K frames) ms | Joint MHA ms | decoder ms | "
           "saved for backward: single-agent part KiB | Joint MHA KiB")
     for k in range(1, 9):
@@ -68,13 +77,43 @@ def main() -> None:
         total, local, mix, dec, local_mem, mix_mem = measure(model, ds.__getitems__([int(scenes[0])]), args.reps)
         print(f"{k} | {total * 1e3:.1f} | {local * 1e3:.1f} | {mix * 1e3:.2f} | {dec * 1e3:.1f} | "
               f"{local_mem / 1024:.0f} | {mix_mem / 1024:.1f}")
+    if args.train_steps:
+        single = StoreDataset(args.data / "store" / args.split)
+        batch = RECIPES[args.recipe].train.batch_size  # as `starnet fit` trains both: samples or scenes
+        for name, data, per_step in (("starnet", single, batch), ("joint-starnet", ds, batch)):
+            items, rows = train_per_cpu_second(data, recipe_for(RECIPES[args.recipe], name).model, name, per_step,
+                                               args.train_steps)
+            print(f"train {name}, {per_step} per batch: {items:.0f} {'scenes' if name != 'starnet' else 'samples'} "
+                  f"= {rows:.0f} agent rows per CPU-second")
+
+
+def train_per_cpu_second(ds, cfg, name: str, batch: int, steps: int) -> tuple[float, float]:
+    """(items, agent rows) per CPU-second of this process over ``steps`` training steps (forward,
+    backward, Adam) on random batches; items are samples, or scenes for joint models."""
+    torch.manual_seed(0)
+    model = build_model(name, cfg).train()
+    opt = torch.optim.Adam(model.parameters(), 7e-4)
+    rng = np.random.default_rng(0)
+    t0, rows = 0.0, 0
+    for i in range(steps + 2):
+        if i == 2:
+            t0, rows = time.process_time(), 0  # after warm-up
+        b = ds.__getitems__(rng.integers(0, len(ds), batch).tolist())
+        pred, logits, _ = model(b)
+        loss, _ = wta_loss(pred, logits, b["future"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        rows += len(b["future"])
+    dt = time.process_time() - t0
+    return steps * batch / dt, rows / dt
 
 
 def measure(model: JointStarNet, b: dict[str, torch.Tensor], reps: int) -> tuple[float, ...]:
     """Seconds: whole model, single-agent part, Joint MHA, decoder; bytes saved for backward: single-agent
     part, Joint MHA."""
     queries = b["context"].clamp(min=0)
-    with torch.inference_mode():
+    with torch.inference_mode(), inference_kernels(1):
         z, w = model.encode(b, queries)
         own = model.mix(z, b)
         times = (timed(lambda: model(b), reps), timed(lambda: model.encode(b, queries), reps),
