@@ -1,10 +1,14 @@
 """The paper's Table I, end to end: train all five models under one budget, then evaluate them.
 
-Every model gets the same command line (`starnet fit ... --cpu-budget MINUTES --threads T`, the
-default `--recipe cpu` unless told otherwise): the same CPU-minutes each,
-whatever else shares the machine. `--jobs N` trains N models at a time (give each `--threads 1`
-on a machine of N cores); an interrupted table resumes its runs (a finished run is left as it
-is). Then `starnet evaluate --table` writes RUNS/table1.md and RUNS/table1.csv.
+Every row gets the same CPU-minutes (`starnet fit ... --cpu-budget`, the default `--recipe cpu`
+unless told otherwise), whatever else shares the machine (issue 15's protocol):
+- starnet, vectornet, ffw-asp: the whole budget each, from scratch;
+- joint-starnet and joint-starnet-no-mask: `--init` from a StarNet run trained for the first half
+  of the budget (RUNS/starnet-half, also a row of the table), then the second half each.
+`--jobs N` trains N runs at a time (give each `--threads 1` on a machine of N cores), each joint
+run as soon as the half-budget StarNet is done; an interrupted table resumes its runs (a finished
+run is left as it is). Then `starnet evaluate --table` writes RUNS/table1.md and RUNS/table1.csv.
+`--no-warm-start` trains the joint models from scratch for the whole budget (the first protocol).
 
     # the shared INTERACTION data (staged and sampled with --joint), two models at a time:
     python benchmarks/table1.py --data STAGED --runs runs/interaction --cpu-minutes 30 --jobs 2 --threads 1
@@ -24,10 +28,13 @@ import argparse
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 MODELS = ("starnet", "joint-starnet", "joint-starnet-no-mask", "vectornet", "ffw-asp")
+JOINT = {"joint-starnet", "joint-starnet-no-mask"}
+HALF = "starnet-half"  # the StarNet run the joint rows start from
 
 
 def command(*args: str) -> list[str]:
@@ -39,19 +46,57 @@ def run(*args: str) -> None:
     subprocess.run(command(*args), check=True, cwd=REPO)
 
 
-def run_parallel(jobs: list[list[str]], at_once: int) -> None:
-    """Each job a `starnet` argument list, ``at_once`` of them running at a time; stop on a failure."""
-    waiting, running = list(jobs), []
+@dataclass(frozen=True)
+class Job:
+    """One `starnet` run: its name (the run folder's), arguments, and the run it starts from (or None)."""
+
+    name: str
+    args: list[str]
+    after: str | None = None
+
+
+def run_parallel(jobs: list[Job], at_once: int) -> None:
+    """``at_once`` jobs running at a time, each once the job it starts from has finished (in list
+    order otherwise); stop on a failure."""
+    waiting, running, done = list(jobs), {}, set()
     while waiting or running:
-        while waiting and len(running) < at_once:
-            running.append(subprocess.Popen(command(*waiting.pop(0)), cwd=REPO))
+        ready = [j for j in waiting if j.after is None or j.after in done]
+        while ready and len(running) < at_once:
+            job = ready.pop(0)
+            waiting.remove(job)
+            running[job.name] = subprocess.Popen(command(*job.args), cwd=REPO)
         time.sleep(1.0)
-        for proc in [p for p in running if p.poll() is not None]:
-            running.remove(proc)
+        for name, proc in [(n, p) for n, p in running.items() if p.poll() is not None]:
+            del running[name]
             if proc.returncode:
-                for other in running:
+                for other in running.values():
                     other.terminate()
                 raise SystemExit(f"failed ({proc.returncode}): {' '.join(proc.args)}")
+            done.add(name)
+
+
+def table_jobs(args: argparse.Namespace) -> list[Job]:
+    """The runs of the table (the half-budget StarNet first where joint rows start from it)."""
+    def budget(share: float) -> list[str]:
+        return ["--time-budget", str(args.minutes * share)] if args.minutes else \
+            ["--cpu-budget", str(args.cpu_minutes * share)]
+
+    chosen = [(flag, value) for flag, value in (("--batch-size", args.batch_size), ("--lr", args.lr),
+                                                 ("--size", args.size)) if value is not None]
+    common = ["--data", str(args.data), "--recipe", args.recipe, "--epochs", "1000", "--threads", str(args.threads),
+              "--seed", str(args.seed), "--device", args.device, "--resume", *[str(x) for pair in chosen for x in pair]]
+
+    def fit(name: str, model: str, share: float, *more: str) -> list[str]:
+        return ["fit", "--model", model, "--out", str(args.runs / name), *budget(share), *common, *more]
+
+    warm = not args.no_warm_start and any(m in JOINT for m in args.models)
+    jobs = [Job(HALF, fit(HALF, "starnet", 0.5))] if warm else []
+    for model in args.models:
+        if model in JOINT and warm:
+            jobs.append(Job(model, fit(model, model, 0.5, "--init", str(args.runs / HALF)), after=HALF))
+        else:
+            jobs.append(Job(model, fit(model, model, 1.0)))
+    return jobs
 
 
 def simulate_ind(maps: Path, data: Path, minutes: float, seed: int) -> None:
@@ -81,18 +126,13 @@ def main() -> None:
     ap.add_argument("--models", nargs="+", default=list(MODELS))
     ap.add_argument("--simulate-ind", type=Path, default=None, help="inD maps folder: simulate, stage, sample first")
     ap.add_argument("--sim-minutes", type=float, default=10.0, help="simulated minutes per recording")
+    ap.add_argument("--no-warm-start", action="store_true", help="joint models from scratch for the whole budget")
     args = ap.parse_args()
     if args.simulate_ind is not None:
         simulate_ind(args.simulate_ind, args.data, args.sim_minutes, args.seed)
-    budget = ["--time-budget", str(args.minutes)] if args.minutes else ["--cpu-budget", str(args.cpu_minutes)]
-    chosen = [(flag, value) for flag, value in (("--batch-size", args.batch_size), ("--lr", args.lr),
-                                                 ("--size", args.size)) if value is not None]
-    jobs = [["fit", "--data", str(args.data), "--model", name, "--out", str(args.runs / name), "--recipe", args.recipe,
-             "--epochs", "100", *budget, "--threads", str(args.threads), "--seed", str(args.seed), "--device",
-             args.device, "--resume", *[str(x) for pair in chosen for x in pair]]
-            for name in args.models]
+    jobs = table_jobs(args)
     run_parallel(jobs, args.jobs)
-    run("evaluate", "--table", *[str(args.runs / n) for n in args.models], "--markdown",
+    run("evaluate", "--table", *[str(args.runs / j.name) for j in jobs], "--markdown",
         str(args.runs / "table1.md"), "--csv", str(args.runs / "table1.csv"))
 
 

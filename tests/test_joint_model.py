@@ -203,3 +203,45 @@ def test_warm_start_from_a_starnet_run(sim_data: Path, tmp_path: Path) -> None:
     fit(sim_data, tmp_path / "joint", "joint-starnet", cfg, TrainConfig(epochs=2, batch_size=8, lr=1e-3,
                                                                          max_val_samples=16), resume=True)
     assert json.loads((tmp_path / "joint" / "config.json").read_text())["init"] == record
+
+
+def test_table1_protocol_warm_starts_the_joint_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """benchmarks/table1.py (issue 15): every row the same CPU-minutes, the joint rows half of them
+    after a half-budget StarNet they start from, and no joint run before that StarNet has finished."""
+    import argparse
+
+    from benchmarks import table1
+
+    args = argparse.Namespace(data=tmp_path / "staged", runs=tmp_path / "runs", cpu_minutes=30.0, minutes=0.0,
+                              recipe="cpu", threads=1, seed=0, device="cpu", batch_size=None, lr=None, size=None,
+                              models=list(table1.MODELS), no_warm_start=False)
+    jobs = {j.name: j for j in table1.table_jobs(args)}
+    assert next(iter(jobs)) == table1.HALF and len(jobs) == 6
+
+    def budget(job: table1.Job) -> float:
+        return float(job.args[job.args.index("--cpu-budget") + 1])
+
+    for name in table1.MODELS:
+        warm = name in table1.JOINT
+        assert jobs[name].after == (table1.HALF if warm else None)
+        assert budget(jobs[name]) + (budget(jobs[table1.HALF]) if warm else 0.0) == 30.0
+        assert ("--init" in jobs[name].args) == warm
+    assert str(args.runs / table1.HALF) in jobs["joint-starnet"].args
+    cold = table1.table_jobs(argparse.Namespace(**{**vars(args), "no_warm_start": True}))
+    assert [j.name for j in cold] == list(table1.MODELS) and all(budget(j) == 30.0 for j in cold)
+
+    # The scheduler: each job records when it starts and ends; the joint job waits for its StarNet
+    # even with a free slot and a later job ready.
+    log = tmp_path / "log"
+
+    def fake(*job_args: str) -> list[str]:
+        name, secs = job_args
+        return [sys.executable, "-c", f"import time; open({str(log)!r}, 'a').write('start {name}\\n'); "
+                f"time.sleep({secs}); open({str(log)!r}, 'a').write('end {name}\\n')"]
+
+    monkeypatch.setattr(table1, "command", fake)
+    table1.run_parallel([table1.Job("half", ["half", "1.5"]), table1.Job("joint", ["joint", "0"], after="half"),
+                         table1.Job("other", ["other", "0"])], at_once=2)
+    events = log.read_text().split("\n")
+    assert events.index("end half") < events.index("start joint")
+    assert events.index("start other") < events.index("end half")
