@@ -16,6 +16,8 @@ future included, so only joint models may read those rows.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 import pyarrow as pa
 
@@ -25,7 +27,7 @@ from pipeline.errors import InputError
 from pipeline.frames import rotate, to_local, wrap
 from pipeline.partitions import RecordingInfo
 from pipeline.vectorize import KINDS, MapChunks, chunk_distances
-from pipeline.windows import Grid, joint_candidates, targets, window_starts
+from pipeline.windows import Grid, Window, joint_candidates, training_windows
 
 
 def sample_id(info: RecordingInfo, t0_step: int, track_id: int) -> str:
@@ -72,19 +74,18 @@ def _neighbour_lists(grid: Grid, t0: int, tgt: np.ndarray, required: list[set[in
     return out, sizes
 
 
-def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: SampleConfig
-                  ) -> tuple[pa.Table | None, pa.Table | None]:
-    """All single-agent samples and joint samples of one recording (None when it has none)."""
-    h = cfg.history
+def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: SampleConfig,
+                  windows: Iterable[Window] | None = None) -> tuple[pa.Table | None, pa.Table | None]:
+    """All single-agent samples and joint samples of one recording (None when it has none), of
+    its training windows unless other ``windows`` are given (``predict``'s inference windows:
+    a future step the grid lacks is stored as 0, and where the future ends the heading and speed
+    at its end are 0)."""
     rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     joints: list[dict[str, list]] = []
-    for start in window_starts(grid, cfg):
-        tgt = targets(grid, start, cfg)
-        if not len(tgt):
-            continue
-        t0 = start + h - 1
+    for window in training_windows(grid, cfg) if windows is None else windows:
+        tgt, t0 = window.targets, window.t0
         t0_step = grid.first_step + t0
-        cands = joint_candidates(grid, start, tgt, cfg)
+        cands = joint_candidates(grid, window.candidate_steps, tgt, cfg)
         slot = {a: k for k, a in enumerate(tgt)}
         required: list[set[int]] = [set() for _ in tgt]
         for group in cands:
@@ -196,8 +197,10 @@ def _tensors(grid: Grid, chunks: MapChunks, tgt: np.ndarray, nbr: np.ndarray, t0
 
     fut_idx = t0[:, None] + np.arange(1, f + 1)[None, :]
     fut = to_local(np.stack([grid.x[tgt[:, None], fut_idx], grid.y[tgt[:, None], fut_idx]], axis=-1), origin, psi0)
+    fut = np.where(grid.present[tgt[:, None], fut_idx][..., None], fut, 0.0)  # an inference window's missing future
     vel = rotate(np.stack([grid.vx[tgt, t0], grid.vy[tgt, t0]], axis=-1)[:, None], psi0)[:, 0]
     end = t0 + f
+    at_end = grid.present[tgt, end]
 
     map_t, n_poly = _map_tensors(chunks, origin, psi0, cfg)
     return {
@@ -205,7 +208,8 @@ def _tensors(grid: Grid, chunks: MapChunks, tgt: np.ndarray, nbr: np.ndarray, t0
         "length": grid.length[tgt], "width": grid.width[tgt], "v0": v_now,
         "x0": origin[:, 0], "y0": origin[:, 1], "psi0": psi0, "vel": vel,
         "past_psi_start": psi_start, "past_v_start": speed[:, 0],
-        "heading_end": wrap(grid.heading[tgt, end] - psi0), "speed_end": np.hypot(grid.vx[tgt, end], grid.vy[tgt, end]),
+        "heading_end": np.where(at_end, wrap(grid.heading[tgt, end] - psi0), 0.0),
+        "speed_end": np.where(at_end, np.hypot(grid.vx[tgt, end], grid.vy[tgt, end]), 0.0),
         "rows": (nbr >= 0).sum(axis=1), "num_polylines": n_poly,
         "neighbour_ids": np.where(nbr >= 0, grid.track_id[safe[..., 0]], -1),
         "tracks": tracks, "actions": actions, "future": fut, "map": map_t,

@@ -171,6 +171,32 @@ def _encode(batch: pa.RecordBatch, arrays: dict[str, np.ndarray], rows: slice, c
     arrays["origin"][rows] = np.stack([batch.column(s).to_numpy() for s in ("x0", "y0", "psi0")], -1)
 
 
+def _meta(count: int, cfg: SampleConfig) -> dict:
+    """What a reader needs of a store's meta.json besides its provenance."""
+    return {"count": count, "version": STORE_VERSION, "scalars": list(SCALARS), "kinds": list(KINDS),
+            "centimetres": True,
+            "config": {k: getattr(cfg, k) for k in ("history", "future", "max_agents", "max_chunks", "chunk_vectors")}}
+
+
+def encode_in_memory(samples: pa.Table, joint: pa.Table | None, cfg: SampleConfig
+                     ) -> tuple[dict, dict[str, np.ndarray], tuple[np.ndarray, np.ndarray] | None]:
+    """(meta, arrays, joint arrays or None) of one samples table (and its joint table) encoded as
+    :func:`build_store` stores them, in memory: what ``predict`` reads windows it cut on the fly
+    through (the same encoding and the same Dataset as training)."""
+    xy_t = _xy_dtype(cfg)
+    sizes = dim_sizes(cfg)
+    n = samples.num_rows
+    arrays = {k: np.zeros(spec.shape(n, sizes), dtype=xy_t if spec.dtype == XY else np.dtype(spec.dtype))
+              for k, spec in LAYOUT.items()}
+    at = 0
+    for batch in samples.to_batches(max_chunksize=2048):
+        _encode(batch, arrays, slice(at, at + batch.num_rows), cfg, xy_t, "inference windows")
+        at += batch.num_rows
+    if joint is None:
+        return _meta(n, cfg), arrays, None
+    return _meta(n, cfg), arrays, _joint_arrays(joint, samples.column("sample_id").to_pylist(), cfg.joint_max_agents)
+
+
 def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
     """(Re)build the store of one split unless current; returns its number of samples."""
     data = Path(data)
@@ -209,12 +235,8 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
             pq.write_table(index, tmp / "index.parquet")
             joints = _build_joint_index(shard_paths(data, split, "joint_samples"), index, cfg.joint_max_agents, tmp)
         (tmp / "meta.json").write_text(json.dumps({
-            "fingerprint": fp, "shards": shards_state(data, split), "count": total, "joint_count": joints,
-            "version": STORE_VERSION,
-            "scalars": list(SCALARS),
-            "kinds": list(KINDS), "centimetres": True, "config": {k: getattr(cfg, k) for k in (
-                "history", "future", "max_agents", "max_chunks", "chunk_vectors")},
-        }, indent=1))
+            "fingerprint": fp, "shards": shards_state(data, split), "joint_count": joints, **_meta(total, cfg)},
+            indent=1))
         if target.exists():
             shutil.rmtree(target)
         tmp.rename(target)
@@ -229,11 +251,21 @@ def _build_joint_index(paths: list[Path], index: pa.Table, k_max: int, out: Path
         return 0
     table = pa.concat_tables([pq.read_table(p, columns=["joint_id", "k", "candidate_sample_ids", "context_index"])
                               for p in paths])
+    rows, context = _joint_arrays(table, index.column("sample_id").to_pylist(), k_max)
+    np.save(out / "joint_rows.npy", rows)
+    np.save(out / "joint_context.npy", context)
+    pq.write_table(table.select(["joint_id", "k"]), out / "joint_index.parquet")
+    return table.num_rows
+
+
+def _joint_arrays(table: pa.Table, sample_ids: list[str], k_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """(joint_rows (J, K_max), joint_context (J, K_max, K_max)) of a joint table whose candidates'
+    samples are ``sample_ids`` (in store row order)."""
     j = table.num_rows
-    row_of = {sid: r for r, sid in enumerate(index.column("sample_id").to_pylist())}
+    row_of = {sid: r for r, sid in enumerate(sample_ids)}
     rows = np.full((j, k_max), -1, dtype=np.int32)
     context = np.full((j, k_max, k_max), -1, dtype=np.int16)
-    columns = (table.column(c).to_pylist() for c in table.column_names)
+    columns = (table.column(c).to_pylist() for c in ("joint_id", "k", "candidate_sample_ids", "context_index"))
     for n, (jid, k, sids, ctx) in enumerate(zip(*columns, strict=True)):
         missing = [s for s in sids if s not in row_of]
         if missing or k > k_max:
@@ -242,10 +274,7 @@ def _build_joint_index(paths: list[Path], index: pa.Table, k_max: int, out: Path
             raise InputError(f"joint sample {jid}", problem)
         rows[n, :k] = [row_of[s] for s in sids]
         context[n, :k, :k] = np.asarray(ctx, dtype=np.int16).reshape(k, k)
-    np.save(out / "joint_rows.npy", rows)
-    np.save(out / "joint_context.npy", context)
-    pq.write_table(table.select(["joint_id", "k"]), out / "joint_index.parquet")
-    return j
+    return rows, context
 
 
 def open_joint(path: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -1,11 +1,15 @@
 """Windows, prediction targets and joint candidate sets of one recording (DESIGN 2, 5).
 
 Everything works on a dense (agent x step) grid of the recording, so a window's targets and
-their pairwise distances are array operations.
+their pairwise distances are array operations. Two rules cut windows: training windows
+(``sample``: targets present on the whole window, candidates chosen over it, future included)
+and inference windows (``predict``: targets present on the past, candidates chosen over the
+past alone, since there may be no future).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,11 +74,11 @@ def targets(grid: Grid, start: int, cfg: SampleConfig) -> np.ndarray:
     return np.flatnonzero(full & grid.is_vehicle)
 
 
-def joint_candidates(grid: Grid, start: int, tgt: np.ndarray, cfg: SampleConfig) -> list[np.ndarray]:
+def joint_candidates(grid: Grid, steps: slice, tgt: np.ndarray, cfg: SampleConfig) -> list[np.ndarray]:
     """For each virtual ego in ``tgt``: itself plus the targets that come within d_joint of it at
-    any step of the window, ordered by that minimum distance, at most K_max (DESIGN 5)."""
-    sl = slice(start, start + cfg.window)
-    xy = np.stack([grid.x[tgt, sl], grid.y[tgt, sl]], axis=-1)  # (T, W, 2)
+    any of the grid ``steps`` (a training window's, or an inference window's past), ordered by
+    that minimum distance, at most K_max (DESIGN 5)."""
+    xy = np.stack([grid.x[tgt, steps], grid.y[tgt, steps]], axis=-1)  # (T, W, 2)
     d = np.linalg.norm(xy[:, None] - xy[None], axis=-1).min(axis=-1)  # (T, T)
     out = []
     for i in range(len(tgt)):
@@ -83,3 +87,33 @@ def joint_candidates(grid: Grid, start: int, tgt: np.ndarray, cfg: SampleConfig)
         order = np.concatenate([[i], close[np.argsort(d[i, close], kind="stable")]])[: cfg.joint_max_agents]
         out.append(tgt[order])
     return out
+
+
+@dataclass(frozen=True)
+class Window:
+    """One t0 of a recording: its grid index, its targets (agent indices) and the grid steps
+    over which joint candidates are chosen."""
+
+    t0: int
+    targets: np.ndarray
+    candidate_steps: slice
+
+
+def training_windows(grid: Grid, cfg: SampleConfig) -> Iterator[Window]:
+    """``sample``'s windows: every stride, targets on the whole window (DESIGN 2)."""
+    for start in window_starts(grid, cfg):
+        tgt = targets(grid, start, cfg)
+        if len(tgt):
+            yield Window(start + cfg.history - 1, tgt, slice(start, start + cfg.window))
+
+
+def inference_windows(grid: Grid, cfg: SampleConfig, every: int) -> Iterator[Window]:
+    """``predict``'s windows: t0 every ``every`` steps from the first with a whole past (the
+    training windows' t0s when ``every`` is the stride); targets are the vehicles present on all
+    H past steps, future or not."""
+    h = cfg.history
+    for t0 in range(h - 1, grid.steps, every):
+        past = slice(t0 - h + 1, t0 + 1)
+        tgt = np.flatnonzero(grid.present[:, past].all(axis=1) & grid.is_vehicle)
+        if len(tgt):
+            yield Window(t0, tgt, past)
