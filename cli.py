@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from model.config import Recipe
 
 #: The commands in the order a user runs them (click would sort them by name).
-PIPELINE_ORDER = ("simulate", "prepare", "sample", "query", "fit", "evaluate", "plot", "demo")
+PIPELINE_ORDER = ("simulate", "prepare", "sample", "query", "fit", "evaluate", "predict", "plot", "demo")
 
 
 def _flags_read_as_flags(command: typer.core.TyperCommand | TyperGroup, ctx: typer.Context) -> None:
@@ -442,6 +442,46 @@ def evaluate(
     sys.stdout.write(format_table(split, results) + "\n")
     if json_out is not None:
         json_out.write_text(json.dumps({"split": split, "results": results}, indent=1))
+
+
+@app.command()
+def predict(
+    run: Path = typer.Argument(..., help="A `starnet fit` run folder."),
+    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder (`starnet prepare`)."),
+    out: Path | None = typer.Option(None, "--out", help="Predictions folder (default: DATA/predictions; the "
+                                    "run's name is its run= partition)."),
+    split: str = typer.Option("val", "--split", help="Recordings of this split (all: every split)."),
+    recording: str | None = typer.Option(None, "--recording", help="Only this recording (any split)."),
+    every: int = typer.Option(0, "--every", help="Steps between t0s (0: the sampling stride, 15 = 1.5 s)."),
+    batch_size: int = typer.Option(256, "--batch-size", help="Samples per forward pass (joint runs: a quarter "
+                                   "as many scenes)."),
+    threads: int = typer.Option(1, "--threads", help="CPU threads of torch (0: one per core)."),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+) -> None:
+    """Predict every vehicle with a whole past, future or not, into a `predictions` table (map frame).
+
+    At each t0 (every --every steps) every vehicle present on all 25 past steps is predicted, with
+    its neighbours and map cut as `sample` cuts them; joint runs predict each virtual ego's
+    candidate set (chosen over the past). One Parquet file per recording, hive-partitioned
+    (run, dataset, location); `starnet query` reads it as the `predictions` view. A rerun (or a
+    run after a kill) predicts only what is missing or stale.
+
+    Examples:
+
+      starnet predict runs/starnet --data staged
+
+      starnet predict runs/joint --data staged --recording 004 --every 5
+
+      starnet query "SELECT location, count(*) FROM predictions GROUP BY ALL" --data staged
+    """
+    _use_threads(threads)
+    from model.predictions import PredictSettings, predict_recordings
+
+    settings = PredictSettings(None if split == "all" else split, recording, every, batch_size, device)
+    report = predict_recordings(run, data, out, settings)
+    rate = report.targets / report.seconds if report.seconds else 0.0
+    console.print(f"{report.recordings} recordings predicted ({report.current} already current): {report.targets} "
+                  f"targets, {report.rows} rows, {rate:.0f} targets/s -> {report.out}")
 
 
 @app.command()

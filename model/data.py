@@ -30,10 +30,18 @@ class StoreDataset(Dataset):
     knowledge of the future) are padding unless ``joint_rows``; only joint models read them.
     """
 
-    def __init__(self, path: Path, joint_rows: bool = False) -> None:
-        self.meta, self.arrays = open_store(path)
-        self.kinds = len(self.meta["kinds"])
+    def __init__(self, path: Path | None, joint_rows: bool = False) -> None:
+        if path is not None:
+            self.meta, self.arrays = open_store(path)
+            self.kinds = len(self.meta["kinds"])
         self.joint_rows = joint_rows
+
+    @classmethod
+    def from_arrays(cls, meta: dict, arrays: dict[str, np.ndarray], joint_rows: bool = False) -> StoreDataset:
+        """A Dataset over arrays encoded in memory (pipeline.tensor_store.encode_in_memory)."""
+        ds = cls(None, joint_rows)
+        ds.meta, ds.arrays, ds.kinds = meta, arrays, len(meta["kinds"])
+        return ds
 
     def __len__(self) -> int:
         return int(self.meta["count"])
@@ -86,10 +94,21 @@ class JointStoreDataset(Dataset):
     """Joint scenes of one split's store: an item is a scene, a batch the flat list of its
     candidates' rows (see :mod:`model.joint`) with ``scene``, ``cand``, ``context``, ``joint_k``."""
 
-    def __init__(self, path: Path) -> None:
-        self.rows_ds = StoreDataset(path, joint_rows=True)
-        self.rows, self.context = open_joint(path)
-        self.k = (self.rows >= 0).sum(axis=1)
+    def __init__(self, path: Path | None) -> None:
+        if path is not None:
+            self.rows_ds = StoreDataset(path, joint_rows=True)
+            self.rows, self.context = open_joint(path)
+            self.k = (self.rows >= 0).sum(axis=1)
+
+    @classmethod
+    def from_arrays(cls, meta: dict, arrays: dict[str, np.ndarray], joint: tuple[np.ndarray, np.ndarray]
+                    ) -> JointStoreDataset:
+        """Joint scenes over arrays encoded in memory (pipeline.tensor_store.encode_in_memory)."""
+        ds = cls(None)
+        ds.rows_ds = StoreDataset.from_arrays(meta, arrays, joint_rows=True)
+        ds.rows, ds.context = joint
+        ds.k = (ds.rows >= 0).sum(axis=1)
+        return ds
 
     def __len__(self) -> int:
         return len(self.rows)

@@ -48,8 +48,13 @@ class ActionDecoder(nn.Module):
         return to_positions(actions, scalars), logits, actions
 
 
+def kinematic_start(scalars: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(v0, lr) (B, 1) each, what the kinematic layer starts each target from: its speed at t0
+    and lr = length / 2 (at least 0.5 m)."""
+    return scalars[:, V0][:, None], (scalars[:, LENGTH] / 2).clamp(min=0.5)[:, None]
+
+
 def to_positions(actions: torch.Tensor, scalars: torch.Tensor) -> torch.Tensor:
     """The kinematic layer: (B, m, F, 2) actions -> positions from each target's v0, lr = length / 2."""
-    v0 = scalars[:, V0][:, None]
-    lr = (scalars[:, LENGTH] / 2).clamp(min=0.5)[:, None]
+    v0, lr = kinematic_start(scalars)
     return rollout(v0, actions, lr)

@@ -33,3 +33,14 @@ def rollout(v0: torch.Tensor, actions: torch.Tensor, lr: torch.Tensor, dt: float
     heading = psi + beta
     vel = torch.stack([v * torch.cos(heading), v * torch.sin(heading)], dim=-1) * dt
     return torch.cumsum(vel, dim=-2)
+
+
+def states(v0: torch.Tensor, actions: torch.Tensor, lr: torch.Tensor, dt: float = DT
+           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Speed (..., T) and body heading (..., T) after each of the T actions, by the same Euler
+    steps as :func:`rollout` (heading in the local frame, radians)."""
+    a, steer = actions[..., 0], actions[..., 1]
+    beta = torch.atan(0.5 * torch.tan(steer))
+    v_before = v0[..., None] + dt * (torch.cumsum(a, dim=-1) - a)
+    yaw_rate = v_before / lr[..., None] * torch.sin(beta) * dt
+    return v_before + dt * a, torch.cumsum(yaw_rate, dim=-1)

@@ -24,19 +24,33 @@ from pipeline.tensor_store import decoded, scalar
 @dataclass
 class ScenePrediction:
     """Every candidate row of some joint scenes: positions (R, m, F, 2), mode probabilities
-    (R, m), store row, scene (position in the scenes asked for) and candidate slot (0: the ego)."""
+    (R, m), actions (R, m, F, 2; F = 0 for a model without the kinematic layer), store row, scene
+    (position in the scenes asked for) and candidate slot (0: the ego)."""
 
     pos: np.ndarray
     probs: np.ndarray
+    actions: np.ndarray
     row: np.ndarray
     scene: np.ndarray
     cand: np.ndarray
 
 
-def _forward(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, size: int, device: str, label: str | None,
-             unit: str) -> Iterator[tuple[int, dict[str, torch.Tensor], torch.Tensor, torch.Tensor]]:
-    """(offset, batch, positions, mode probabilities) for ``size``-item batches of ``indices`` in
-    eval mode, under a progress bar when ``label`` is given (a whole split takes minutes on a CPU)."""
+@dataclass
+class BatchOutput:
+    """One batch's answer: its offset in the indices asked for, the batch, positions (B, m, F, 2),
+    mode probabilities (B, m) and actions (B, m, F, 2; F = 0 without the kinematic layer)."""
+
+    start: int
+    batch: dict[str, torch.Tensor]
+    pos: torch.Tensor
+    probs: torch.Tensor
+    actions: torch.Tensor
+
+
+def forward_batches(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, size: int, device: str,
+                    label: str | None, unit: str) -> Iterator[BatchOutput]:
+    """The model's answers for ``size``-item batches of ``indices`` in eval mode, under a progress
+    bar when ``label`` is given (a whole split takes minutes on a CPU)."""
     model.eval()
     with torch.inference_mode(), progress_bar(transient=True, disable=label is None) as bar:
         task = bar.add_task(label or "", total=len(indices), rate="")
@@ -44,8 +58,8 @@ def _forward(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, size: int
         for start in range(0, len(indices), size):
             batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + size].tolist()).items()}
             with inference_kernels(len(batch["future"]), device):
-                pos, logits, _ = model(batch)
-            yield start, batch, pos, torch.softmax(logits, dim=-1)
+                pos, logits, actions = model(batch)
+            yield BatchOutput(start, batch, pos, torch.softmax(logits, dim=-1), actions)
             done = min(start + size, len(indices))
             bar.update(task, completed=done, rate=human_rate(done, time.perf_counter() - t0, unit))
 
@@ -55,9 +69,10 @@ def predict_scenes(model: torch.nn.Module, ds: JointStoreDataset, scenes: np.nda
     """All agents of the given joint scenes in one pass: the ego rows answer the per-agent
     metrics and the whole scenes the joint ones, so an evaluation predicts each scene once
     (``label``: show a progress bar)."""
-    parts = [(pos.cpu().numpy(), probs.cpu().numpy(), batch["row"].cpu().numpy(), batch["scene"].cpu().numpy() + start,
-              batch["cand"].cpu().numpy())
-             for start, batch, pos, probs in _forward(model, ds, scenes, batch_scenes, device, label, "scenes")]
+    parts = [(out.pos.cpu().numpy(), out.probs.cpu().numpy(), out.actions.cpu().numpy(),
+              out.batch["row"].cpu().numpy(), out.batch["scene"].cpu().numpy() + out.start,
+              out.batch["cand"].cpu().numpy())
+             for out in forward_batches(model, ds, scenes, batch_scenes, device, label, "scenes")]
     return ScenePrediction(*(np.concatenate(column) for column in zip(*parts, strict=True)))
 
 
@@ -70,8 +85,8 @@ def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size
         out = predict_scenes(model, ds, indices, max(1, batch_size // 4), device, label)  # ~4 rows a scene
         ego = out.cand == 0
         return out.pos[ego], out.probs[ego]
-    parts = [(pos.cpu().numpy(), probs.cpu().numpy())
-             for _, _, pos, probs in _forward(model, ds, indices, batch_size, device, label, "samples")]
+    parts = [(out.pos.cpu().numpy(), out.probs.cpu().numpy())
+             for out in forward_batches(model, ds, indices, batch_size, device, label, "samples")]
     return np.concatenate([p for p, _ in parts]), np.concatenate([q for _, q in parts])
 
 

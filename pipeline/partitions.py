@@ -2,6 +2,7 @@
 
     DATA/<table>/dataset=<dataset>/location=<location>/<name>.parquet               prepare's tables
     DATA/<table>/dataset=<dataset>/location=<location>/split=<split>/<name>.parquet  sample's tables
+    DATA/predictions/run=<run>/dataset=<dataset>/location=<location>/<name>.parquet  predict's table
 
 The ``key=value`` folder levels are what DuckDB's and polars' hive partitioning read back as
 columns (``starnet query``, the sampler's recordings listing), so a file's partition is part of
@@ -28,11 +29,13 @@ class Partition:
     dataset: str
     location: str
     split: str | None = None
+    run: str | None = None  # predictions: the trained run's name
 
     @property
     def folder(self) -> str:
         """The folder, relative to the data folder (POSIX separators, as manifests record it)."""
-        levels = [self.table, f"dataset={self.dataset}", f"location={self.location}"]
+        levels = [self.table, *([f"run={self.run}"] if self.run is not None else []), f"dataset={self.dataset}",
+                  f"location={self.location}"]
         if self.split is not None:
             levels.append(f"split={self.split}")
         return "/".join(levels)
@@ -46,7 +49,7 @@ class Partition:
         """The partition of a file under ``root`` (a staged table's file)."""
         table, *levels = Path(path).relative_to(root).parts[:-1]
         keys = dict(level.split("=", 1) for level in levels)
-        return cls(table, keys["dataset"], keys["location"], keys.get("split"))
+        return cls(table, keys["dataset"], keys["location"], keys.get("split"), keys.get("run"))
 
 
 @dataclass(frozen=True)

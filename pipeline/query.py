@@ -22,6 +22,7 @@ TABLES = {
     "lanelets": ("lanelets", True),
     "samples": ("samples", False),
     "joint_samples": ("joint_samples", False),
+    "predictions": ("predictions", False),  # starnet predict: one run per run= partition
 }
 
 

@@ -29,15 +29,17 @@ from pipeline.progress import human_rate, progress_bar
 from pipeline.samples import build_samples
 from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, stamp_files, write_parquet
 from pipeline.tensor_store import build_store, shard_paths, store_dir
-from pipeline.vectorize import KINDS, vectorize
-from pipeline.windows import build_grid
+from pipeline.vectorize import KINDS, MapChunks, vectorize
+from pipeline.windows import Grid, build_grid
 
 SAMPLES_MANIFEST = "_samples_manifest.json"
 SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
-class _Job:
+class RecordingJob:
+    """One staged recording: where it belongs, its steps, its tracks and its location's map."""
+
     info: RecordingInfo
     first_step: int
     last_step: int
@@ -82,15 +84,21 @@ def check_staged(data: Path) -> None:
                                           f"{expected}): rerun 'starnet prepare'")
 
 
-def _run(job: _Job, root: Path, cfg: SampleConfig, data: Path) -> dict:
-    """One recording's shards under ``root``; its counts and its inputs' stamps (taken first)."""
-    stamps = stamp_files(job.inputs(data))
+def load_recording(job: RecordingJob, cfg: SampleConfig, extra_steps: int = 0) -> tuple[Grid, MapChunks]:
+    """A recording's dense grid (``extra_steps`` absent steps after its last: room for a future
+    that an inference window near the end lacks) and its location's map chunks."""
     tracks = pl.read_parquet(job.tracks)
     pol = pl.read_parquet(job.polylines)
     chunks = vectorize([np.column_stack([x, y]) for x, y in zip(pol["x"].to_list(), pol["y"].to_list(), strict=True)],
                        [KINDS.index(k) for k in pol["kind"]], pol["polyline_id"].to_list(),
                        cfg.vector_length_m, cfg.chunk_vectors)
-    grid = build_grid(tracks, job.first_step, job.last_step)
+    return build_grid(tracks, job.first_step, job.last_step + extra_steps), chunks
+
+
+def _run(job: RecordingJob, root: Path, cfg: SampleConfig, data: Path) -> dict:
+    """One recording's shards under ``root``; its counts and its inputs' stamps (taken first)."""
+    stamps = stamp_files(job.inputs(data))
+    grid, chunks = load_recording(job, cfg)
     table, joint = build_samples(grid, chunks, job.info, cfg)
     single_out, joint_out = job.outputs()
     n = 0 if table is None else table.num_rows
@@ -116,7 +124,7 @@ def sample(data: Path, joint: bool = False, split: str = "all", workers: int | N
         return _sample(data, joint, split, workers, cfg or SampleConfig())
 
 
-def _jobs(data: Path, joint: bool) -> list[_Job]:
+def recording_jobs(data: Path, joint: bool = False) -> list[RecordingJob]:
     """One job per staged recording (every split)."""
     recs = pl.read_parquet(data / "recordings" / "**" / "*.parquet", hive_partitioning=True)
     jobs = []
@@ -127,16 +135,16 @@ def _jobs(data: Path, joint: bool) -> list[_Job]:
             if not p.is_file():
                 raise InputError(p, "missing staged file (rerun 'starnet prepare')")
         info = RecordingInfo(r["dataset"], r["location"], r["recording"], r["split"])
-        jobs.append(_Job(info, r["first_step"], r["last_step"], trk, pol, joint))
+        jobs.append(RecordingJob(info, r["first_step"], r["last_step"], trk, pol, joint))
     return jobs
 
 
-def _outputs(job: _Job, joint: bool) -> tuple[str, ...]:
+def _outputs(job: RecordingJob, joint: bool) -> tuple[str, ...]:
     single, joint_out = job.outputs()
     return (single, joint_out) if joint else (single,)
 
 
-def _run_all(todo: list[_Job], data: Path, staging: StagingArea, chash: str, workers: int | None,
+def _run_all(todo: list[RecordingJob], data: Path, staging: StagingArea, chash: str, workers: int | None,
              cfg: SampleConfig, report: SampleReport) -> None:
     """Sample ``todo`` into the staging area, recording each finished job in its manifest."""
     t0 = time.perf_counter()
@@ -159,7 +167,7 @@ def _run_all(todo: list[_Job], data: Path, staging: StagingArea, chash: str, wor
             bar.update(task, advance=1, rate=human_rate(done, time.perf_counter() - t0, "samples"))
 
 
-def _prune(data: Path, jobs: list[_Job], manifest: Manifest, chash: str) -> list[str]:
+def _prune(data: Path, jobs: list[RecordingJob], manifest: Manifest, chash: str) -> list[str]:
     """Delete every shard that no current recording produces, or whose entry is not current (a
     joint shard left from an earlier ``--joint`` run whose tracks changed since)."""
     expected = {o: job for job in jobs for o in job.outputs()}
@@ -179,7 +187,7 @@ def _sample(data: Path, joint: bool, split: str, workers: int | None, cfg: Sampl
     t0 = time.perf_counter()
     for folder in ("samples", "joint_samples", "store"):
         remove_stale_temporaries(data / folder)
-    every = _jobs(data, joint)
+    every = recording_jobs(data, joint)
     jobs = [j for j in every if split in ("all", j.info.split)]
     chash = config_hash(cfg, schema_version=SAMPLE_SCHEMA_VERSION)
     manifest, staging = Manifest(data, SAMPLES_MANIFEST), StagingArea(data, SAMPLES_MANIFEST)

@@ -13,7 +13,7 @@ from torch_geometric.nn import GATConv
 from model.config import SIZES
 from model.cpu_kernels import inference_kernels
 from model.decoder import LENGTH, V0, ActionDecoder
-from model.kinematics import bound_actions, rollout
+from model.kinematics import bound_actions, rollout, states
 from model.stargraph import StarGAT
 from model.starnet import POS_SCALE, StarNet, track_features
 from pipeline import kinematics
@@ -62,9 +62,13 @@ def test_torch_rollout_matches_numpy_reference() -> None:
     steer = rng.normal(0, 0.2, (4, 3, 30))
     v0 = rng.uniform(0, 15, (4, 1))
     lr = rng.uniform(1.5, 3.0, (4, 1))
-    ref = kinematics.rollout(0.0, 0.0, 0.0, v0, a, steer, lr)[..., :2]
+    full = kinematics.rollout(0.0, 0.0, 0.0, v0, a, steer, lr)
     ours = rollout(torch.tensor(v0), torch.tensor(np.stack([a, steer], -1)), torch.tensor(lr))
-    np.testing.assert_allclose(ours.numpy(), ref, atol=1e-9)
+    np.testing.assert_allclose(ours.numpy(), full[..., :2], atol=1e-9)
+    # The speed and heading after each step (what `starnet predict` writes beside positions).
+    speed, heading = states(torch.tensor(v0), torch.tensor(np.stack([a, steer], -1)), torch.tensor(lr))
+    np.testing.assert_allclose(speed.numpy(), full[..., 3], atol=1e-9)
+    np.testing.assert_allclose(heading.numpy(), full[..., 2], atol=1e-9)
 
 
 def test_bounded_actions_never_leave_their_bounds() -> None:

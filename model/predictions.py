@@ -1,0 +1,192 @@
+"""``starnet predict``: a trained run's predictions for staged recordings, in the map frame.
+
+Per recording, in named steps: cut its inference windows (pipeline.predictions: the sampler's
+code, past only), encode them as the tensor store does, in memory, run the model over them
+(single-agent runs: every target; joint runs: every virtual ego's candidate set), and write the
+``predictions`` table (pipeline.predictions.PREDICTIONS_SCHEMA) atomically, one file per
+recording. A manifest records what each file was made from (the run's weights, the recording's
+staged files, the settings), so a rerun, or a run after a kill, predicts only what is missing or
+stale.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import torch
+
+from model.data import JointStoreDataset, StoreDataset
+from model.decoder import kinematic_start
+from model.kinematics import states
+from model.predict import forward_batches, predict_scenes
+from model.registry import JOINT
+from model.run import RunConfig, load_run
+from pipeline.config import DT, SAMPLE_SCHEMA_VERSION, SampleConfig, config_hash
+from pipeline.errors import InputError
+from pipeline.lock import folder_lock
+from pipeline.predictions import Forecast, InferenceWindows, cut_windows, partition, predictions_table
+from pipeline.progress import human_rate, progress_bar
+from pipeline.sampler import RecordingJob, check_staged, recording_jobs
+from pipeline.store import Inputs, Manifest, remove_stale_temporaries, stamp_files, write_parquet
+from pipeline.tensor_store import encode_in_memory
+
+MANIFEST = "_predictions_manifest.json"
+
+
+@dataclass(frozen=True)
+class PredictSettings:
+    """What ``starnet predict`` was asked for besides the run and the data."""
+
+    split: str | None = "val"  # None: every split
+    recording: str | None = None  # one recording's name (any split)
+    every: int = 0  # steps between t0s (0: the sampling stride)
+    batch_size: int = 256  # samples (or, for joint runs, a quarter as many scenes) per forward pass
+    device: str = "cpu"
+
+
+@dataclass
+class PredictReport:
+    out: Path
+    recordings: int = 0  # predicted now
+    current: int = 0  # already current, skipped
+    targets: int = 0  # (target, t0) pairs predicted now
+    rows: int = 0  # predictions rows written now
+    seconds: float = 0.0
+    files: list[str] = field(default_factory=list)
+
+
+def predict_recordings(run: Path, data: Path, out: Path | None = None,
+                       settings: PredictSettings = PredictSettings()) -> PredictReport:
+    """Predict every chosen staged recording with ``run`` into ``out`` (default
+    DATA/predictions); see the module docstring."""
+    t_start = time.perf_counter()
+    data, run = Path(data), Path(run)
+    check_staged(data)
+    model, config = load_run(run, settings.device)
+    cfg = SampleConfig()
+    _check_fits(config, cfg, run)
+    every = settings.every or cfg.stride
+    if every < 1:
+        raise InputError("--every", f"must be at least 1 step, not {every}")
+    out = Path(out) if out is not None else data / "predictions"
+    jobs = _chosen(recording_jobs(data), settings, data)
+    chash = _config_hash(run, cfg, every, config)
+    report = PredictReport(out)
+    with folder_lock(out, "predict"):
+        remove_stale_temporaries(out)
+        manifest = Manifest(out, MANIFEST)
+        todo = [j for j in jobs if not manifest.is_current(_file(run, j), chash, _inputs(j, data), empty_ok=True)]
+        report.current = len(jobs) - len(todo)
+        with progress_bar() as bar:
+            task = bar.add_task(f"predict {run.name}", total=len(todo), rate="")
+            for job in todo:
+                stamps = stamp_files(_inputs(job, data))
+                table = _predict_one(model, config, job, cfg, every, settings)
+                rel = _file(run, job)
+                if table is not None:
+                    write_parquet(table, out / rel, cfg.row_group_bytes)
+                    report.files.append(rel)
+                else:
+                    (out / rel).unlink(missing_ok=True)
+                rows = 0 if table is None else table.num_rows
+                manifest.record(rel, chash, stamps, meta={"rows": rows})
+                manifest.save()
+                report.recordings += 1
+                report.rows += rows
+                report.targets += rows // (config.model_config.modes * cfg.future)
+                bar.update(task, advance=1, rate=human_rate(report.targets, time.perf_counter() - t_start, "targets"))
+    report.seconds = time.perf_counter() - t_start
+    return report
+
+
+def _check_fits(config: RunConfig, cfg: SampleConfig, run: Path) -> None:
+    """The run reads windows of this starnet's sampling config."""
+    mc = config.model_config
+    for name, theirs, ours in (("history", mc.history, cfg.history), ("future", mc.future, cfg.future)):
+        if theirs != ours:
+            raise InputError(run / "config.json", f"the run's model reads {name} = {theirs} steps, this starnet's "
+                                                  f"windows have {ours}: train the run again on this data")
+
+
+def _chosen(jobs: list[RecordingJob], settings: PredictSettings, data: Path) -> list[RecordingJob]:
+    if settings.recording is not None:
+        chosen = [j for j in jobs if j.info.recording == settings.recording]
+        if not chosen:
+            names = ", ".join(sorted({j.info.recording for j in jobs})[:8])
+            raise InputError(settings.recording, f"no staged recording of that name in {data} (some: {names})")
+        return chosen
+    chosen = [j for j in jobs if settings.split is None or j.info.split == settings.split]
+    if not chosen:
+        splits = ", ".join(sorted({j.info.split for j in jobs}))
+        raise InputError(settings.split, f"no staged recording in this split (splits here: {splits})")
+    return chosen
+
+
+def _file(run: Path, job: RecordingJob) -> str:
+    """The recording's predictions file, relative to the predictions folder."""
+    return partition(run.name, job).split("/", 1)[1]
+
+
+def _inputs(job: RecordingJob, data: Path) -> Inputs:
+    return Inputs(data, (job.tracks, job.polylines))
+
+
+def _config_hash(run: Path, cfg: SampleConfig, every: int, config: RunConfig) -> str:
+    """What a predictions file depends on besides its recording: the weights, windows and model."""
+    weights = hashlib.sha256((run / "best.pt").read_bytes()).hexdigest()
+    return config_hash(cfg, schema_version=SAMPLE_SCHEMA_VERSION) + hashlib.sha256(
+        f"{weights}:{every}:{config.model}:{config.model_config}".encode()).hexdigest()[:12]
+
+
+def _predict_one(model: torch.nn.Module, config: RunConfig, job: RecordingJob, cfg: SampleConfig, every: int,
+                 settings: PredictSettings) -> pa.Table | None:
+    """One recording's predictions table (None: it has no target with a whole past)."""
+    windows = cut_windows(job, cfg, every)
+    if windows.samples is None:
+        return None
+    joint = config.model in JOINT
+    meta, arrays, joint_arrays = encode_in_memory(windows.samples, windows.joint if joint else None, cfg)
+    if joint:
+        return _joint_table(model, JointStoreDataset.from_arrays(meta, arrays, joint_arrays), windows, arrays,
+                            settings)
+    forecast, origin = _forecast(model, StoreDataset.from_arrays(meta, arrays), np.arange(len(windows.samples)),
+                                 settings), arrays["origin"]
+    return predictions_table(windows.samples, origin, windows.truth, forecast)
+
+
+def _forecast(model: torch.nn.Module, ds: StoreDataset, indices: np.ndarray, settings: PredictSettings) -> Forecast:
+    parts = []
+    for out in forward_batches(model, ds, indices, settings.batch_size, settings.device, None, "samples"):
+        speed, heading = speed_heading(out.pos, out.actions, out.batch["scalars"])
+        parts.append((out.pos.cpu().numpy(), out.probs.cpu().numpy(), speed.cpu().numpy(), heading.cpu().numpy()))
+    return Forecast(*(np.concatenate(column) for column in zip(*parts, strict=True)))
+
+
+def _joint_table(model: torch.nn.Module, ds: JointStoreDataset, windows: InferenceWindows,
+                 arrays: dict[str, np.ndarray], settings: PredictSettings) -> pa.Table:
+    """Every candidate row of every joint scene, with its scene's id and the scene's common modes."""
+    scenes = predict_scenes(model, ds, np.arange(len(ds)), max(1, settings.batch_size // 4), settings.device)
+    scalars = torch.from_numpy(np.asarray(arrays["scalars"][scenes.row]))
+    speed, heading = speed_heading(torch.from_numpy(scenes.pos), torch.from_numpy(scenes.actions), scalars)
+    scene_ids = windows.joint.column("joint_id").to_numpy(zero_copy_only=False)[scenes.scene].tolist()
+    forecast = Forecast(scenes.pos, scenes.probs, speed.numpy(), heading.numpy(), scene_ids)
+    rows = pa.array(scenes.row)
+    return predictions_table(windows.samples.take(rows), np.asarray(arrays["origin"][scenes.row]),
+                             windows.truth[scenes.row], forecast)
+
+
+def speed_heading(pos: torch.Tensor, actions: torch.Tensor, scalars: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Speed (B, m, F) and local heading (B, m, F) after each step: the kinematic layer's states
+    from the actions; for a model without it (``mlp-xy``: no actions), from the positions'
+    steps (their direction; the last direction held while standing)."""
+    if actions.shape[-2]:
+        v0, lr = kinematic_start(scalars)
+        return states(v0, actions, lr)
+    steps = torch.diff(pos, dim=-2, prepend=torch.zeros_like(pos[..., :1, :]))
+    heading = torch.atan2(steps[..., 1], steps[..., 0])
+    return steps.norm(dim=-1) / DT, heading
