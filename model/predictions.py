@@ -67,9 +67,9 @@ def predict_recordings(run: Path, data: Path, out: Path | None = None,
     t_start = time.perf_counter()
     data, run = Path(data), Path(run)
     check_staged(data)
-    model, config = load_run(run, settings.device)
     cfg = SampleConfig()
-    _check_fits(config, cfg, run)
+    _check_fits(RunConfig.load(run), cfg, run)  # before the weights: their shapes follow the history
+    model, config = load_run(run, settings.device)
     every = settings.every or cfg.stride
     if every < 1:
         raise InputError("--every", f"must be at least 1 step, not {every}")

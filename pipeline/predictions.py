@@ -33,7 +33,7 @@ PREDICTIONS_SCHEMA = pa.schema([
     ("t0_step", pa.int32()), ("t0_s", pa.float64()),  # the recording's 10 Hz step at t0, and its time
     ("scene_id", pa.string()),  # joint runs: the joint scene (its virtual ego's); NULL for single-agent runs
     ("mode", pa.int8()),  # 0..m-1; in a joint scene one index is one joint future of all its agents
-    ("probability", pa.float32()),  # the mode's probability (a joint scene's modes share them)
+    ("probability", pa.float32()),  # the agent's probability of this mode
     ("step", pa.int8()), ("time_s", pa.float64()),  # 1..F after t0, and its time
     ("x", pa.float64()), ("y", pa.float64()),  # predicted position, map frame (m)
     ("heading", pa.float32()), ("speed", pa.float32()),  # from the kinematic layer: rad (map frame), m/s

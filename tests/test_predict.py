@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +14,9 @@ import pytest
 
 from model.config import TrainConfig
 from model.evaluate import evaluate_run
-from model.predictions import predict_recordings
+from model.predictions import PredictSettings, predict_recordings
 from model.train import fit
+from pipeline.errors import InputError
 from pipeline.query import run_query
 from tests.fakes import CHEAP
 
@@ -79,3 +83,57 @@ def test_predictions_score_as_evaluate_does_and_cover_targets_without_a_future(d
         assert row["minFDE3"] == pytest.approx(reference[f"inD/{row['location']}"]["minFDE"], abs=2e-3)
     overall = float((ours["minFDE3"] * ours["targets"]).sum() / ours["targets"].sum())
     assert overall == pytest.approx(reference["overall"]["minFDE"], abs=2e-3)
+
+
+def test_predict_resumes_and_redoes_what_is_stale(data: Path, trained: Path, tmp_path: Path) -> None:
+    out = tmp_path / "pred"
+    first = predict_recordings(trained, data, out, PredictSettings(split=None))
+    assert first.recordings == 2 and first.current == 0  # both recordings (train and val)
+    files = sorted(out.rglob("*.parquet"))
+    before = {p: p.read_bytes() for p in files}
+    again = predict_recordings(trained, data, out, PredictSettings(split=None))
+    assert (again.recordings, again.current) == (0, 2)
+    files[0].unlink()  # a lost file (or a kill before it landed) is predicted again, the same bytes
+    third = predict_recordings(trained, data, out, PredictSettings(split=None))
+    assert (third.recordings, third.current) == (1, 1) and files[0].read_bytes() == before[files[0]]
+    # Other t0s are other predictions: every recording is redone.
+    fourth = predict_recordings(trained, data, out, PredictSettings(split=None, every=5))
+    assert fourth.recordings == 2 and fourth.targets > 2.5 * first.targets
+    assert not list(out.rglob(".tmp*")) and not list(out.rglob("*.tmp"))
+
+
+def test_predict_refuses_in_one_line(data: Path, trained: Path, tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="no staged recording of that name"):
+        predict_recordings(trained, data, tmp_path / "a", PredictSettings(recording="nope"))
+    with pytest.raises(InputError, match="no staged recording in this split"):
+        predict_recordings(trained, data, tmp_path / "b", PredictSettings(split="test"))
+    # A run whose model reads another history than this starnet's windows.
+    other = tmp_path / "other"
+    shutil.copytree(trained, other)
+    config = json.loads((other / "config.json").read_text())
+    config["model_config"]["history"] = 20
+    (other / "config.json").write_text(json.dumps(config))
+    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "predict", str(other), "--data", str(data),
+                           "--out", str(tmp_path / "c")], capture_output=True, text=True, cwd=REPO, timeout=300)
+    text = (proc.stdout + proc.stderr).strip()
+    assert proc.returncode == 1 and "Traceback" not in text and len(text.splitlines()) == 1
+    assert "history = 20" in text and not list((tmp_path / "c").rglob("*.parquet"))
+
+
+def test_joint_run_predicts_every_candidate_set_with_common_modes(data: Path, tmp_path: Path) -> None:
+    run = tmp_path / "joint"
+    fit(data, run, "joint-starnet", CHEAP, TrainConfig(epochs=1, batch_size=8, lr=1e-3, max_val_samples=40))
+    out = tmp_path / "pred"
+    report = predict_recordings(run, data, out, PredictSettings(batch_size=64))
+    df = pl.read_parquet(out / "**" / "*.parquet", hive_partitioning=True)
+    assert df["scene_id"].null_count() == 0 and report.rows == len(df)
+    # One scene per (t0, virtual ego): every target with a whole past is the ego of one scene.
+    egos = df.filter(pl.col("scene_id").str.ends_with("j" + pl.col("track_id").cast(pl.String)))
+    targets = df.select("recording", "track_id", "t0_step").unique()
+    assert egos.select("recording", "track_id", "t0_step").unique().height == targets.height
+    # Every agent of a scene has the scene's m modes (one joint future per mode index) over F steps,
+    # and a scene holds at most K_max agents, all at the scene's t0.
+    per_agent = df.group_by("scene_id", "track_id").agg(pl.len().alias("n"), pl.col("mode").n_unique().alias("m"))
+    assert (per_agent["n"] == 3 * 30).all() and (per_agent["m"] == 3).all()
+    scenes = df.group_by("scene_id").agg(pl.col("track_id").n_unique().alias("k"), pl.col("t0_step").n_unique())
+    assert scenes["k"].max() > 1 and scenes["k"].max() <= 8 and (scenes["t0_step"] == 1).all()
