@@ -22,20 +22,14 @@ from tests.fakes import CHEAP
 
 REPO = Path(__file__).resolve().parents[1]
 
-#: minFDE3 per location, recomputed from `predictions` joined with `tracks` (data/README.md).
-MIN_FDE_SQL = """
-WITH err AS (
-  SELECT p.location, p.recording, p.track_id, p.t0_step, p.mode, count(*) AS recorded,
-         max(CASE WHEN p.step = 30 THEN sqrt((p.x - t.x) ^ 2 + (p.y - t.y) ^ 2) END) AS fde
-  FROM predictions p JOIN tracks t
-    ON t.dataset = p.dataset AND t.location = p.location AND t.recording = p.recording
-   AND t.track_id = p.track_id AND t.step = p.t0_step + p.step
-  WHERE p.run = '{run}'
-  GROUP BY ALL)
-SELECT location, avg(min_fde) AS minFDE3, count(*) AS targets
-FROM (SELECT location, recording, track_id, t0_step, min(fde) AS min_fde FROM err WHERE recorded = 30 GROUP BY ALL)
-GROUP BY location ORDER BY location
-"""
+
+def _documented_min_fde_sql() -> str:
+    """data/README.md's query: minFDE3 per location from `predictions` joined with `tracks`
+    (the indented block after "recomputed from `predictions`")."""
+    text = (REPO / "data" / "README.md").read_text()
+    after = text[text.index("minFDE3 per location, recomputed from `predictions`"):]
+    lines = after.split("\n\n", 2)[1].splitlines()
+    return "\n".join(line[4:] for line in lines)
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +70,9 @@ def test_predictions_score_as_evaluate_does_and_cover_targets_without_a_future(d
     assert full.equals(samples.select(key).sort(key).cast(full.schema))
     assert len(per_target) > len(full)
     # minFDE3 from SQL over predictions and tracks is evaluate's (stored futures: 5 mm rounding).
-    ours = run_query(data, MIN_FDE_SQL.format(run=trained.name))
+    sql = _documented_min_fde_sql()
+    assert "WHERE p.run = 'starnet'" in sql and trained.name == "starnet"
+    ours = run_query(data, sql)
     assert int(ours["targets"].sum()) == len(samples)
     reference = evaluate_run(trained, data, "val")
     for row in ours.iter_rows(named=True):
