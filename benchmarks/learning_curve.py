@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.table1 import run_parallel
+from benchmarks.table1 import Job, run_parallel
 
 #: Curve label -> `starnet fit` options (on top of the default recipe).
 ENTRIES = {
@@ -162,10 +162,12 @@ def main() -> None:
         print(write_outputs(args.runs, args.models, args.budgets, gflops, args.png,
                             " now (the runs may have trained at other rates)"))
         return
-    run_parallel([fit_job(args.data, args.runs, lab, b, args.seed, args.fit_args) for lab, b in pairs], args.jobs)
-    evals = [["evaluate", str(run_dir(args.runs, lab, b)), "--data", str(args.data), "--split", "val", "--json",
-              str(run_dir(args.runs, lab, b) / "val.json")] for lab, b in pairs
-             if needs_eval(run_dir(args.runs, lab, b))]
+    run_parallel([Job(run_dir(args.runs, lab, b).name, fit_job(args.data, args.runs, lab, b, args.seed,
+                                                                args.fit_args)) for lab, b in pairs], args.jobs)
+    evals = [Job(run_dir(args.runs, lab, b).name, ["evaluate", str(run_dir(args.runs, lab, b)), "--data",
+                                                    str(args.data), "--split", "val", "--json",
+                                                    str(run_dir(args.runs, lab, b) / "val.json")])
+             for lab, b in pairs if needs_eval(run_dir(args.runs, lab, b))]
     run_parallel(evals, args.jobs)
     print(write_outputs(args.runs, args.models, args.budgets, gflops, args.png))
 
