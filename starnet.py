@@ -13,8 +13,14 @@ lives in its own module; nothing is defined here).
     model, config = starnet.load_run("runs/starnet")
     ds = starnet.StoreDataset("staged/store/val")
     positions, probabilities = starnet.predict(model, ds, np.arange(len(ds)))  # (S, 3, 30, 2), (S, 3)
+    df = starnet.predict_frame(model, ds)             # the same in the map frame, a polars DataFrame
+    starnet.predict_recordings("runs/starnet", "staged")  # `starnet predict`: staged/predictions/
+    sid = starnet.query("staged", "SELECT sample_id FROM samples WHERE split = 'val' LIMIT 1")[0, 0]
+    starnet.plot_prediction("runs/starnet", "staged", sid, "prediction.png")  # or plot_sample: the data alone
 
-Positions are in each target's local frame (x along its heading at t0), in metres.
+Positions from ``predict`` are in each target's local frame (x along its heading at t0), in
+metres. Every function here has a docstring example that the tests run
+(tests/test_predict.py).
 """
 
 from __future__ import annotations
@@ -22,12 +28,16 @@ from __future__ import annotations
 from model.config import RECIPES
 from model.data import JointStoreDataset, StoreDataset
 from model.evaluate import evaluate_run
+from model.plot import plot_prediction
 from model.predict import predict, predict_scenes
+from model.predictions import predict_frame, predict_recordings
 from model.run import load_run
 from model.train import fit
+from pipeline.plot import plot_sample
 from pipeline.prepare import prepare
 from pipeline.query import run_query as query
 from pipeline.sampler import sample
 
-__all__ = ["RECIPES", "JointStoreDataset", "StoreDataset", "evaluate_run", "fit", "load_run", "predict",
-           "predict_scenes", "prepare", "query", "sample"]
+__all__ = ["RECIPES", "JointStoreDataset", "StoreDataset", "evaluate_run", "fit", "load_run", "plot_prediction",
+           "plot_sample", "predict", "predict_frame", "predict_recordings", "predict_scenes", "prepare", "query",
+           "sample"]

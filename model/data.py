@@ -31,6 +31,14 @@ class StoreDataset(Dataset):
     """
 
     def __init__(self, path: Path | None, joint_rows: bool = False) -> None:
+        """The store of ``path`` (``store/<split>`` of a sampled data folder).
+
+        >>> ds = starnet.StoreDataset(data / "store" / "val")
+        >>> batch = ds.__getitems__([0, 1, 2])  # what a DataLoader with a batch sampler fetches
+        >>> tuple(batch["tracks"].shape), tuple(batch["future"].shape)
+        ((3, 32, 3, 25), (3, 30, 2))
+        """
+        self.path = None if path is None else Path(path)
         if path is not None:
             self.meta, self.arrays = open_store(path)
             self.kinds = len(self.meta["kinds"])
@@ -95,6 +103,13 @@ class JointStoreDataset(Dataset):
     candidates' rows (see :mod:`model.joint`) with ``scene``, ``cand``, ``context``, ``joint_k``."""
 
     def __init__(self, path: Path | None) -> None:
+        """The joint scenes of ``path`` (a store sampled with ``--joint``).
+
+        >>> scenes = starnet.JointStoreDataset(data / "store" / "val")
+        >>> batch = scenes.__getitems__([0, 1])  # the scenes' candidate rows, flat
+        >>> int(batch["joint_k"].sum()) == len(batch["future"])
+        True
+        """
         if path is not None:
             self.rows_ds = StoreDataset(path, joint_rows=True)
             self.rows, self.context = open_joint(path)

@@ -51,7 +51,12 @@ def evaluate_cv(data: Path, split: str, by: str = "location") -> dict[str, dict[
 def evaluate_run(run: Path, data: Path, split: str, device: str = "cpu", by: str = "location"
                  ) -> dict[str, dict[str, float]]:
     """A trained run's best checkpoint on a split (joint models: on the virtual ego of every joint
-    scene, which with ``starnet sample --joint`` is every target once)."""
+    scene, which with ``starnet sample --joint`` is every target once).
+
+    >>> metrics = starnet.evaluate_run(run, data, "val")
+    >>> sorted(metrics["overall"])
+    ['MR', 'minADE', 'minFDE', 'samples']
+    """
     return evaluate_run_and_scenes(run, data, split, device, by)[0]
 
 

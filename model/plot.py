@@ -29,6 +29,13 @@ def find_sample(data: Path, sample_id: str) -> tuple[Path, int]:
 
 
 def plot_prediction(run: Path, data: Path, sample_id: str, png: Path) -> None:
+    """Write a PNG of a run's predicted modes for one sample, over the map, with the truth.
+
+    >>> sample_id = starnet.query(data, "SELECT sample_id FROM samples WHERE split = 'val' LIMIT 1")[0, 0]
+    >>> starnet.plot_prediction(run, data, sample_id, tmp / "prediction.png")
+    >>> (tmp / "prediction.png").stat().st_size > 10_000
+    True
+    """
     import matplotlib
 
     matplotlib.use("Agg")

@@ -68,7 +68,14 @@ def predict_scenes(model: torch.nn.Module, ds: JointStoreDataset, scenes: np.nda
                    device: str = "cpu", label: str | None = None) -> ScenePrediction:
     """All agents of the given joint scenes in one pass: the ego rows answer the per-agent
     metrics and the whole scenes the joint ones, so an evaluation predicts each scene once
-    (``label``: show a progress bar)."""
+    (``label``: show a progress bar). With a single-agent model, each candidate alone.
+
+    >>> model, config = starnet.load_run(run)
+    >>> scenes = starnet.JointStoreDataset(data / "store" / "val")
+    >>> out = starnet.predict_scenes(model, scenes, np.arange(4))
+    >>> out.pos.shape[1:], sorted(set(out.scene.tolist()))
+    ((3, 30, 2), [0, 1, 2, 3])
+    """
     parts = [(out.pos.cpu().numpy(), out.probs.cpu().numpy(), out.actions.cpu().numpy(),
               out.batch["row"].cpu().numpy(), out.batch["scene"].cpu().numpy() + out.start,
               out.batch["cand"].cpu().numpy())
@@ -80,7 +87,15 @@ def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size
             device: str = "cpu", label: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Positions (S, m, F, 2) and mode probabilities (S, m) for the given samples, or for the
     virtual ego of the given joint scenes (a JointStoreDataset: one prediction per scene);
-    ``label``: show a progress bar."""
+    ``label``: show a progress bar. Positions are in each target's local frame (x along its
+    heading at t0), in metres.
+
+    >>> model, config = starnet.load_run(run)
+    >>> ds = starnet.StoreDataset(data / "store" / "val")
+    >>> positions, probabilities = starnet.predict(model, ds, np.arange(8))
+    >>> positions.shape, bool(np.allclose(probabilities.sum(axis=1), 1.0))
+    ((8, 3, 30, 2), True)
+    """
     if isinstance(ds, JointStoreDataset):
         out = predict_scenes(model, ds, indices, max(1, batch_size // 4), device, label)  # ~4 rows a scene
         ego = out.cand == 0

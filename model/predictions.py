@@ -17,7 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import polars as pl
 import pyarrow as pa
+import pyarrow.parquet as pq
 import torch
 
 from model.data import JointStoreDataset, StoreDataset
@@ -28,12 +30,13 @@ from model.registry import JOINT
 from model.run import RunConfig, load_run
 from pipeline.config import DT, SAMPLE_SCHEMA_VERSION, SampleConfig, config_hash
 from pipeline.errors import InputError
+from pipeline.frames import to_global
 from pipeline.lock import folder_lock
 from pipeline.predictions import Forecast, InferenceWindows, cut_windows, partition, predictions_table
 from pipeline.progress import human_rate, progress_bar
 from pipeline.sampler import RecordingJob, check_staged, recording_jobs
 from pipeline.store import Inputs, Manifest, remove_stale_temporaries, stamp_files, write_parquet
-from pipeline.tensor_store import encode_in_memory
+from pipeline.tensor_store import decoded, encode_in_memory
 
 MANIFEST = "_predictions_manifest.json"
 
@@ -63,7 +66,13 @@ class PredictReport:
 def predict_recordings(run: Path, data: Path, out: Path | None = None,
                        settings: PredictSettings = PredictSettings()) -> PredictReport:
     """Predict every chosen staged recording with ``run`` into ``out`` (default
-    DATA/predictions); see the module docstring."""
+    DATA/predictions); see the module docstring.
+
+    >>> report = starnet.predict_recordings(run, data, tmp / "predictions")
+    >>> df = pl.read_parquet(tmp / "predictions" / "**" / "*.parquet", hive_partitioning=True)
+    >>> df.height == report.rows, df["run"].unique().to_list() == [run.name]
+    (True, True)
+    """
     t_start = time.perf_counter()
     data, run = Path(data), Path(run)
     check_staged(data)
@@ -190,3 +199,27 @@ def speed_heading(pos: torch.Tensor, actions: torch.Tensor, scalars: torch.Tenso
     steps = torch.diff(pos, dim=-2, prepend=torch.zeros_like(pos[..., :1, :]))
     heading = torch.atan2(steps[..., 1], steps[..., 0])
     return steps.norm(dim=-1) / DT, heading
+
+
+def predict_frame(model: torch.nn.Module, ds: StoreDataset, indices: np.ndarray | None = None,
+                  batch_size: int = 256, device: str = "cpu") -> pl.DataFrame:
+    """A single-agent model's predictions for samples of a split's store, as a polars DataFrame in
+    the map frame: the ``predictions`` table's columns (scene_id NULL; gt_x, gt_y from the stored
+    future), one row per (sample, mode, step). ``indices``: store rows (default: all).
+
+    >>> model, config = starnet.load_run(run)
+    >>> ds = starnet.StoreDataset(data / "store" / "val")
+    >>> df = starnet.predict_frame(model, ds, np.arange(10))
+    >>> df.height == 10 * 3 * 30, df.columns[:4]
+    (True, ['recording', 'track_id', 'agent_class', 't0_step'])
+    """
+    if ds.path is None:
+        raise InputError("predict_frame", "needs a store opened from its folder (its index names the samples)")
+    indices = np.arange(len(ds)) if indices is None else np.asarray(indices)
+    index = pq.read_table(ds.path / "index.parquet", columns=["recording", "track_id", "agent_class", "t0_step"])
+    origin = decoded(ds.arrays, "origin", indices)
+    future = decoded(ds.arrays, "future", indices)
+    truth = to_global(future, origin[:, :2], origin[:, 2])
+    table = predictions_table(index.take(pa.array(indices)), origin, truth,
+                              _forecast(model, ds, indices, PredictSettings(batch_size=batch_size, device=device)))
+    return pl.from_arrow(table)

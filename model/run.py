@@ -105,7 +105,12 @@ class RunConfig:
 
 
 def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, RunConfig]:
-    """A finished run's model (its best weights, eval mode) and its config."""
+    """A finished run's model (its best weights, eval mode) and its config.
+
+    >>> model, config = starnet.load_run(run)
+    >>> config.model, model.training
+    ('starnet', False)
+    """
     run = Path(run)
     config = RunConfig.load(run)
     weights = run / "best.pt"

@@ -97,7 +97,13 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
         train_cfg: TrainConfig | None = None, device: str = "cpu", resume: bool = False,
         init: Path | None = None) -> FitReport:
     """Train ``model_name`` on DATA's train store into OUT; ``init``: start from another run's
-    best weights (every tensor whose name and shape match, :func:`model.run.warm_start`)."""
+    best weights (every tensor whose name and shape match, :func:`model.run.warm_start`).
+
+    >>> cpu = starnet.RECIPES["cpu"]  # what `starnet fit` trains by default
+    >>> report = starnet.fit(data, tmp / "run", "starnet", cpu.model, replace(cpu.train, epochs=1))
+    >>> report.epochs_run, (tmp / "run" / "best.pt").is_file()
+    (1, True)
+    """
     model_cfg = model_cfg or ModelConfig()
     train_cfg = train_cfg or TrainConfig()
     out = Path(out)

@@ -100,7 +100,13 @@ def _draw_sample(ax, row: dict, cfg: SampleConfig, frame: tuple[np.ndarray, floa
 
 
 def plot_sample(data: Path, sample_id: str, png: Path, cfg: SampleConfig | None = None) -> None:
-    """Write a PNG of one single-agent or joint sample."""
+    """Write a PNG of one single-agent or joint sample.
+
+    >>> sample_id = starnet.query(data, "SELECT joint_id FROM joint_samples WHERE k > 2 LIMIT 1")[0, 0]
+    >>> starnet.plot_sample(data, sample_id, tmp / "scene.png")
+    >>> (tmp / "scene.png").stat().st_size > 10_000
+    True
+    """
     import matplotlib
 
     matplotlib.use("Agg")

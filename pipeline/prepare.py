@@ -209,7 +209,12 @@ def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip
             cfg: PrepareConfig | None = None) -> PrepareReport:
     """Stage one raw dataset folder into ``out``. Raises InputError on bad input (unless
     ``skip_bad``, which stages the rest and reports what it skipped); then no staged output
-    changes: a run's outputs land together at its end."""
+    changes: a run's outputs land together at its end.
+
+    >>> report = starnet.prepare("inD", raw, tmp / "staged")  # raw: inD-format CSV and maps
+    >>> report.skipped, sorted(p.name for p in (tmp / "staged").iterdir() if p.is_dir())[:3]
+    ([], ['lanelets', 'polylines', 'recordings'])
+    """
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder (--out names the staged folder)")

@@ -69,7 +69,12 @@ def _quoted(text: str) -> str:
 def run_query(data: Path, sql: str, unsafe: bool = False) -> pl.DataFrame:
     """The result of ``sql`` over the views of ``data`` (empty for a statement without one).
     Unless ``unsafe``, only SELECT (and EXPLAIN) statements run: no COPY, ATTACH, INSTALL, SET,
-    CREATE, INSERT, ... Every DuckDB error, at planning or while the rows are read, is one line."""
+    CREATE, INSERT, ... Every DuckDB error, at planning or while the rows are read, is one line.
+
+    >>> df = starnet.query(data, "SELECT split, count(*) AS n FROM samples GROUP BY split ORDER BY split")
+    >>> df["split"].to_list()
+    ['train', 'val']
+    """
     con = connect(data, unsafe)
     try:
         if not unsafe:

@@ -115,7 +115,12 @@ def sample(data: Path, joint: bool = False, split: str = "all", workers: int | N
     """Sample every recording of ``split`` (all: every split) that is not current, then prune
     every shard no current recording produces (a deleted recording, a recording whose split
     changed) and rebuild each split's store from exactly its current shards. A run's shards land
-    together at its end, so a failing run changes nothing."""
+    together at its end, so a failing run changes nothing.
+
+    >>> report = starnet.sample(tmp / "staged", joint=True)
+    >>> report.samples == report.joint_samples > 0, sorted(report.stores)
+    (True, ['train', 'val'])
+    """
     data = Path(data)
     check_staged(data)
     if split not in ("all", *SPLITS):

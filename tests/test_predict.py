@@ -133,3 +133,27 @@ def test_joint_run_predicts_every_candidate_set_with_common_modes(data: Path, tm
     assert (per_agent["n"] == 3 * 30).all() and (per_agent["m"] == 3).all()
     scenes = df.group_by("scene_id").agg(pl.col("track_id").n_unique().alias("k"), pl.col("t0_step").n_unique())
     assert scenes["k"].max() > 1 and scenes["k"].max() <= 8 and (scenes["t0_step"] == 1).all()
+
+
+def test_python_api_docstring_examples_run(data: Path, trained: Path, sim_data: Path, tmp_path: Path) -> None:
+    """Every call of starnet.py (the Python API) has a docstring example, and each runs as written
+    (doctest; ``data`` a sampled folder, ``raw`` simulated inD recordings, ``run`` a trained run)."""
+    import doctest
+    from dataclasses import replace
+
+    import starnet
+
+    globs = {"starnet": starnet, "np": np, "pl": pl, "replace": replace, "data": data, "run": trained,
+             "raw": sim_data.parent / "raw", "tmp": tmp_path}
+    finder, runner = doctest.DocTestFinder(recurse=False), doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
+    first = ["prepare", "sample"]  # sample's example samples what prepare's staged
+    for name in first + sorted(set(starnet.__all__) - set(first)):
+        obj = getattr(starnet, name)
+        if not callable(obj) or isinstance(obj, dict):
+            continue
+        target = obj.__init__ if isinstance(obj, type) else obj
+        tests = [t for t in finder.find(target, name, globs=globs) if t.examples]
+        assert tests, f"starnet.{name} has no docstring example"
+        for test in tests:
+            result = runner.run(test, clear_globs=False)
+            assert result.failed == 0, f"starnet.{name}'s example failed"
