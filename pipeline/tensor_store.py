@@ -153,8 +153,8 @@ def _encode(batch: pa.RecordBatch, arrays: dict[str, np.ndarray], rows: slice, c
     ``rows`` of every LAYOUT array (``where`` names the shard in errors)."""
     m, n, h, q, l_ = batch.num_rows, cfg.max_agents, cfg.history, cfg.max_chunks, cfg.chunk_vectors
 
-    def col(name: str) -> np.ndarray:
-        return batch.column(name).values.to_numpy(zero_copy_only=False)
+    def col(name: str) -> np.ndarray:  # flatten, unlike .values, honours a sliced batch's offset
+        return batch.column(name).flatten().to_numpy(zero_copy_only=False)
 
     tracks = col("tracks").reshape(m, n, 3, h)
     arrays["tracks_xy"][rows] = _centimetres(tracks[:, :, :2].transpose(0, 1, 3, 2), xy_t, where)

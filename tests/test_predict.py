@@ -157,3 +157,21 @@ def test_python_api_docstring_examples_run(data: Path, trained: Path, sim_data: 
         for test in tests:
             result = runner.run(test, clear_globs=False)
             assert result.failed == 0, f"starnet.{name}'s example failed"
+
+
+def test_in_memory_encoding_is_the_stores(data: Path) -> None:
+    """predict's windows go through the tensor store's encoder in memory; on training samples
+    (a shard, sliced to start mid-table as Arrow batches do) it gives the store's own arrays."""
+    import pyarrow.parquet as pq
+
+    from pipeline.config import SampleConfig
+    from pipeline.tensor_store import ARRAYS, encode_in_memory, open_store, shard_paths
+
+    shard = shard_paths(data, "val")[0]
+    table = pq.read_table(shard).slice(7)
+    meta, arrays, _ = encode_in_memory(table, None, SampleConfig())
+    stored_meta, stored = open_store(data / "store" / "val")
+    assert meta["count"] == len(table) and meta["config"] == stored_meta["config"]
+    rows = np.arange(7, 7 + len(table))  # the split's first shard is the store's first rows
+    for name in ARRAYS:
+        np.testing.assert_array_equal(arrays[name], stored[name][rows], err_msg=name)
