@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from model.config import Recipe
 
 #: The commands in the order a user runs them (click would sort them by name).
-PIPELINE_ORDER = ("simulate", "prepare", "sample", "query", "fit", "evaluate", "predict", "plot", "demo")
+PIPELINE_ORDER = ("simulate", "prepare", "sample", "query", "fit", "evaluate", "predict", "export", "plot", "demo")
 
 
 def _flags_read_as_flags(command: typer.core.TyperCommand | TyperGroup, ctx: typer.Context) -> None:
@@ -456,6 +456,8 @@ def predict(
     batch_size: int = typer.Option(256, "--batch-size", help="Samples per forward pass (joint runs: a quarter "
                                    "as many scenes)."),
     threads: int = typer.Option(1, "--threads", help="CPU threads of torch (0: one per core)."),
+    workers: int = typer.Option(1, "--workers", help="Processes that cut the next recordings' windows while "
+                                "this one predicts."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
 ) -> None:
     """Predict every vehicle with a whole past, future or not, into a `predictions` table (map frame).
@@ -477,11 +479,36 @@ def predict(
     _use_threads(threads)
     from model.predictions import PredictSettings, predict_recordings
 
-    settings = PredictSettings(None if split == "all" else split, recording, every, batch_size, device)
+    settings = PredictSettings(None if split == "all" else split, recording, every, batch_size, device, workers)
     report = predict_recordings(run, data, out, settings)
     rate = report.targets / report.seconds if report.seconds else 0.0
     console.print(f"{report.recordings} recordings predicted ({report.current} already current): {report.targets} "
                   f"targets, {report.rows} rows, {rate:.0f} targets/s -> {report.out}")
+
+
+@app.command()
+def export(
+    run: Path = typer.Argument(..., help="A `starnet fit` run folder (a single-agent model)."),
+    out: Path = typer.Option(..., "--out", help="The file to write, FILE.pt2."),
+    data: Path | None = typer.Option(None, "--data", help="Sampled data whose store gives the example batch "
+                                     "(default: the run's own training data)."),
+) -> None:
+    """Export a trained single-agent run to one self-contained torch.export file (.pt2).
+
+    It loads without StarNet's code, `torch.export.load(FILE).module()`, and takes the tensor
+    store's batch as six tensors, any batch size: tracks, actions, map, map_mask, agent_mask,
+    scalars (model/export.py). It returns positions in each target's local frame and mode
+    probabilities, the same as the run in PyTorch.
+
+    Examples:
+
+      starnet export runs/starnet --out starnet.pt2
+
+      starnet export runs/mlp --out mlp.pt2 --data staged
+    """
+    from model.export import export_run
+
+    console.print(f"wrote {export_run(run, out, data)}")
 
 
 @app.command()

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,7 @@ from pipeline.config import DT, SAMPLE_SCHEMA_VERSION, SampleConfig, config_hash
 from pipeline.errors import InputError
 from pipeline.frames import to_global
 from pipeline.lock import folder_lock
+from pipeline.parallel import run_jobs
 from pipeline.predictions import Forecast, InferenceWindows, cut_windows, partition, predictions_table
 from pipeline.progress import human_rate, progress_bar
 from pipeline.sampler import RecordingJob, check_staged, recording_jobs
@@ -50,6 +52,7 @@ class PredictSettings:
     every: int = 0  # steps between t0s (0: the sampling stride)
     batch_size: int = 256  # samples (or, for joint runs, a quarter as many scenes) per forward pass
     device: str = "cpu"
+    workers: int = 1  # processes cutting windows beside the one that predicts
 
 
 @dataclass
@@ -93,9 +96,14 @@ def predict_recordings(run: Path, data: Path, out: Path | None = None,
         report.current = len(jobs) - len(todo)
         with progress_bar() as bar:
             task = bar.add_task(f"predict {run.name}", total=len(todo), rate="")
-            for job in todo:
-                stamps = stamp_files(_inputs(job, data))
-                table = _predict_one(model, config, job, cfg, every, settings)
+            # A worker process cuts the next recordings' windows while this one predicts.
+            cut = partial(_stamped_windows, data=data, cfg=cfg, every=every, joint=config.model in JOINT)
+            for job, result in run_jobs(cut, todo, settings.workers, size=lambda j: j.tracks.stat().st_size,
+                                        ahead=1, inline=False):
+                if isinstance(result, InputError):
+                    raise result
+                stamps, windows = result
+                table = _predict_one(model, config, windows, cfg, settings)
                 rel = _file(run, job)
                 if table is not None:
                     write_parquet(table, out / rel, cfg.row_group_bytes)
@@ -111,6 +119,13 @@ def predict_recordings(run: Path, data: Path, out: Path | None = None,
                 bar.update(task, advance=1, rate=human_rate(report.targets, time.perf_counter() - t_start, "targets"))
     report.seconds = time.perf_counter() - t_start
     return report
+
+
+def _stamped_windows(job: RecordingJob, data: Path, cfg: SampleConfig, every: int, joint: bool
+                     ) -> tuple[dict[str, list], InferenceWindows]:
+    """(the stamps of its inputs, taken first, so an edit meanwhile makes it stale; its windows):
+    one recording's work in a worker process."""
+    return stamp_files(_inputs(job, data)), cut_windows(job, cfg, every, joint)
 
 
 def _check_fits(config: RunConfig, cfg: SampleConfig, run: Path) -> None:
@@ -152,10 +167,9 @@ def _config_hash(run: Path, cfg: SampleConfig, every: int, config: RunConfig) ->
         f"{weights}:{every}:{config.model}:{config.model_config}".encode()).hexdigest()[:12]
 
 
-def _predict_one(model: torch.nn.Module, config: RunConfig, job: RecordingJob, cfg: SampleConfig, every: int,
+def _predict_one(model: torch.nn.Module, config: RunConfig, windows: InferenceWindows, cfg: SampleConfig,
                  settings: PredictSettings) -> pa.Table | None:
     """One recording's predictions table (None: it has no target with a whole past)."""
-    windows = cut_windows(job, cfg, every)
     if windows.samples is None:
         return None
     joint = config.model in JOINT

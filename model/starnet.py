@@ -70,6 +70,10 @@ class StarNet(nn.Module):
             nn.init.zeros_(self.mha.out_proj.weight)
             nn.init.zeros_(self.mha.out_proj.bias)
         self.decoder = ActionDecoder(cfg)
+        #: Every agent row encoded, padding multiplied out, and no shortcut for context-free
+        #: batches: the same outputs through shape-static operations, as ``torch.export``
+        #: needs (model/export.py sets it); the default skips the padding's work.
+        self.dense = False
 
     def encode(self, batch: dict[str, torch.Tensor], queries: torch.Tensor | None = None
                ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -86,7 +90,7 @@ class StarNet(nn.Module):
             agents[:, 1:] = False
         z, w = self._embed(tracks, agents, batch["actions"])
         vec_valid = vec_valid & self.cfg.use_map
-        if self.cfg.context_residual and not (agents[:, 1:].any() or vec_valid.any()):
+        if self.cfg.context_residual and not self.dense and not (agents[:, 1:].any() or vec_valid.any()):
             # Nothing to add (a context warm-up batch): exactly what the MHA below would give.
             return (z[:, :1] if queries is None else z.gather(1, queries[..., None].expand(-1, -1, z.shape[-1]))), w
         vectors = torch.cat([vectors[..., :4] * POS_SCALE, vectors[..., 4:]], dim=-1)
@@ -123,6 +127,12 @@ class StarNet(nn.Module):
         elsewhere) and the target's action embedding w (B, d_action). Only present agents are
         encoded: padding costs nothing and cannot change any output."""
         b, n = agents.shape
+        if self.dense:
+            z = self.tracks(track_features(tracks.flatten(0, 1))).view(b, n, -1) * agents[..., None]
+            if self.cfg.target_encoder == "mlp":
+                z0, w = self.target(track_features(tracks[:, 0]), actions)
+                return torch.cat([z0[:, None], z[:, 1:]], dim=1), w
+            return z, self.actions(actions.transpose(1, 2))
         z = tracks.new_zeros(b, n, self.cfg.d_track)
         if self.cfg.target_encoder == "mlp":
             z0, w = self.target(track_features(tracks[:, 0]), actions)

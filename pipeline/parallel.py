@@ -45,12 +45,18 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="die-with-parent").start()
 
 
-def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: Callable[[J], int]
-             ) -> Iterator[tuple[J, Any]]:
-    """Yield (job, fn(job) or the InputError it raised) in completion order."""
+def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: Callable[[J], int],
+             ahead: int | None = None, inline: bool = True) -> Iterator[tuple[J, Any]]:
+    """Yield (job, fn(job) or the InputError it raised) in completion order.
+
+    ``ahead``: at most this many jobs submitted beyond the workers' (default: all at once), so
+    results a slow consumer has not taken yet stay few. ``inline``: one worker (or one job) runs
+    in this process; otherwise in a worker process beside it (the caller works on the results
+    while the next job runs).
+    """
     jobs = sorted(jobs, key=lambda j: -size(j))
     workers = workers or os.cpu_count() or 1
-    if workers <= 1 or len(jobs) <= 1:
+    if (inline and (workers <= 1 or len(jobs) <= 1)) or not jobs:
         for job in jobs:
             try:
                 yield job, fn(job)
@@ -61,9 +67,14 @@ def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: C
     os.environ["POLARS_MAX_THREADS"] = "1"
     pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"),
                                initializer=_die_with_parent, initargs=(os.getpid(),))
+    waiting = list(jobs)
+    limit = len(jobs) if ahead is None else min(workers, len(jobs)) + ahead
+    pending: dict[Future, J] = {}
     try:
-        pending: dict[Future, J] = {pool.submit(fn, j): j for j in jobs}
-        while pending:
+        while waiting or pending:
+            while waiting and len(pending) < limit:
+                job = waiting.pop(0)
+                pending[pool.submit(fn, job)] = job
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 job = pending.pop(fut)

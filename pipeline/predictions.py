@@ -56,10 +56,11 @@ class InferenceWindows:
     truth: np.ndarray
 
 
-def cut_windows(job: RecordingJob, cfg: SampleConfig, every: int) -> InferenceWindows:
-    """The inference windows of one recording, t0 every ``every`` steps."""
+def cut_windows(job: RecordingJob, cfg: SampleConfig, every: int, joint: bool = True) -> InferenceWindows:
+    """The inference windows of one recording, t0 every ``every`` steps (``joint``: with their
+    joint scenes, for a joint run)."""
     grid, chunks = load_recording(job, cfg, extra_steps=cfg.future)
-    samples, joint = build_samples(grid, chunks, job.info, cfg, inference_windows(grid, cfg, every))
+    samples, scenes = build_samples(grid, chunks, job.info, cfg, inference_windows(grid, cfg, every), joint)
     if samples is None:
         return InferenceWindows(None, None, np.zeros((0, cfg.future, 2)))
     agent = np.searchsorted(grid.track_id, samples.column("track_id").to_numpy())
@@ -67,7 +68,7 @@ def cut_windows(job: RecordingJob, cfg: SampleConfig, every: int) -> InferenceWi
     future = steps[:, None] + np.arange(1, cfg.future + 1)[None, :]
     truth = np.stack([grid.x[agent[:, None], future], grid.y[agent[:, None], future]], axis=-1)
     truth[~grid.present[agent[:, None], future]] = np.nan
-    return InferenceWindows(samples, joint, truth)
+    return InferenceWindows(samples, scenes, truth)
 
 
 @dataclass

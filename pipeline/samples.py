@@ -75,17 +75,18 @@ def _neighbour_lists(grid: Grid, t0: int, tgt: np.ndarray, required: list[set[in
 
 
 def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: SampleConfig,
-                  windows: Iterable[Window] | None = None) -> tuple[pa.Table | None, pa.Table | None]:
+                  windows: Iterable[Window] | None = None, joint: bool = True
+                  ) -> tuple[pa.Table | None, pa.Table | None]:
     """All single-agent samples and joint samples of one recording (None when it has none), of
     its training windows unless other ``windows`` are given (``predict``'s inference windows:
     a future step the grid lacks is stored as 0, and where the future ends the heading and speed
-    at its end are 0)."""
+    at its end are 0). Without ``joint``, no joint sets: no joint-only rows, no joint table."""
     rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     joints: list[dict[str, list]] = []
     for window in training_windows(grid, cfg) if windows is None else windows:
         tgt, t0 = window.targets, window.t0
         t0_step = grid.first_step + t0
-        cands = joint_candidates(grid, window.candidate_steps, tgt, cfg)
+        cands = joint_candidates(grid, window.candidate_steps, tgt, cfg) if joint else []
         slot = {a: k for k, a in enumerate(tgt)}
         required: list[set[int]] = [set() for _ in tgt]
         for group in cands:

@@ -175,3 +175,55 @@ def test_in_memory_encoding_is_the_stores(data: Path) -> None:
     rows = np.arange(7, 7 + len(table))  # the split's first shard is the store's first rows
     for name in ARRAYS:
         np.testing.assert_array_equal(arrays[name], stored[name][rows], err_msg=name)
+
+
+@pytest.mark.parametrize("encoder", ["mlp", "actornet"])
+def test_dense_form_for_export_gives_the_same_outputs(data: Path, encoder: str) -> None:
+    """StarNet.dense (every row encoded, padding multiplied out, no context-free shortcut) is the
+    default form's function, padding included, with and without context."""
+    from dataclasses import replace
+
+    import torch
+
+    from model.data import StoreDataset, without_context
+    from model.starnet import StarNet
+    from tests.fakes import SMALL
+
+    torch.manual_seed(0)
+    sparse = StarNet(replace(SMALL, track_encoder=encoder, context_residual=True, map_chunks=8, neighbours=4)).eval()
+    dense = StarNet(sparse.cfg).eval()
+    dense.load_state_dict(sparse.state_dict())
+    dense.dense = True
+    for p in sparse.mha.out_proj.parameters():  # a trained residual: not zero
+        torch.nn.init.normal_(p)
+    dense.mha.out_proj.load_state_dict(sparse.mha.out_proj.state_dict())
+    batch = StoreDataset(data / "store" / "val").__getitems__(list(range(40)))
+    assert not batch["agent_mask"].all()  # padding rows are in the batch
+    with torch.no_grad():
+        for b in (batch, without_context(batch)):
+            torch.testing.assert_close(dense(b)[0], sparse(b)[0], atol=1e-5, rtol=1e-5)
+
+
+def test_export_gives_eagers_positions_and_probabilities(data: Path, trained: Path, tmp_path: Path) -> None:
+    import torch
+
+    from model.data import StoreDataset
+    from model.export import INPUTS, export_run, load_exported
+    from model.run import load_run
+
+    path = export_run(trained, tmp_path / "starnet.pt2")
+    exported = load_exported(path)
+    model, _ = load_run(trained)
+    ds = StoreDataset(data / "store" / "val")
+    with torch.no_grad():
+        for size in (1, 5, 64):
+            batch = ds.__getitems__(list(range(30, 30 + size)))
+            pos, logits, _ = model(batch)
+            got_pos, got_probs = exported(*(batch[k] for k in INPUTS))
+            torch.testing.assert_close(got_pos, pos, atol=1e-4, rtol=1e-4)
+            torch.testing.assert_close(got_probs, torch.softmax(logits, -1), atol=1e-5, rtol=1e-5)
+    with pytest.raises(InputError, match=r"\.pt2"):
+        export_run(trained, tmp_path / "starnet.onnx")
+    with pytest.raises(InputError, match="not a readable exported model"):
+        load_exported(trained / "best.pt")
+    assert not list(tmp_path.glob(".tmp*"))
