@@ -24,7 +24,8 @@ if TYPE_CHECKING:
     from model.config import Recipe
 
 #: The commands in the order a user runs them (click would sort them by name).
-PIPELINE_ORDER = ("simulate", "prepare", "sample", "query", "fit", "evaluate", "predict", "export", "plot", "demo")
+PIPELINE_ORDER = ("simulate", "prepare", "sample", "query", "fit", "evaluate", "predict", "export", "plot", "animate",
+                  "demo")
 
 
 def _flags_read_as_flags(command: typer.core.TyperCommand | TyperGroup, ctx: typer.Context) -> None:
@@ -509,6 +510,43 @@ def export(
     from model.export import export_run
 
     console.print(f"wrote {export_run(run, out, data)}")
+
+
+@app.command()
+def animate(
+    data: Path = typer.Argument(..., help="Staged data folder (`starnet prepare`)."),
+    recording: str = typer.Option(..., "--recording", help="RECORDING, or LOCATION/RECORDING where the name is "
+                                  "not unique (INTERACTION numbers its recordings per scenario)."),
+    first: int | None = typer.Option(None, "--from", help="First 10 Hz step (default: the recording's first)."),
+    last: int | None = typer.Option(None, "--to", help="Last step (default: one minute after --from)."),
+    run: Path | None = typer.Option(None, "--run", help="Also draw this run's predicted modes, refreshed at "
+                                    "every t0 (predicted on the fly), and the recorded future."),
+    out: Path = typer.Option(Path("animation.gif"), "--out", help="FILE.gif, FILE.html (a self-contained "
+                             "player) or FILE.mp4 (needs ffmpeg)."),
+    every: int = typer.Option(0, "--every", help="With --run: steps between t0s (0: the sampling stride)."),
+    threads: int = typer.Option(1, "--threads", help="With --run: CPU threads of torch."),
+) -> None:
+    """A recording as a moving picture: map, agents as oriented boxes with ids and trails, predictions.
+
+    Examples:
+
+      starnet animate staged --recording 01 --out scene.gif
+
+      starnet animate staged --recording DR_USA_Roundabout_FT/004 --run runs/starnet --out ft.html
+
+      starnet animate staged --recording 01 --from 300 --to 500 --run runs/starnet --out turn.mp4
+    """
+    from pipeline.animate import find_recording, load_scene, render
+
+    predictions = None
+    if run is not None:
+        _use_threads(threads)
+        from model.predictions import PredictSettings, predict_recording
+
+        dataset, location, name = find_recording(data, recording)
+        predictions = predict_recording(run, data, dataset, location, name, PredictSettings(every=every))
+    scene = load_scene(data, recording, first, last, predictions)
+    console.print(f"wrote {render(scene, out)} ({len(scene.steps)} frames)")
 
 
 @app.command()

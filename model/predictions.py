@@ -34,7 +34,14 @@ from pipeline.errors import InputError
 from pipeline.frames import to_global
 from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
-from pipeline.predictions import Forecast, InferenceWindows, cut_windows, partition, predictions_table
+from pipeline.predictions import (
+    PREDICTIONS_SCHEMA,
+    Forecast,
+    InferenceWindows,
+    cut_windows,
+    partition,
+    predictions_table,
+)
 from pipeline.progress import human_rate, progress_bar
 from pipeline.sampler import RecordingJob, check_staged, recording_jobs
 from pipeline.store import Inputs, Manifest, remove_stale_temporaries, stamp_files, write_parquet
@@ -237,3 +244,25 @@ def predict_frame(model: torch.nn.Module, ds: StoreDataset, indices: np.ndarray 
     table = predictions_table(index.take(pa.array(indices)), origin, truth,
                               _forecast(model, ds, indices, PredictSettings(batch_size=batch_size, device=device)))
     return pl.from_arrow(table)
+
+
+def predict_recording(run: Path, data: Path, dataset: str, location: str, recording: str,
+                      settings: PredictSettings = PredictSettings()) -> pl.DataFrame:
+    """One staged recording's predictions (the predictions table's rows, in memory), for a joint
+    run its virtual egos' only (each target once, in the scene it is the ego of)."""
+    cfg = SampleConfig()
+    _check_fits(RunConfig.load(run), cfg, Path(run))
+    model, config = load_run(run, settings.device)
+    jobs = [j for j in recording_jobs(Path(data)) if (j.info.dataset, j.info.location, j.info.recording)
+            == (dataset, location, recording)]
+    if not jobs:
+        raise InputError(recording, f"no staged recording {dataset}/{location}/{recording}")
+    joint = config.model in JOINT
+    table = _predict_one(model, config, cut_windows(jobs[0], cfg, settings.every or cfg.stride, joint), cfg,
+                         settings)
+    if table is None:
+        return pl.from_arrow(PREDICTIONS_SCHEMA.empty_table())
+    df = pl.from_arrow(table)
+    if joint:
+        df = df.filter(pl.col("scene_id").str.ends_with(pl.lit(":j") + pl.col("track_id").cast(pl.String)))
+    return df

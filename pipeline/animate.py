@@ -1,0 +1,323 @@
+"""``starnet animate``: a recording as a moving picture, in the map frame.
+
+Each frame is one 10 Hz step. It shows the map (lanelet borders, centrelines, road boundaries,
+crosswalks), every agent as an oriented box coloured by its class, with its id and a trail of
+its past. Given a ``predictions`` table of the recording (``starnet predict``, or the model side
+computing it on the fly), each target's modes from the latest t0 are drawn too, line width by
+probability, with the recorded future dotted. GIF (Pillow, always there with matplotlib),
+self-contained HTML (matplotlib's JavaScript player) or MP4 (only where ffmpeg exists).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import shutil
+import subprocess
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from pipeline.errors import InputError
+from pipeline.partitions import Partition
+from pipeline.store import atomic_path
+
+#: Agent class -> box colour; vehicles are the prediction targets.
+CLASS_COLOURS = {"car": "#4c72b0", "van": "#55a868", "truck_bus": "#8172b2", "motorcycle": "#c44e52",
+                 "bicycle": "#dd8452", "pedestrian": "#da8bc3"}
+#: Drawn size (m) of an agent whose size is unknown (INTERACTION's pedestrians and bicycles).
+UNKNOWN_SIZE = {"pedestrian": (0.6, 0.6), "bicycle": (1.8, 0.6)}
+FORMATS = (".gif", ".html", ".mp4")
+TRAIL_STEPS = 25  # the model's past: 2.5 s
+MODE_COLOURS = ("#e41a1c", "#ff7f00", "#984ea3")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One recording's steps to draw: its tracks (those steps), map and predictions (or None)."""
+
+    tracks: pl.DataFrame
+    lanelets: pl.DataFrame
+    polylines: pl.DataFrame
+    predictions: pl.DataFrame | None
+    steps: np.ndarray
+    title: str
+
+
+def find_recording(data: Path, recording: str) -> tuple[str, str, str]:
+    """(dataset, location, recording) of ``recording`` (``RECORDING`` when its name is unique in
+    the staged data, else ``LOCATION/RECORDING``)."""
+    recs = pl.read_parquet(Path(data) / "recordings" / "**" / "*.parquet", hive_partitioning=True)
+    location, _, name = recording.rpartition("/")
+    hits = recs.filter((pl.col("recording") == name) & ((pl.col("location") == location) if location else True))
+    if hits.height == 1:
+        return hits["dataset"][0], hits["location"][0], name
+    if not hits.height:
+        raise InputError(recording, f"no staged recording of that name in {data}")
+    options = ", ".join(f"{loc}/{name}" for loc in hits["location"].to_list()[:4])
+    raise InputError(recording, f"{hits.height} staged recordings have that name: name one as LOCATION/RECORDING "
+                                f"(e.g. {options})")
+
+
+def load_scene(data: Path, recording: str, first: int | None, last: int | None,
+               predictions: pl.DataFrame | None) -> Scene:
+    """The recording's tracks between steps ``first`` and ``last`` (default: its first minute)."""
+    data = Path(data)
+    dataset, location, name = find_recording(data, recording)
+    tracks = pl.read_parquet(data / Partition("tracks", dataset, location).file(name))
+    lo = int(tracks["step"].min()) if first is None else first
+    hi = lo + 599 if last is None else last
+    if hi < lo:
+        raise InputError(f"--from {lo} --to {hi}", "the last step comes before the first")
+    window = tracks.filter(pl.col("step").is_between(lo - TRAIL_STEPS, hi))
+    steps = np.arange(max(lo, int(tracks["step"].min())), min(hi, int(tracks["step"].max())) + 1)
+    if not len(steps):
+        raise InputError(f"--from {lo} --to {hi}", f"outside the recording's steps {tracks['step'].min()}.."
+                                                   f"{tracks['step'].max()}")
+    lanelets = pl.read_parquet(data / Partition("lanelets", dataset, location).file("map"))
+    polylines = pl.read_parquet(data / Partition("polylines", dataset, location).file("map"))
+    if predictions is not None:
+        predictions = predictions.filter(pl.col("recording") == name)
+    return Scene(window, lanelets, polylines, predictions, steps, f"{dataset} {location} {name}")
+
+
+def box_corners(x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray
+                ) -> np.ndarray:
+    """(A, 4, 2) corners of oriented boxes centred on (x, y)."""
+    c, s = np.cos(heading), np.sin(heading)
+    half = np.stack([length, width], axis=-1)[:, None, :] / 2 * np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]])
+    return np.stack([x[:, None] + c[:, None] * half[..., 0] - s[:, None] * half[..., 1],
+                     y[:, None] + s[:, None] * half[..., 0] + c[:, None] * half[..., 1]], axis=-1)
+
+
+def _sizes(frame: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Each agent's length and width, the class's drawn size where the recording has none."""
+    length, width = frame["length"].to_numpy().astype(float), frame["width"].to_numpy().astype(float)
+    for cls, (dl, dw) in UNKNOWN_SIZE.items():
+        unknown = (frame["agent_class"] == cls).to_numpy() & ~np.isfinite(length)
+        length[unknown], width[unknown] = dl, dw
+    length[~np.isfinite(length)], width[~np.isfinite(width)] = 4.5, 1.8
+    return length, width
+
+
+def _draw_map(ax, scene: Scene) -> None:
+    """The map as a few collections (one artist each, so a frame redraws it fast)."""
+    from matplotlib.collections import LineCollection, PatchCollection
+    from matplotlib.patches import Polygon
+
+    borders, centres, crosswalks = [], [], []
+    for row in scene.lanelets.iter_rows(named=True):
+        if row["subtype"] == "crosswalk":
+            crosswalks.append(Polygon(np.column_stack([row["left_x"] + row["right_x"][::-1],
+                                                       row["left_y"] + row["right_y"][::-1]]), closed=True))
+            continue
+        borders += [np.column_stack([row[f"{side}_x"], row[f"{side}_y"]]) for side in ("left", "right")]
+        if row["drivable"]:
+            centres.append(np.column_stack([row["center_x"], row["center_y"]]))
+    boundaries = [np.column_stack([r["x"], r["y"]])
+                  for r in scene.polylines.filter(pl.col("kind") == "road_boundary").iter_rows(named=True)]
+    ax.add_collection(LineCollection(borders, colors="0.72", linewidths=0.6, zorder=1))
+    ax.add_collection(LineCollection(centres, colors="#9ecae1", linewidths=0.5, linestyles=(0, (4, 4)), zorder=1))
+    ax.add_collection(LineCollection(boundaries, colors="0.25", linewidths=1.2, zorder=1))
+    if crosswalks:
+        ax.add_collection(PatchCollection(crosswalks, facecolor="none", edgecolor="0.5", hatch="////",
+                                          linewidths=0.5, zorder=1))
+
+
+def _extent(scene: Scene) -> tuple[float, float, float, float]:
+    """The frames' view: where the agents go, a margin around it."""
+    x, y = scene.tracks["x"].to_numpy(), scene.tracks["y"].to_numpy()
+    pad = 10.0
+    return float(x.min() - pad), float(x.max() + pad), float(y.min() - pad), float(y.max() + pad)
+
+
+def render(scene: Scene, out: Path, fps: int = 10) -> Path:
+    """Write the animation (format by ``out``'s suffix), atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    if out.suffix not in FORMATS:
+        raise InputError(out, f"unknown animation format {out.suffix!r}: {', '.join(FORMATS)}")
+    if out.suffix == ".mp4" and shutil.which("ffmpeg") is None:
+        raise InputError(out, "MP4 needs ffmpeg, which is not installed here: write a .gif or .html instead")
+    x0, x1, y0, y1 = _extent(scene)
+    wide = 9.0  # inches across; the height follows the view's aspect, the legend gets a strip below
+    fig, ax = plt.subplots(figsize=(wide, min(max(wide * (y1 - y0) / (x1 - x0), 3.0), 12.0) + 1.2), dpi=72)
+    _draw_map(ax, scene)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m, map frame)")
+    ax.set_ylabel("y (m)")
+    artists = _Artists(ax, scene)
+    legend = artists.legend()
+    fig.legend(handles=legend, loc="lower center", fontsize=9, ncol=min(len(legend), 5), frameon=False,
+               title="predicted modes: line width by probability" if scene.predictions is not None else None,
+               title_fontsize=9)
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.95, bottom=0.15)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = atomic_path(out).with_suffix(out.suffix)
+    try:
+        ENCODERS[out.suffix](_frames(fig, ax, artists, scene.steps), tmp, fps)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+        plt.close(fig)
+    return out
+
+
+def _frames(fig, ax, artists: _Artists, steps: np.ndarray) -> Iterator:
+    """PIL images of the frames: the static map, axes and legend drawn once, each frame's artists
+    drawn over a copy of it (blitting: a frame costs its agents, not the whole figure)."""
+    from PIL import Image
+
+    canvas = fig.canvas
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    size = canvas.get_width_height()
+    for step in steps:
+        canvas.restore_region(background)
+        for artist in artists.update(int(step)):
+            ax.draw_artist(artist)
+        yield Image.frombuffer("RGBA", size, bytes(canvas.buffer_rgba())).convert("RGB")
+
+
+def _gif(frames: Iterator, path: Path, fps: int) -> None:
+    from PIL import Image
+
+    quantized = [f.quantize(colors=96, method=Image.Quantize.FASTOCTREE) for f in frames]
+    quantized[0].save(path, format="GIF", save_all=True, append_images=quantized[1:], duration=1000 // fps, loop=0)
+
+
+def _html(frames: Iterator, path: Path, fps: int) -> None:
+    """A self-contained page: the frames as embedded PNGs, a slider, play / pause (no server)."""
+    import base64
+    import io
+
+    encoded = []
+    for frame in frames:
+        buf = io.BytesIO()
+        frame.quantize(colors=96, method=2).save(buf, format="PNG")
+        encoded.append(base64.b64encode(buf.getvalue()).decode("ascii"))
+    path.write_text(HTML_PLAYER.replace("FRAMES", json.dumps(encoded)).replace("DELAY", str(1000 // fps)))
+
+
+def _mp4(frames: Iterator, path: Path, fps: int) -> None:
+    first = next(frames)
+    w, h = first.size
+    cmd = ["ffmpeg", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}", "-r",
+           str(fps), "-i", "-", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-pix_fmt", "yuv420p", "-f", "mp4",
+           str(path)]
+    with subprocess.Popen(cmd, stdin=subprocess.PIPE) as proc:
+        for frame in itertools.chain([first], frames):
+            proc.stdin.write(frame.tobytes())
+        proc.stdin.close()
+    if proc.returncode:
+        raise InputError(path, f"ffmpeg failed (exit {proc.returncode})")
+
+
+ENCODERS = {".gif": _gif, ".html": _html, ".mp4": _mp4}
+
+HTML_PLAYER = """<!doctype html><html><head><meta charset="utf-8"><title>starnet animate</title></head>
+<body style="font-family:sans-serif"><img id="f" style="max-width:100%"><br>
+<button id="p">pause</button> <input id="s" type="range" min="0" value="0" style="width:70%"> <span id="n"></span>
+<script>
+const frames = FRAMES, img = document.getElementById("f"), slider = document.getElementById("s");
+const label = document.getElementById("n"), button = document.getElementById("p");
+slider.max = frames.length - 1; let i = 0, playing = true;
+function show(k) { i = k; img.src = "data:image/png;base64," + frames[i]; slider.value = i;
+                   label.textContent = (i + 1) + " / " + frames.length; }
+slider.oninput = () => show(Number(slider.value));
+button.onclick = () => { playing = !playing; button.textContent = playing ? "pause" : "play"; };
+setInterval(() => { if (playing) show((i + 1) % frames.length); }, DELAY);
+show(0);
+</script></body></html>
+"""
+
+
+class _Artists:
+    """The artists one frame changes: boxes, trails, ids, predicted modes, recorded futures."""
+
+    def __init__(self, ax, scene: Scene) -> None:
+        from matplotlib.collections import LineCollection, PolyCollection
+
+        self.ax, self.scene = ax, scene
+        self.by_step = {s: f for (s,), f in scene.tracks.partition_by("step", as_dict=True).items()}
+        self.boxes = ax.add_collection(PolyCollection([], edgecolors="k", linewidths=0.5, zorder=4))
+        self.trails = ax.add_collection(LineCollection([], linewidths=2.0, alpha=0.45, zorder=3))
+        self.modes = ax.add_collection(LineCollection([], zorder=5))
+        self.truth = ax.add_collection(LineCollection([], colors="k", linewidths=1.0, linestyles=":", zorder=5))
+        self.ids: list = []
+        self.clock = ax.set_title("", fontsize=9)
+        self.t0s = np.array([]) if scene.predictions is None else np.unique(scene.predictions["t0_step"].to_numpy())
+        self.drawn_t0: int | None = None
+
+    def legend(self) -> list:
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
+
+        present = set(self.scene.tracks["agent_class"].unique().to_list())
+        handles = [Patch(facecolor=c, edgecolor="k", label=k.replace("_", "/")) for k, c in CLASS_COLOURS.items()
+                   if k in present]
+        handles.append(Line2D([], [], color="0.5", lw=2, alpha=0.45, label=f"trail: past {TRAIL_STEPS / 10:.1f} s"))
+        if self.scene.predictions is not None:
+            handles += [Line2D([], [], color=c, lw=2, label=f"mode {i + 1}") for i, c in enumerate(MODE_COLOURS)]
+            handles.append(Line2D([], [], color="k", ls=":", label="recorded future (3 s)"))
+        return handles
+
+    def update(self, step: int) -> list:
+        frame = self.by_step.get(step, self.scene.tracks.clear())
+        length, width = _sizes(frame)
+        corners = box_corners(frame["x"].to_numpy(), frame["y"].to_numpy(), frame["heading"].to_numpy(),
+                              length, width)
+        self.boxes.set_verts(list(corners))
+        self.boxes.set_facecolors([CLASS_COLOURS.get(c, "0.5") for c in frame["agent_class"].to_list()])
+        past = self.scene.tracks.filter(pl.col("step").is_between(step - TRAIL_STEPS, step))
+        groups = past.sort("step").partition_by("track_id")
+        self.trails.set_segments([np.column_stack([g["x"].to_numpy(), g["y"].to_numpy()]) for g in groups])
+        self.trails.set_colors([CLASS_COLOURS.get(g["agent_class"][0], "0.5") for g in groups])
+        self._label(frame)
+        self._predictions(step)
+        self.clock.set_text(f"{self.scene.title}   step {step} ({step / 10:.1f} s)")
+        return [self.trails, self.boxes, self.modes, self.truth, *self.ids, self.clock]
+
+    def _label(self, frame: pl.DataFrame) -> None:
+        while len(self.ids) < frame.height:
+            self.ids.append(self.ax.text(0, 0, "", fontsize=8, zorder=6, clip_on=True, color="0.1"))
+        for text, (tid, x, y) in zip(self.ids, frame.select("track_id", "x", "y").iter_rows(), strict=False):
+            text.set_position((x + 1.0, y + 1.0))
+            text.set_text(str(tid))
+            text.set_visible(True)
+        for text in self.ids[frame.height:]:
+            text.set_visible(False)
+
+    def _predictions(self, step: int) -> None:
+        """The modes of the latest t0 at or before ``step``, until that t0's future ends."""
+        earlier = self.t0s[self.t0s <= step]
+        t0 = int(earlier[-1]) if len(earlier) and step <= earlier[-1] + 30 else None
+        if t0 == self.drawn_t0:
+            return
+        self.drawn_t0 = t0
+        if t0 is None:
+            self.modes.set_segments([])
+            self.truth.set_segments([])
+            return
+        pred = self.scene.predictions.filter(pl.col("t0_step") == t0).sort("track_id", "mode", "step")
+        segments, widths, colours, truth = [], [], [], []
+        for (_tid, mode), g in pred.group_by("track_id", "mode", maintain_order=True):
+            segments.append(np.column_stack([g["x"].to_numpy(), g["y"].to_numpy()]))
+            widths.append(0.5 + 3.0 * float(g["probability"][0]))
+            colours.append(MODE_COLOURS[int(mode) % len(MODE_COLOURS)])
+            if mode == 0 and g["gt_x"].null_count() < g.height:
+                truth.append(np.column_stack([g["gt_x"].to_numpy(), g["gt_y"].to_numpy()]))
+        self.modes.set_segments(segments)
+        self.modes.set_linewidths(widths)
+        self.modes.set_colors(colours)
+        self.truth.set_segments(truth)
