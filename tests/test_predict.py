@@ -227,3 +227,47 @@ def test_export_gives_eagers_positions_and_probabilities(data: Path, trained: Pa
     with pytest.raises(InputError, match="not a readable exported model"):
         load_exported(trained / "best.pt")
     assert not list(tmp_path.glob(".tmp*"))
+
+
+def test_box_corners_turn_with_the_heading() -> None:
+    from pipeline.animate import box_corners
+
+    flat = box_corners(np.array([10.0]), np.array([5.0]), np.array([0.0]), np.array([4.0]), np.array([2.0]))[0]
+    np.testing.assert_allclose(sorted(map(tuple, flat)), [(8, 4), (8, 6), (12, 4), (12, 6)])
+    up = box_corners(np.array([0.0]), np.array([0.0]), np.array([np.pi / 2]), np.array([4.0]), np.array([2.0]))[0]
+    np.testing.assert_allclose(np.ptp(up, axis=0), [2.0, 4.0], atol=1e-12)  # now 2 m wide in x, 4 m long in y
+
+
+def test_animate_writes_every_frame_in_each_format(data: Path, trained: Path, tmp_path: Path) -> None:
+    from PIL import Image
+
+    cli = [sys.executable, str(REPO / "cli.py"), "animate", str(data)]
+    recording = pl.read_parquet(data / "recordings" / "**" / "*.parquet", hive_partitioning=True).filter(
+        pl.col("split") == "val")["recording"][0]
+    gif = tmp_path / "scene.gif"
+    proc = subprocess.run([*cli, "--recording", recording, "--from", "30", "--to", "69", "--run", str(trained),
+                           "--out", str(gif)], capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    with Image.open(gif) as im:
+        assert im.n_frames == 40 and im.size[0] > 400
+    html = tmp_path / "scene.html"
+    proc = subprocess.run([*cli, "--recording", recording, "--from", "30", "--to", "39", "--out", str(html)],
+                          capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    page = html.read_text()
+    assert page.count("iVBOR") == 10 and "http" not in page  # 10 embedded PNG frames, nothing fetched
+    # Refusals are one line (the CLI prints any InputError so), and write nothing.
+    from pipeline.animate import load_scene, render
+
+    proc = subprocess.run([*cli, "--recording", "nope"], capture_output=True, text=True, cwd=REPO, timeout=300)
+    text = (proc.stdout + proc.stderr).strip()
+    assert proc.returncode == 1 and "no staged recording" in text and len(text.splitlines()) == 1, text
+    with pytest.raises(InputError, match="before the first"):
+        load_scene(data, recording, 50, 10, None)
+    scene = load_scene(data, recording, 30, 31, None)
+    with pytest.raises(InputError, match="unknown animation format"):
+        render(scene, tmp_path / "x.avi")
+    if shutil.which("ffmpeg") is None:
+        with pytest.raises(InputError, match=r"\.gif"):
+            render(scene, tmp_path / "x.mp4")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.gif", "scene.html"]
