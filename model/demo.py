@@ -1,6 +1,8 @@
 """``starnet demo``: the whole tool on its own simulated data, on a fresh machine, in minutes.
 
-simulate (inD format) -> prepare -> sample -> fit StarNet briefly -> evaluate against cv -> picture.
+simulate (inD format) -> prepare -> sample -> fit StarNet briefly -> evaluate against cv -> a picture
+of the val sample constant velocity gets most wrong (a turning or braking target, not a car
+waiting in a queue) -> an animation of a val recording's first minute with StarNet's predictions.
 """
 
 from __future__ import annotations
@@ -12,14 +14,18 @@ import numpy as np
 import pyarrow.parquet as pq
 import torch
 
+from model.baselines import cv
 from model.config import RECIPES
 from model.evaluate import evaluate_cv, evaluate_run, format_table
 from model.plot import plot_prediction
+from model.predictions import predict_recording
 from model.train import fit
+from pipeline.animate import load_scene, render
 from pipeline.prepare import prepare
 from pipeline.progress import console
 from pipeline.sampler import sample
 from pipeline.simulate.run import simulate
+from pipeline.tensor_store import decoded, open_store, scalar
 
 
 def demo(out: Path, minutes: float = 4.0, train_minutes: float = 4.0, seed: int = 0, workers: int | None = None
@@ -41,10 +47,25 @@ def demo(out: Path, minutes: float = 4.0, train_minutes: float = 4.0, seed: int 
         fit(out / "staged", out / "run", "starnet", model_cfg=recipe.model, train_cfg=cfg)
     finally:
         torch.set_num_threads(threads)
-    console.rule("5/5 evaluate against constant velocity, and a picture")
+    console.rule("5/5 evaluate against constant velocity, a picture and an animation")
     results = {"starnet": evaluate_run(out / "run", out / "staged", "val"), "cv": evaluate_cv(out / "staged", "val")}
     table = format_table("val", results)
-    ids = pq.read_table(out / "staged" / "store" / "val" / "index.parquet", columns=["sample_id"])["sample_id"]
-    pick = ids[int(np.random.default_rng(seed).integers(len(ids)))].as_py()
+    pick = hardest_for_cv(out / "staged")
     plot_prediction(out / "run", out / "staged", pick, out / "prediction.png")
-    return table + f"\npicture of {pick}: {out / 'prediction.png'}"
+    dataset, location, recording = pick.split(":")[:3]
+    predictions = predict_recording(out / "run", out / "staged", dataset, location, recording)
+    movie = render(load_scene(out / "staged", f"{location}/{recording}", None, None, predictions),
+                   out / "animation.gif")
+    return table + (f"\npicture of {pick} (the val sample constant velocity misses most): {out / 'prediction.png'}"
+                    f"\nanimation of recording {recording}'s first minute with StarNet's predictions: {movie}")
+
+
+def hardest_for_cv(data: Path) -> str:
+    """The sample_id of the val sample whose constant-velocity final error is largest."""
+    path = Path(data) / "store" / "val"
+    _meta, arrays = open_store(path)
+    v = np.stack([scalar(arrays, "vx0_local"), scalar(arrays, "vy0_local")], axis=-1)
+    future = decoded(arrays, "future")
+    error = np.linalg.norm(future[:, -1] - cv.predict(v, future.shape[1])[:, 0, -1], axis=-1)
+    ids = pq.read_table(path / "index.parquet", columns=["sample_id"])["sample_id"]
+    return ids[int(np.argmax(error))].as_py()
