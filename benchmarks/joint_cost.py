@@ -24,12 +24,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import torch
 
+from benchmarks.model_speed import train_rate
 from model.config import RECIPES
 from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset
 from model.joint import JointStarNet
-from model.losses import wta_loss
-from model.registry import build_model, recipe_for
+from model.registry import recipe_for
 
 
 @contextmanager
@@ -81,32 +81,10 @@ def main() -> None:
         single = StoreDataset(args.data / "store" / args.split)
         batch = RECIPES[args.recipe].train.batch_size  # as `starnet fit` trains both: samples or scenes
         for name, data, per_step in (("starnet", single, batch), ("joint-starnet", ds, batch)):
-            items, rows = train_per_cpu_second(data, recipe_for(RECIPES[args.recipe], name).model, name, per_step,
-                                               args.train_steps)
+            items, rows = train_rate(data, recipe_for(RECIPES[args.recipe], name).model, per_step, args.train_steps,
+                                     name, clock=time.process_time)
             print(f"train {name}, {per_step} per batch: {items:.0f} {'scenes' if name != 'starnet' else 'samples'} "
                   f"= {rows:.0f} agent rows per CPU-second")
-
-
-def train_per_cpu_second(ds, cfg, name: str, batch: int, steps: int) -> tuple[float, float]:
-    """(items, agent rows) per CPU-second of this process over ``steps`` training steps (forward,
-    backward, Adam) on random batches; items are samples, or scenes for joint models."""
-    torch.manual_seed(0)
-    model = build_model(name, cfg).train()
-    opt = torch.optim.Adam(model.parameters(), 7e-4)
-    rng = np.random.default_rng(0)
-    t0, rows = 0.0, 0
-    for i in range(steps + 2):
-        if i == 2:
-            t0, rows = time.process_time(), 0  # after warm-up
-        b = ds.__getitems__(rng.integers(0, len(ds), batch).tolist())
-        pred, logits, _ = model(b)
-        loss, _ = wta_loss(pred, logits, b["future"])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        rows += len(b["future"])
-    dt = time.process_time() - t0
-    return steps * batch / dt, rows / dt
 
 
 def measure(model: JointStarNet, b: dict[str, torch.Tensor], reps: int) -> tuple[float, ...]:

@@ -47,8 +47,10 @@ def _store(data: Path | None, tmp: Path) -> Path:
     return tmp / "staged" / "store" / "train"
 
 
-def train_rate(ds, cfg: ModelConfig, batch: int, steps: int, name: str = "starnet") -> tuple[float, float]:
-    """(items/s, agent rows/s) of training steps; items are samples, or scenes for joint models."""
+def train_rate(ds, cfg: ModelConfig, batch: int, steps: int, name: str = "starnet",
+               clock=time.perf_counter) -> tuple[float, float]:
+    """(items/s, agent rows/s) of training steps on random batches (forward, backward, Adam); items are
+    samples, or scenes for joint models; seconds of ``clock`` (wall; ``time.process_time``: CPU)."""
     torch.manual_seed(0)
     model = build_model(name, cfg)
     opt = torch.optim.Adam(model.parameters(), 1e-4)
@@ -56,7 +58,7 @@ def train_rate(ds, cfg: ModelConfig, batch: int, steps: int, name: str = "starne
     t0, rows = 0.0, 0
     for i in range(steps + 2):
         if i == 2:
-            t0, rows = time.perf_counter(), 0  # after warm-up
+            t0, rows = clock(), 0  # after warm-up
         b = ds.__getitems__(rng.integers(0, len(ds), batch).tolist())
         pred, logits, _ = model(b)
         loss, _ = wta_loss(pred, logits, b["future"])
@@ -64,7 +66,7 @@ def train_rate(ds, cfg: ModelConfig, batch: int, steps: int, name: str = "starne
         loss.backward()
         opt.step()
         rows += len(b["future"])
-    dt = time.perf_counter() - t0
+    dt = clock() - t0
     return steps * batch / dt, rows / dt
 
 
