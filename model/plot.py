@@ -12,7 +12,7 @@ from model.data import JointStoreDataset, StoreDataset
 from model.predict import open_split, predict
 from model.run import load_run
 from pipeline.errors import InputError
-from pipeline.plot import draw_local, finish_axes
+from pipeline.plot import draw_agent_boxes, draw_local, finish_axes, sample_row
 
 MODE_COLOURS = ["#d62728", "#9467bd", "#2ca02c", "#8c564b", "#e377c2", "#17becf"]
 
@@ -56,6 +56,9 @@ def plot_prediction(run: Path, data: Path, sample_id: str, png: Path) -> None:
     fig, ax = plt.subplots(figsize=(8, 8))
     draw_local(ax, batch["tracks"][0].numpy(), batch["future"][0].numpy(), batch["map"][0].numpy(), "#1f77b4",
                "target")
+    sample = sample_row(data, sample_id)  # the agents of its context (joint runs: and its joint rows) at t0
+    joint_rows = sample["num_joint_only"] if isinstance(source, JointStoreDataset) else 0
+    draw_agent_boxes(ax, data, sample, 1 + sample["num_neighbours"] + joint_rows)
     gt = batch["future"][0].numpy()
     for k in np.argsort(-prob[0]):
         p = pred[0, k]

@@ -94,7 +94,7 @@ def box_corners(x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.nd
                      y[:, None] + s[:, None] * half[..., 0] + c[:, None] * half[..., 1]], axis=-1)
 
 
-def _sizes(frame: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+def agent_sizes(frame: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     """Each agent's length and width, the class's drawn size where the recording has none."""
     length, width = frame["length"].to_numpy().astype(float), frame["width"].to_numpy().astype(float)
     for cls, (dl, dw) in UNKNOWN_SIZE.items():
@@ -274,7 +274,7 @@ class _Artists:
 
     def update(self, step: int) -> list:
         frame = self.by_step.get(step, self.scene.tracks.clear())
-        length, width = _sizes(frame)
+        length, width = agent_sizes(frame)
         corners = box_corners(frame["x"].to_numpy(), frame["y"].to_numpy(), frame["heading"].to_numpy(),
                               length, width)
         self.boxes.set_verts(list(corners))

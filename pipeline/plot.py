@@ -42,6 +42,11 @@ def _rows(data: Path, table: str, column: str, ids: list[str]) -> pl.DataFrame:
     return df
 
 
+def sample_row(data: Path, sample_id: str) -> dict:
+    """A single-agent sample's row of the samples table."""
+    return _rows(data, "samples", "sample_id", [sample_id]).row(0, named=True)
+
+
 def draw_local(ax, tracks: np.ndarray, future: np.ndarray, map_vectors: np.ndarray | None, colour: str,
                label: str, place=lambda xy: xy) -> None:
     """Draw one context from arrays: tracks (N, 3, H), future (F, 2), map (Q, L, 4 + kinds) or None.
@@ -70,8 +75,32 @@ def draw_local(ax, tracks: np.ndarray, future: np.ndarray, map_vectors: np.ndarr
     ax.scatter(past[-1:, 0], past[-1:, 1], s=40, color=colour, edgecolor="k", zorder=5)
 
 
+def draw_agent_boxes(ax, data: Path, row: dict, rows: int, place=lambda xy: xy) -> None:
+    """The first ``rows`` agents of a sample (``row``: its samples-table row; the target first) as
+    oriented boxes at t0, coloured by class, from the staged tracks (sizes and headings the
+    sample does not store). ``place`` maps (P, 2) points of the sample's local frame."""
+    from matplotlib.collections import PolyCollection
+
+    from pipeline.animate import CLASS_COLOURS, agent_sizes, box_corners
+
+    dataset, location, recording = _parse(row["sample_id"])
+    ids = [i for i in row["neighbour_ids"][:rows] if i >= 0]
+    files = find(data, "tracks", dataset, location, name=recording)
+    if not files or not ids:
+        return
+    at_t0 = pl.read_parquet(files[0]).filter((pl.col("step") == row["t0_step"]) & pl.col("track_id").is_in(ids))
+    length, width = agent_sizes(at_t0)
+    corners = box_corners(at_t0["x"].to_numpy(), at_t0["y"].to_numpy(), at_t0["heading"].to_numpy(), length, width)
+    local = to_local(corners.reshape(1, -1, 2), np.array([[row["x0"], row["y0"]]]), np.array([row["psi0"]]))
+    boxes = place(local.reshape(-1, 2)).reshape(-1, 4, 2)
+    colours = [CLASS_COLOURS.get(c, "0.5") for c in at_t0["agent_class"].to_list()]
+    ax.add_collection(PolyCollection(list(boxes), facecolors=colours, edgecolors="k", linewidths=0.6, alpha=0.8,
+                                     zorder=4.5))
+
+
 def finish_axes(ax, title: str, radius: float) -> None:
     ax.plot([], [], color="#e6a04c", label="neighbours' past (padding not drawn)")
+    ax.fill([], [], facecolor="#4c72b0", edgecolor="k", alpha=0.8, label="agents at t0 (oriented boxes, by class)")
     for kind, style in KIND_STYLE.items():
         ax.plot([], [], **style, label=kind.replace("_", " "))
     ax.set_aspect("equal")
@@ -83,8 +112,8 @@ def finish_axes(ax, title: str, radius: float) -> None:
     ax.set_ylim(-radius, radius)
 
 
-def _draw_sample(ax, row: dict, cfg: SampleConfig, frame: tuple[np.ndarray, float] | None, colour: str,
-                 draw_map: bool, label: str) -> None:
+def _draw_sample(ax, data: Path, row: dict, cfg: SampleConfig, frame: tuple[np.ndarray, float] | None,
+                 colour: str, draw_map: bool, label: str) -> None:
     n, h, f, q, l_ = cfg.max_agents, cfg.history, cfg.future, cfg.max_chunks, cfg.chunk_vectors
     own = (np.array([[row["x0"], row["y0"]]]), np.array([row["psi0"]]))
 
@@ -97,6 +126,7 @@ def _draw_sample(ax, row: dict, cfg: SampleConfig, frame: tuple[np.ndarray, floa
     map_vectors = np.asarray(row["map"]).reshape(q, l_, 4 + len(KINDS)) if draw_map else None
     draw_local(ax, np.asarray(row["tracks"]).reshape(n, 3, h), np.asarray(row["future"]).reshape(f, 2),
                map_vectors, colour, label, place)
+    draw_agent_boxes(ax, data, row, 1 + row["num_neighbours"] + row["num_joint_only"], place)
 
 
 def plot_sample(data: Path, sample_id: str, png: Path, cfg: SampleConfig | None = None) -> None:
@@ -122,12 +152,12 @@ def plot_sample(data: Path, sample_id: str, png: Path, cfg: SampleConfig | None 
         ego = rows[ids[0]]
         frame = (np.array([ego["x0"], ego["y0"]]), float(ego["psi0"]))
         for k, sid in enumerate(ids):
-            _draw_sample(ax, rows[sid], cfg, frame, CANDIDATE_COLOURS[k % 8], k == 0,
+            _draw_sample(ax, data, rows[sid], cfg, frame, CANDIDATE_COLOURS[k % 8], k == 0,
                          f"{'ego' if k == 0 else 'candidate'} {sid.rsplit(':', 1)[-1]}")
         title = f"joint sample {sample_id}: K = {joint['k']} candidates, virtual ego {joint['virtual_ego']}"
     else:
-        row = _rows(data, "samples", "sample_id", [sample_id]).row(0, named=True)
-        _draw_sample(ax, row, cfg, None, CANDIDATE_COLOURS[0], True, "target")
+        row = sample_row(data, sample_id)
+        _draw_sample(ax, data, row, cfg, None, CANDIDATE_COLOURS[0], True, "target")
         title = (f"{sample_id}: {row['num_neighbours']} neighbours, {row['num_polylines']} polyline chunks, "
                  f"v0 {row['v0']:.1f} m/s")
     finish_axes(ax, title, cfg.agent_radius_m)

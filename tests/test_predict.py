@@ -271,3 +271,30 @@ def test_animate_writes_every_frame_in_each_format(data: Path, trained: Path, tm
         with pytest.raises(InputError, match=r"\.gif"):
             render(scene, tmp_path / "x.mp4")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.gif", "scene.html"]
+
+
+def test_sample_pictures_draw_the_agents_as_boxes_at_t0(data: Path) -> None:
+    """plot_sample / plot_prediction draw the sample's agents as oriented boxes: one per listed
+    agent, the target's centred on its local origin and as long and wide as the sample says."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    from pipeline.plot import draw_agent_boxes, sample_row
+
+    sid = run_query(data, "SELECT sample_id FROM samples WHERE num_neighbours >= 3 LIMIT 1")[0, 0]
+    row = sample_row(data, sid)
+    fig, ax = plt.subplots()
+    draw_agent_boxes(ax, data, row, 1 + row["num_neighbours"])
+    (boxes,) = [c for c in ax.collections if isinstance(c, PolyCollection)]
+    corners = [p.vertices[:4] for p in boxes.get_paths()]
+    assert len(corners) == 1 + row["num_neighbours"]
+    centres = np.array([c.mean(axis=0) for c in corners])
+    assert np.linalg.norm(centres, axis=1).min() < 1e-6  # the target's box is centred on its local origin
+    own = corners[int(np.argmin(np.linalg.norm(centres, axis=1)))]
+    sides = sorted(np.linalg.norm(np.diff(np.vstack([own, own[:1]]), axis=0), axis=1))
+    np.testing.assert_allclose(sides, sorted([row["width"]] * 2 + [row["length"]] * 2), atol=1e-4)
+    assert np.linalg.norm(centres, axis=1).max() > 1.0  # the neighbours' boxes are elsewhere
+    plt.close(fig)
