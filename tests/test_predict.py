@@ -92,9 +92,13 @@ def test_predict_resumes_and_redoes_what_is_stale(data: Path, trained: Path, tmp
     files[0].unlink()  # a lost file (or a kill before it landed) is predicted again, the same bytes
     third = predict_recordings(trained, data, out, PredictSettings(split=None))
     assert (third.recordings, third.current) == (1, 1) and files[0].read_bytes() == before[files[0]]
-    # Other t0s are other predictions: every recording is redone.
-    fourth = predict_recordings(trained, data, out, PredictSettings(split=None, every=5))
-    assert fourth.recordings == 2 and fourth.targets > 2.5 * first.targets
+    # Other t0s are other predictions: the recording is redone.
+    val = predict_recordings(trained, data, out, PredictSettings(split="val"))
+    stride_targets = val.targets + pl.read_parquet(out / "**" / "*.parquet").filter(
+        pl.col("recording").is_in(_val_samples(data)["recording"].unique())).select("track_id", "t0_step").n_unique()
+    fourth = predict_recordings(trained, data, out, PredictSettings(split="val", every=5))
+    assert (val.recordings, val.current, fourth.recordings) == (0, 1, 1)
+    assert fourth.targets > 2.5 * stride_targets
     assert not list(out.rglob(".tmp*")) and not list(out.rglob("*.tmp"))
 
 
@@ -298,3 +302,36 @@ def test_sample_pictures_draw_the_agents_as_boxes_at_t0(data: Path) -> None:
     np.testing.assert_allclose(sides, sorted([row["width"]] * 2 + [row["length"]] * 2), atol=1e-4)
     assert np.linalg.norm(centres, axis=1).max() > 1.0  # the neighbours' boxes are elsewhere
     plt.close(fig)
+
+
+def test_exported_graph_equals_eager_on_real_batches(sampled_interaction: Path) -> None:
+    """torch.export of StarNet (the cpu recipe's form, random weights) on the shared INTERACTION
+    val store: batches of 1, 7 and 64 real samples, padded agents and map chunks included."""
+    from dataclasses import replace
+
+    import torch
+
+    from model.data import StoreDataset
+    from model.export import INPUTS, MAX_BATCH, exportable
+    from model.starnet import StarNet
+
+    torch.manual_seed(0)
+    eager = StarNet(replace(CHEAP, context_residual=True)).eval()
+    for p in eager.mha.out_proj.parameters():
+        torch.nn.init.normal_(p, std=0.1)
+    graph_model = StarNet(eager.cfg)
+    graph_model.load_state_dict(eager.state_dict())
+    ds = StoreDataset(sampled_interaction / "store" / "val")
+    example = ds.__getitems__(list(range(8)))
+    batch_dim = torch.export.Dim("batch", min=1, max=MAX_BATCH)
+    with torch.no_grad():
+        program = torch.export.export(exportable(graph_model), tuple(example[k] for k in INPUTS),
+                                      dynamic_shapes=tuple({0: batch_dim} for _ in INPUTS))
+        graph = program.module()
+        for size in (1, 7, 64):
+            batch = ds.__getitems__(list(range(500, 500 + 37 * size, 37)))
+            assert not batch["agent_mask"].all() and not batch["map_mask"].all()
+            pos, logits, _ = eager(batch)
+            got_pos, got_probs = graph(*(batch[k] for k in INPUTS))
+            torch.testing.assert_close(got_pos, pos, atol=1e-4, rtol=1e-4)
+            torch.testing.assert_close(got_probs, torch.softmax(logits, -1), atol=1e-5, rtol=1e-5)
