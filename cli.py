@@ -210,6 +210,38 @@ def sample_show(
     console.print(f"wrote {png}")
 
 
+#: fit's options for the levers that are not in the paper (benchmarks/README.md, issues 14 and
+#: 15), declared apart so that fit's signature stays a readable list.
+_FIT_DECODER_STATE = typer.Option(None, "--decoder-state/--no-decoder-state",
+                                  help="Not in the paper: feed the target's v0 and length "
+                                  "to the decoder (recipe cpu: on, paper: off).")
+_FIT_MAP_CHUNKS = typer.Option(None, "--map-chunks", help="StarNet reads the nearest N stored map chunks "
+                               "(0: all).")
+_FIT_CONTEXT_WARMUP = typer.Option(None, "--context-warmup", help="Share of the run (epochs or "
+                                   "budget) that trains with map and neighbours masked, at a fraction "
+                                   "of the CPU (not joint models).")
+_FIT_CONTEXT_WARMUP_EPOCHS = typer.Option(None, "--context-warmup-epochs", help="End the context "
+                                          "warm-up after this many epochs at most (0: no cap).")
+_FIT_GRU_HIDDEN = typer.Option(None, "--gru-hidden", help="Width of the decoder's GRU (recipe cpu: "
+                               "256, paper: 512).")
+_FIT_TRACK_ENCODER = typer.Option(None, "--track-encoder", help="actornet (the paper's 1D CNN) or mlp "
+                                  "(not in the paper: a fraction of the CPU per track).")
+_FIT_TARGET_ENCODER = typer.Option(None, "--target-encoder", help="StarNet's target encoder: shared "
+                                   "(the paper: the other agents' track encoder) or mlp (not in the "
+                                   "paper: the mlp baseline's wider body over its track and actions).")
+_FIT_CONTEXT_RESIDUAL = typer.Option(None, "--context-residual/--no-context-residual",
+                                     help="Not in the paper: StarNet's decoder reads the "
+                                     "target's embedding plus the map-dependent MHA's reading of the rest "
+                                     "(recipe cpu: on, paper: off).")
+_FIT_NEIGHBOURS = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
+                               "(0: all; joint candidates are always kept).")
+_FIT_STAR_EDGES = typer.Option(None, "--star-edges", help="StarNet's star graph edges: undirected "
+                               "(centre <-> vectors) or directed (vectors -> centre, the paper's).")
+_FIT_JOINT_RESIDUAL = typer.Option(None, "--joint-residual/--no-joint-residual",
+                                   help="Not in the paper: joint-StarNet adds the Joint MHA's "
+                                   "output to z^k_k, starting as the identity (for --init from StarNet).")
+
+
 @app.command()
 def fit(
     data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder with tensor stores (train, val)."),
@@ -241,37 +273,20 @@ def fit(
                                     "widths) (recipe cpu: fast)."),
     threads: int | None = typer.Option(None, "--threads", help="CPU threads of torch, its BLAS and the data loading "
                                        "(0: one per core; recipe cpu: 1, paper: 0)."),
-    decoder_state: bool | None = typer.Option(None, "--decoder-state/--no-decoder-state",
-                                              help="Not in the paper: feed the target's v0 and length "
-                                              "to the decoder (recipe cpu: on, paper: off)."),
-    map_chunks: int | None = typer.Option(None, "--map-chunks", help="StarNet reads the nearest N stored map chunks "
-                                          "(0: all)."),
-    context_warmup: float | None = typer.Option(None, "--context-warmup", help="Share of the run (epochs or "
-                                                "budget) that trains with map and neighbours masked, at a fraction "
-                                                "of the CPU (not joint models)."),
-    context_warmup_epochs: float | None = typer.Option(None, "--context-warmup-epochs", help="End the context "
-                                                       "warm-up after this many epochs at most (0: no cap)."),
-    gru_hidden: int | None = typer.Option(None, "--gru-hidden", help="Width of the decoder's GRU (recipe cpu: "
-                                          "256, paper: 512)."),
-    track_encoder: str | None = typer.Option(None, "--track-encoder", help="actornet (the paper's 1D CNN) or mlp "
-                                             "(not in the paper: a fraction of the CPU per track)."),
-    target_encoder: str | None = typer.Option(None, "--target-encoder", help="StarNet's target encoder: shared "
-                                              "(the paper: the other agents' track encoder) or mlp (not in the "
-                                              "paper: the mlp baseline's wider body over its track and actions)."),
-    context_residual: bool | None = typer.Option(None, "--context-residual/--no-context-residual",
-                                                 help="Not in the paper: StarNet's decoder reads the "
-                                                 "target's embedding plus the map-dependent MHA's reading of the rest "
-                                                 "(recipe cpu: on, paper: off)."),
-    neighbours: int | None = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
-                                          "(0: all; joint candidates are always kept)."),
-    star_edges: str | None = typer.Option(None, "--star-edges", help="StarNet's star graph edges: undirected "
-                                          "(centre <-> vectors) or directed (vectors -> centre, the paper's)."),
+    decoder_state: bool | None = _FIT_DECODER_STATE,
+    map_chunks: int | None = _FIT_MAP_CHUNKS,
+    context_warmup: float | None = _FIT_CONTEXT_WARMUP,
+    context_warmup_epochs: float | None = _FIT_CONTEXT_WARMUP_EPOCHS,
+    gru_hidden: int | None = _FIT_GRU_HIDDEN,
+    track_encoder: str | None = _FIT_TRACK_ENCODER,
+    target_encoder: str | None = _FIT_TARGET_ENCODER,
+    context_residual: bool | None = _FIT_CONTEXT_RESIDUAL,
+    neighbours: int | None = _FIT_NEIGHBOURS,
+    star_edges: str | None = _FIT_STAR_EDGES,
     init: Path | None = typer.Option(None, "--init", help="Start from another run's best weights: every tensor "
                                      "whose name and shape match (joint-StarNet from a StarNet run gets all but "
                                      "the Joint MHA)."),
-    joint_residual: bool | None = typer.Option(None, "--joint-residual/--no-joint-residual",
-                                               help="Not in the paper: joint-StarNet adds the Joint MHA's "
-                                               "output to z^k_k, starting as the identity (for --init from StarNet)."),
+    joint_residual: bool | None = _FIT_JOINT_RESIDUAL,
 ) -> None:
     """Train a model under a CPU (or wall) budget: Adam, validation every epoch, checkpoints.
 
