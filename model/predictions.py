@@ -87,8 +87,7 @@ def predict_recordings(run: Path, data: Path, out: Path | None = None,
     data, run = Path(data), Path(run)
     check_staged(data)
     cfg = SampleConfig()
-    _check_fits(RunConfig.load(run), cfg, run)  # before the weights: their shapes follow the history
-    model, config = load_run(run, settings.device)
+    model, config = _load_fitting(run, cfg, settings.device)
     every = settings.every or cfg.stride
     if every < 1:
         raise InputError("--every", f"must be at least 1 step, not {every}")
@@ -122,7 +121,7 @@ def predict_recordings(run: Path, data: Path, out: Path | None = None,
                 manifest.save()
                 report.recordings += 1
                 report.rows += rows
-                report.targets += rows // (config.model_config.modes * cfg.future)
+                report.targets += 0 if windows.samples is None else windows.samples.num_rows
                 bar.update(task, advance=1, rate=human_rate(report.targets, time.perf_counter() - t_start, "targets"))
     report.seconds = time.perf_counter() - t_start
     return report
@@ -133,6 +132,13 @@ def _stamped_windows(job: RecordingJob, data: Path, cfg: SampleConfig, every: in
     """(the stamps of its inputs, taken first, so an edit meanwhile makes it stale; its windows):
     one recording's work in a worker process."""
     return stamp_files(_inputs(job, data)), cut_windows(job, cfg, every, joint)
+
+
+def _load_fitting(run: Path, cfg: SampleConfig, device: str) -> tuple[torch.nn.Module, RunConfig]:
+    """:func:`load_run`, once the run is known to read windows of ``cfg`` (checked before the
+    weights load: their shapes follow the history)."""
+    _check_fits(RunConfig.load(run), cfg, Path(run))
+    return load_run(run, device)
 
 
 def _check_fits(config: RunConfig, cfg: SampleConfig, run: Path) -> None:
@@ -251,8 +257,7 @@ def predict_recording(run: Path, data: Path, dataset: str, location: str, record
     """One staged recording's predictions (the predictions table's rows, in memory), for a joint
     run its virtual egos' only (each target once, in the scene it is the ego of)."""
     cfg = SampleConfig()
-    _check_fits(RunConfig.load(run), cfg, Path(run))
-    model, config = load_run(run, settings.device)
+    model, config = _load_fitting(run, cfg, settings.device)
     jobs = [j for j in recording_jobs(Path(data)) if (j.info.dataset, j.info.location, j.info.recording)
             == (dataset, location, recording)]
     if not jobs:
