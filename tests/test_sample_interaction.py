@@ -51,24 +51,31 @@ def test_constant_velocity_reference(sampled_interaction: Path, tmp_path: Path) 
 
 
 def _some_samples(data: Path, n: int = 300) -> pl.DataFrame:
-    return connect(data).sql(f"SELECT * FROM samples USING SAMPLE {n} ROWS (reservoir, 7)").pl()
+    """``n`` samples drawn (seeded) from one shard of every (location, split) folder: every
+    scenario and both splits, without reading all 133k samples' arrays (the view's reservoir
+    sample of ``SELECT *`` decodes every row: ~20 s of the suite per call)."""
+    folders = sorted({p.parent for p in (data / "samples").rglob("*.parquet")})
+    rng = np.random.default_rng(7)
+    shards = [rng.choice(sorted(folder.glob("*.parquet"))) for folder in folders]
+    return pl.read_parquet(shards, hive_partitioning=True).sample(n, seed=7)
 
 
 def test_local_frame_round_trip_to_raw_positions(sampled_interaction: Path) -> None:
-    samples = _some_samples(sampled_interaction)
+    samples = _some_samples(sampled_interaction).with_row_index("i")
     con = connect(sampled_interaction)
-    worst = 0.0
-    for row in samples.iter_rows(named=True):
-        raw = con.execute(
-            "SELECT step, x, y FROM tracks WHERE location = ? AND recording = ? AND track_id = ? "
-            "AND step BETWEEN ? AND ? ORDER BY step",
-            [row["location"], row["recording"], row["track_id"], row["t0_step"] - CFG.history + 1,
-             row["t0_step"] + CFG.future]).fetchnumpy()
-        tracks = np.asarray(row["tracks"]).reshape(CFG.max_agents, 3, CFG.history)
-        local = np.concatenate([tracks[0, :2].T, np.asarray(row["future"]).reshape(CFG.future, 2)])
-        back = to_global(local[None], np.array([[row["x0"], row["y0"]]]), np.array([row["psi0"]]))[0]
-        worst = max(worst, float(np.abs(back - np.column_stack([raw["x"], raw["y"]])).max()))
-    assert worst < 1e-3
+    wanted = samples.select("i", "location", "recording", "track_id",
+                            (pl.col("t0_step") - CFG.history + 1).alias("first"),
+                            (pl.col("t0_step") + CFG.future).alias("last"))
+    con.register("wanted", wanted.to_arrow())
+    raw = con.sql("SELECT i, x, y FROM tracks JOIN wanted USING (location, recording, track_id) "
+                  "WHERE step BETWEEN first AND last ORDER BY i, step").pl()
+    assert raw.height == samples.height * (CFG.history + CFG.future)  # every step of every window
+    raw_xy = raw.select("x", "y").to_numpy().reshape(samples.height, CFG.history + CFG.future, 2)
+    tracks = np.stack(samples["tracks"].to_numpy()).reshape(-1, CFG.max_agents, 3, CFG.history)
+    local = np.concatenate([tracks[:, 0, :2].transpose(0, 2, 1),
+                            np.stack(samples["future"].to_numpy()).reshape(-1, CFG.future, 2)], axis=1)
+    back = to_global(local, samples.select("x0", "y0").to_numpy(), samples["psi0"].to_numpy())
+    assert np.abs(back - raw_xy).max() < 1e-3
 
 
 def test_past_actions_reproduce_the_past(sampled_interaction: Path) -> None:
