@@ -222,6 +222,9 @@ _FIT_CONTEXT_WARMUP = typer.Option(None, "--context-warmup", help="Share of the 
                                    "of the CPU (not joint models).")
 _FIT_CONTEXT_WARMUP_EPOCHS = typer.Option(None, "--context-warmup-epochs", help="End the context "
                                           "warm-up after this many epochs at most (0: no cap).")
+_FIT_NEIGHBOUR_LOSS = typer.Option(None, "--neighbour-loss", help="Not in the paper: StarNet also decodes "
+                                   "the other targets in each sample's context (needs sample --joint) and adds "
+                                   "their loss with this weight (0: off).")
 _FIT_GRU_HIDDEN = typer.Option(None, "--gru-hidden", help="Width of the decoder's GRU (recipe cpu: "
                                "256, paper: 512).")
 _FIT_TRACK_ENCODER = typer.Option(None, "--track-encoder", help="actornet (the paper's 1D CNN) or mlp "
@@ -277,6 +280,7 @@ def fit(
     map_chunks: int | None = _FIT_MAP_CHUNKS,
     context_warmup: float | None = _FIT_CONTEXT_WARMUP,
     context_warmup_epochs: float | None = _FIT_CONTEXT_WARMUP_EPOCHS,
+    neighbour_loss: float | None = _FIT_NEIGHBOUR_LOSS,
     gru_hidden: int | None = _FIT_GRU_HIDDEN,
     track_encoder: str | None = _FIT_TRACK_ENCODER,
     target_encoder: str | None = _FIT_TARGET_ENCODER,
@@ -317,7 +321,8 @@ FIT_MODEL_OPTIONS = {name: name for name in ("decoder_state", "map_chunks", "nei
                                              "joint_residual", "star_edges", "target_encoder", "context_residual",
                                              "gru_hidden")}
 FIT_TRAIN_OPTIONS = {name: name for name in ("epochs", "batch_size", "lr", "schedule", "seed", "max_val_samples",
-                                             "context_warmup", "context_warmup_epochs")}
+                                             "context_warmup", "context_warmup_epochs",
+                                             "neighbour_loss")}
 FIT_TRAIN_OPTIONS |= {"time_budget": "time_budget_min", "cpu_budget": "cpu_budget_min"}
 
 

@@ -96,12 +96,18 @@ class TrainConfig:
     #: budget runs on (0: no cap). The target's own past plateaus within tens of epochs, and
     #: every warm-up epoch is one the context phase does not get.
     context_warmup_epochs: float = 0.0
+    #: Not in the paper: StarNet also decodes the other targets in each sample's context (its joint
+    #: co-candidates, so the data needs `sample --joint`) and adds their loss with this weight
+    #: (model/neighbour_loss.py; 0: the target alone).
+    neighbour_loss: float = 0.0
 
     def __post_init__(self) -> None:
         if self.schedule not in SCHEDULES:
             raise InputError("--schedule", f"unknown schedule {self.schedule!r}: {' or '.join(SCHEDULES)}")
         if self.context_warmup_epochs < 0:
             raise InputError("--context-warmup-epochs", f"must be 0 (no cap) or more, not {self.context_warmup_epochs}")
+        if self.neighbour_loss < 0:
+            raise InputError("--neighbour-loss", f"must be 0 (off) or more, not {self.neighbour_loss}")
 
     def warming_up(self, progress: float, epochs_done: float) -> bool:
         """Whether a step at ``progress`` (0..1 of the run) after ``epochs_done`` epochs (fractional)

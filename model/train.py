@@ -22,9 +22,10 @@ from torch.utils.data import DataLoader, Dataset
 
 from model.config import ModelConfig, TrainConfig
 from model.curve import draw_training_curve
-from model.data import JointStoreDataset, identity_collate, without_context
+from model.data import JointStoreDataset, NeighbourTargets, identity_collate, without_context
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
 from model.losses import wta_loss
+from model.neighbour_loss import WithNeighbours
 from model.predict import open_split, validate
 from model.registry import JOINT, build_model
 from model.run import RunConfig, load_checkpoint, save_checkpoint, warm_start
@@ -171,6 +172,13 @@ def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfi
         raise InputError("--context-warmup", "joint models need their context (candidates) from the first step")
 
 
+def _check_neighbour_loss(model_name: str, model_cfg: ModelConfig) -> None:
+    if model_name != "starnet":
+        raise InputError("--neighbour-loss", f"only the single-agent starnet decodes its neighbours, not {model_name}")
+    if not model_cfg.use_neighbours:
+        raise InputError("--neighbour-loss", "needs the neighbours (drop --no-neighbours)")
+
+
 def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, int, _Clock]:
     """(first epoch, best val minFDE, its epoch, clock) from RUN/last.pt, or a fresh start."""
     last = out / "last.pt"
@@ -236,8 +244,7 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
                     group["lr"] = lr
             if cfg.warming_up(progress, run.done_steps / run.steps_per_epoch):
                 batch = without_context(batch)
-            pred, logits, _ = run.net(batch)
-            loss, info = wta_loss(pred, logits, batch["future"], cfg.beta)
+            loss, info = _batch_loss(run, batch)
             run.opt.zero_grad()
             loss.backward()
             run.opt.step()
@@ -251,6 +258,15 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
             if any_rank(clock.used() > 1.0, run.world):
                 return steps, sums, True
     return steps, sums, False
+
+
+def _batch_loss(run: _Run, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+    """The training loss of a batch: the target's, plus its neighbours' with ``neighbour_loss``
+    (then ``run.net`` is the objective module, model/neighbour_loss.py)."""
+    if run.cfg.neighbour_loss:
+        return run.net(batch)
+    pred, logits, _ = run.net(batch)
+    return wta_loss(pred, logits, batch["future"], run.cfg.beta)
 
 
 def _log_epoch(out: Path, row: dict, board) -> None:
@@ -275,7 +291,11 @@ class _Best:
 def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,
            world: World) -> tuple[_Run, Dataset | None]:
     """The model, its optimiser and schedule, and the train and val datasets (val: None without one)."""
-    train_ds = open_split(model_name, store_dir(data, "train"))
+    if train_cfg.neighbour_loss:
+        _check_neighbour_loss(model_name, model_cfg)
+        train_ds = NeighbourTargets(store_dir(data, "train"), max_slot=model_cfg.neighbours)
+    else:
+        train_ds = open_split(model_name, store_dir(data, "train"))
     val_path = store_dir(data, "val")
     val_ds = open_split(model_name, val_path) if (val_path / "meta.json").is_file() else None
     _check(train_ds, data, model_name, train_cfg)
@@ -283,8 +303,10 @@ def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: Train
     model_cfg = dataclasses.replace(model_cfg, history=int(store_meta(train_ds)["config"]["history"]))
     torch.manual_seed(train_cfg.seed)  # the same initial weights on every rank
     model = build_model(model_name, model_cfg).to(device)
+    trained = WithNeighbours(model, train_cfg.neighbour_loss, train_cfg.beta) if train_cfg.neighbour_loss else model
     # --no-map leaves the star graph unused, which DDP must be told about.
-    net = DistributedDataParallel(model, find_unused_parameters=not model_cfg.use_map) if world.distributed else model
+    net = DistributedDataParallel(trained, find_unused_parameters=not model_cfg.use_map) if world.distributed \
+        else trained
     opt = make_optimizer(model, train_cfg.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=train_cfg.lr_factor,
                                                        patience=train_cfg.patience - 1, threshold=1e-3)

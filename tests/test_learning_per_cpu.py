@@ -11,6 +11,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -284,3 +285,79 @@ def test_context_residual_adds_context_and_nothing_without_it(sim_data: Path, ta
     with pytest.raises(InputError, match="target encoder"):
         StarNet(replace(SMALL, target_encoder="lstm"))
 
+
+
+def test_neighbour_targets_are_the_in_context_agents_they_name(sim_data: Path) -> None:
+    """Each decoded neighbour is the agent of its slot: its t0 position in the target's frame,
+    mapped to the map frame, is its own sample's origin; its future, actions and scalars are its
+    own sample's; it lies inside the single-agent context and the model's cap."""
+    from model.data import NeighbourTargets
+    from pipeline.frames import to_global
+    from pipeline.tensor_store import open_joint
+
+    capped = NeighbourTargets(sim_data / "store" / "train", max_slot=2)
+    ds = NeighbourTargets(sim_data / "store" / "train")
+    idx = list(range(len(ds)))
+    batch, few = ds.__getitems__(idx), capped.__getitems__(idx)
+    mask, rows, slots = batch["nb_mask"].numpy(), batch["nb_row"].numpy(), batch["nb_slot"].numpy()
+    assert mask.sum() > len(idx) // 2  # the simulated traffic has co-targets in most contexts
+    assert 0 < few["nb_mask"].sum() < mask.sum() and few["nb_slot"][few["nb_mask"]].max() <= 2
+    context_rows = ds.arrays["context_rows"][idx].astype(int)
+    b, j = np.nonzero(mask)
+    assert (slots[b, j] >= 1).all() and (slots[b, j] < context_rows[b]).all()
+    assert (rows[~mask] == -1).all()
+    origin = np.asarray(ds.arrays["origin"])
+    at_t0 = batch["tracks"][b, slots[b, j], :2, -1].numpy()  # (R, 2), the target's frame
+    np.testing.assert_allclose(to_global(at_t0[:, None], origin[b, :2], origin[b, 2])[:, 0],
+                               origin[rows[b, j], :2], atol=0.02)
+    own = ds.__getitems__(rows[b, j].tolist())
+    for key, nb_key in (("future", "nb_future"), ("actions", "nb_actions"), ("scalars", "nb_scalars")):
+        torch.testing.assert_close(batch[nb_key][b, j], own[key])
+    # Every in-context co-candidate is decoded: the joint index's candidates inside the context.
+    joint_rows, context = open_joint(sim_data / "store" / "train")
+    scene = {int(r): s for s, r in enumerate(joint_rows[:, 0])}
+    expected = sum(int(((joint_rows[scene[i], 1:] >= 0) & (context[scene[i], 0, 1:] < context_rows[i])).sum())
+                   for i in idx)
+    assert mask.sum() == expected
+
+
+def test_neighbour_loss_adds_the_neighbours_and_trains(sim_data: Path, tmp_path: Path) -> None:
+    from model.data import NeighbourTargets
+    from model.losses import wta_loss
+    from model.neighbour_loss import WithNeighbours
+
+    torch.manual_seed(0)
+    model = StarNet(CHEAP).eval()
+    batch = NeighbourTargets(sim_data / "store" / "train", max_slot=CHEAP.neighbours).__getitems__(list(range(48)))
+    with torch.no_grad():
+        pred, logits, _ = model(batch)
+        alone, _ = wta_loss(pred, logits, batch["future"])
+        off, _ = WithNeighbours(model, 0.0)(batch)
+        on, _ = WithNeighbours(model, 1.0)(batch)
+        # The neighbours' part: their own futures, decoded from their rows of the context.
+        moved = batch | {"nb_future": batch["nb_future"] + 1.0}
+        shifted, _ = WithNeighbours(model, 1.0)(moved)
+    torch.testing.assert_close(off, alone)  # the target's outputs are forward's
+    assert on > alone and shifted != on
+    # A warm-up batch (no neighbours left) is scored on the target alone.
+    with torch.no_grad():
+        warm, _ = WithNeighbours(model, 1.0)(without_context(batch))
+    torch.testing.assert_close(warm, wta_loss(*model(without_context(batch))[:2], batch["future"])[0])
+    report = fit(sim_data, tmp_path / "nb", "starnet", CHEAP,
+                 TrainConfig(epochs=2, batch_size=32, lr=1e-3, neighbour_loss=1.0, context_warmup=0.5))
+    assert report.epochs_run == 2
+    assert json.loads((tmp_path / "nb" / "config.json").read_text())["train_config"]["neighbour_loss"] == 1.0
+
+
+@pytest.mark.parametrize(("extra", "needle"), [
+    (["--model", "vectornet"], "--neighbour-loss: only the single-agent starnet decodes its neighbours"),
+    (["--no-neighbours"], "--neighbour-loss: needs the neighbours"),
+    (["--target-encoder", "mlp"], "--neighbour-loss: needs --target-encoder shared"),
+])
+def test_neighbour_loss_refusals_are_one_line(sim_data: Path, tmp_path: Path, extra: list[str], needle: str) -> None:
+    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "fit", "--data", str(sim_data), "--out",
+                           str(tmp_path / "x"), "--neighbour-loss", "1", "--epochs", "1", *extra],
+                          capture_output=True, text=True, cwd=REPO, timeout=300)
+    out = (proc.stdout + proc.stderr).strip()
+    assert proc.returncode == 1 and "Traceback" not in out and len(out.splitlines()) == 1, out
+    assert needle in out and not (tmp_path / "x").exists()
