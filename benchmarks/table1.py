@@ -1,8 +1,9 @@
-"""The paper's Table I, end to end: train all five models under one budget, then evaluate them.
+"""The paper's Table I, end to end: train its five models and the map-less mlp under one budget,
+then evaluate them.
 
 Every row gets the same CPU-minutes (`starnet fit ... --cpu-budget`, the default `--recipe cpu`
 unless told otherwise), whatever else shares the machine (issue 15's protocol):
-- starnet, vectornet, ffw-asp: the whole budget each, from scratch;
+- starnet, vectornet, ffw-asp, mlp: the whole budget each, from scratch;
 - joint-starnet and joint-starnet-no-mask: `--init` from a StarNet run trained for the first half
   of the budget (RUNS/starnet-half, also a row of the table), then the second half each.
 `--jobs N` trains N runs at a time (give each `--threads 1` on a machine of N cores), each joint
@@ -32,7 +33,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-MODELS = ("starnet", "joint-starnet", "joint-starnet-no-mask", "vectornet", "ffw-asp")
+#: The rows: the paper's five models and the map-less `mlp` (issue 14: what a user would pick
+#: instead when the map does not pay).
+MODELS = ("starnet", "joint-starnet", "joint-starnet-no-mask", "vectornet", "ffw-asp", "mlp")
 JOINT = {"joint-starnet", "joint-starnet-no-mask"}
 HALF = "starnet-half"  # the StarNet run the joint rows start from
 

@@ -94,9 +94,8 @@ class NeighbourTargets(StoreDataset):
     ``max_slot`` rows a model reads (0: all), adds its own row, slot, past actions, scalars and
     future (in its own frame) to the batch: ``nb_row`` (-1: padding), ``nb_slot``, ``nb_mask``
     (B, M), ``nb_actions`` (B, M, H-1, 2), ``nb_scalars`` (B, M, S), ``nb_future`` (B, M, F, 2).
-    Inputs stay what a single-agent model
-    reads (the context at t0); the candidates' selection, which saw the future, only decides
-    which of those agents' outputs are scored.
+    Inputs stay what a single-agent model reads (the context at t0); the candidates' selection,
+    which saw the future, only decides which of those agents' outputs are scored.
     """
 
     def __init__(self, path: Path, max_slot: int = 0) -> None:

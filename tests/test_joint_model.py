@@ -216,7 +216,7 @@ def test_table1_protocol_warm_starts_the_joint_rows(tmp_path: Path, monkeypatch:
                               recipe="cpu", threads=1, seed=0, device="cpu", batch_size=None, lr=None, size=None,
                               models=list(table1.MODELS), no_warm_start=False)
     jobs = {j.name: j for j in table1.table_jobs(args)}
-    assert next(iter(jobs)) == table1.HALF and len(jobs) == 6
+    assert next(iter(jobs)) == table1.HALF and len(jobs) == 7 and "mlp" in jobs
 
     def budget(job: table1.Job) -> float:
         return float(job.args[job.args.index("--cpu-budget") + 1])
