@@ -349,15 +349,18 @@ def test_neighbour_loss_adds_the_neighbours_and_trains(sim_data: Path, tmp_path:
     assert json.loads((tmp_path / "nb" / "config.json").read_text())["train_config"]["neighbour_loss"] == 1.0
 
 
-@pytest.mark.parametrize(("extra", "needle"), [
-    (["--model", "vectornet"], "--neighbour-loss: only the single-agent starnet decodes its neighbours"),
-    (["--no-neighbours"], "--neighbour-loss: needs the neighbours"),
-    (["--target-encoder", "mlp"], "--neighbour-loss: needs --target-encoder shared"),
-])
-def test_neighbour_loss_refusals_are_one_line(sim_data: Path, tmp_path: Path, extra: list[str], needle: str) -> None:
+def test_neighbour_loss_refusals_are_one_line(sim_data: Path, tmp_path: Path) -> None:
+    cfg = TrainConfig(epochs=1, batch_size=32, neighbour_loss=1.0)
+    for model, model_cfg, needle in (
+            ("vectornet", CHEAP, "only the single-agent starnet decodes its neighbours, not vectornet"),
+            ("starnet", replace(CHEAP, use_neighbours=False), "needs the neighbours"),
+            ("starnet", replace(CHEAP, target_encoder="mlp"), "needs --target-encoder shared")):
+        with pytest.raises(InputError, match=needle):
+            fit(sim_data, tmp_path / model, model, model_cfg, cfg)
+        assert not (tmp_path / model).exists()
     proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "fit", "--data", str(sim_data), "--out",
-                           str(tmp_path / "x"), "--neighbour-loss", "1", "--epochs", "1", *extra],
+                           str(tmp_path / "x"), "--neighbour-loss", "1", "--no-neighbours"],
                           capture_output=True, text=True, cwd=REPO, timeout=300)
     out = (proc.stdout + proc.stderr).strip()
-    assert proc.returncode == 1 and "Traceback" not in out and len(out.splitlines()) == 1, out
-    assert needle in out and not (tmp_path / "x").exists()
+    assert proc.returncode == 1 and len(out.splitlines()) == 1 and "--neighbour-loss: needs the neighbours" in out
+    assert not (tmp_path / "x").exists()
