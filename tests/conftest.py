@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -71,13 +72,29 @@ def sampled_interaction(staged_interaction: Path) -> Path:
 
 
 @pytest.fixture(scope="session")
-def sim_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A small simulated inD-format intersection (2 x 1.5 min), staged and sampled with --joint."""
+def sim_data(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> Path:
+    """A small simulated inD-format intersection (2 x 1.5 min), staged and sampled with --joint.
+
+    Built once per test run: the xdist workers share it (the first builds it under a file lock,
+    in the run's temporary root), since no test writes into it (those that do work on a copy)."""
+    if worker_id == "master":  # not under xdist: this run's own temporary folder
+        return _build_sim_data(tmp_path_factory.mktemp("sim"))
+    from filelock import FileLock
+
+    root = tmp_path_factory.getbasetemp().parent / "sim"  # the run's folder, above each worker's
+    with FileLock(str(root) + ".lock"):
+        if not (root / "built").is_file():
+            shutil.rmtree(root, ignore_errors=True)
+            _build_sim_data(root)
+            (root / "built").touch()
+    return root / "staged"
+
+
+def _build_sim_data(root: Path) -> Path:
     from pipeline.prepare import prepare
     from pipeline.sampler import sample
     from pipeline.simulate.run import simulate
 
-    root = tmp_path_factory.mktemp("sim")
     simulate(root / "raw", "intersection", minutes=1.5, recordings=2, seed=3)
     prepare("inD", root / "raw", root / "staged", workers=1)
     sample(root / "staged", joint=True, workers=1)
