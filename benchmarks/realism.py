@@ -1,0 +1,85 @@
+"""Simulated traffic against real traffic (issue 19): the figures of pipeline.traffic_stats, side by side.
+
+Every staged data folder given is measured over the sampler's own windows, per map type
+(intersection, roundabout, merge); ``--simulate`` first simulates, stages and measures each
+generated map and each real inD map given (``--ind-maps``), one recording of ``--sim-minutes``
+each, with ``--seed``. Prints a Markdown table (a column per data folder and map type).
+
+    # the real INTERACTION recordings (staged) against fresh simulated traffic on every map:
+    python benchmarks/realism.py --data interaction=STAGED --simulate --ind-maps ../shared/data/inD-maps/lanelets
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from pipeline.simulate.mapgen import GENERATED  # noqa: E402
+from pipeline.traffic_stats import MAP_TYPES, TrafficStats, data_figures, summarize  # noqa: E402
+
+ROWS = [  # (label, how to read it from TrafficStats)
+    ("targets", lambda s: f"{s.targets:,}"),
+    ("cv ADE / FDE (m)", lambda s: f"{s.cv_ade:.3f} / {s.cv_fde:.3f}"),
+    ("near-stationary share", lambda s: f"{s.stationary_share:.3f}"),
+    ("with a leader", lambda s: f"{s.with_leader_share:.3f}"),
+]
+DISTRIBUTIONS = [("speed (m/s)", "speed"), ("|lon. acc.| (m/s^2)", "lon_acc"), ("|lat. acc.| (m/s^2)", "lat_acc"),
+                 ("|jerk| (m/s^3)", "jerk"), ("|heading change| 3 s (rad)", "heading_change"),
+                 ("time gap (s)", "time_gap")]
+
+
+def simulate_all(root: Path, ind_maps: Path | None, minutes: float, seed: int) -> list[tuple[str, Path]]:
+    """Each map simulated into its own inD release, staged: (label, staged folder) per map."""
+    specs = [(name, name) for name in GENERATED]
+    if ind_maps is not None:
+        specs += [(osm.parent.name, str(osm)) for osm in sorted(ind_maps.glob("*/location*.osm"))]
+    out = []
+    for i, (label, spec) in enumerate(specs):
+        raw, staged = root / f"{label}-raw", root / f"{label}-staged"
+        for args in (["simulate", "--out", str(raw), "--map", spec, "--minutes", str(minutes), "--recordings", "1",
+                      "--seed", str(seed + i)], ["prepare", "inD", "--raw", str(raw), "--out", str(staged)]):
+            subprocess.run([sys.executable, str(REPO / "cli.py"), *args], check=True, cwd=REPO,
+                           stdout=subprocess.DEVNULL)
+        out.append((f"sim {label}", staged))
+    return out
+
+
+def table(columns: list[tuple[str, TrafficStats]]) -> str:
+    head = "| figure | " + " | ".join(name for name, _ in columns) + " |"
+    lines = [head, "|---" * (len(columns) + 1) + "|"]
+    for label, read in ROWS:
+        lines.append(f"| {label} | " + " | ".join(read(s) for _, s in columns) + " |")
+    for label, name in DISTRIBUTIONS:
+        cells = [" / ".join(f"{v:.2f}" for v in getattr(s, name)) for _, s in columns]
+        lines.append(f"| {label}: p50 / p90 / p99 | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", nargs="*", default=[], help="LABEL=STAGED folders to measure (real or simulated)")
+    ap.add_argument("--split", default="all", help="all, train, val or test")
+    ap.add_argument("--simulate", action="store_true", help="also simulate, stage and measure every generated map")
+    ap.add_argument("--ind-maps", type=Path, default=None, help="with --simulate: the real inD maps folder too")
+    ap.add_argument("--sim-minutes", type=float, default=10.0, help="simulated minutes per map")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    folders = [(label, Path(path)) for label, _, path in (d.partition("=") for d in args.data)]
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.simulate:
+            folders += simulate_all(Path(tmp), args.ind_maps, args.sim_minutes, args.seed)
+        columns = []
+        for label, path in folders:
+            stats = summarize(data_figures(path, args.split), MAP_TYPES)
+            columns += [(f"{label}: {kind}", s) for kind, s in stats.items() if kind != "all" or len(stats) > 2]
+    print(table(columns))
+
+
+if __name__ == "__main__":
+    main()
