@@ -124,3 +124,42 @@ def test_bad_map_argument(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "simulate", "--out", str(tmp_path),
                            "--map", "nowhere.osm"], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 1 and "not a generated map" in proc.stderr
+
+
+def test_two_meetings_of_two_routes_are_two_zones() -> None:
+    """Close points at 10-14 m and 40-44 m along route a are two contacts (zones), each with
+    b's arc lengths of its own points; points 4 m apart stay one contact."""
+    from pipeline.simulate.routes import _contacts
+
+    sa, sb = np.arange(0.0, 60.0), np.arange(0.0, 60.0) * 2
+    close = np.zeros((60, 60), dtype=bool)
+    close[10:15, 20:25] = True  # a at 10-14 m meets b at 40-48 m
+    close[40:45, 50:55] = True  # and again later (b at 100-108 m)
+    (a1, b1), (a2, b2) = _contacts(sa, sb, close)
+    assert (a1.min(), a1.max(), b1.min(), b1.max()) == (10, 14, 40, 48)
+    assert (a2.min(), a2.max(), b2.min(), b2.max()) == (40, 44, 100, 108)
+    close[15:40:4, 30] = True  # points every 4 m in between join them into one
+    assert len(_contacts(sa, sb, close)) == 1
+    assert _contacts(sa, sb, np.zeros_like(close)) == []
+
+
+def test_junction_boxes_merge_overlapping_zones() -> None:
+    from pipeline.simulate.traffic import junction_boxes
+
+    nan = np.nan
+    enter = np.array([[nan, 10.0, 14.0, 40.0], [nan, nan, nan, nan]])
+    leave = np.array([[nan, 16.0, 20.0, 45.0], [nan, nan, nan, nan]])
+    box_in, box_out = junction_boxes(enter, leave)
+    assert box_in[0].tolist() == [10.0, 40.0] and box_out[0].tolist() == [20.0, 45.0]
+    assert np.isinf(box_in[1]).all()
+
+
+def test_traffic_flows_on_a_real_map_with_narrow_lanes(ind_maps: Path, tmp_path: Path) -> None:
+    """Frankenburg's adjacent lanes are 3.0-3.3 m apart: counted as conflicts (and every meeting
+    of two routes as one zone spanning all of them), they locked its junction within two minutes,
+    with 96 % of the vehicle states standing. Now most vehicles move."""
+    lmap = place_map(str(ind_maps / "02_frankenburg" / "location2.osm"), tmp_path).load()
+    logs, _ = simulate_logs(lmap, 3.0, default_config("intersection"), seed=0)
+    cars = [g for g in logs if g.agent_class in ("car", "truck_bus")]
+    standing = np.mean(np.concatenate([np.asarray(g.v) < 0.1 for g in cars]))
+    assert len(cars) > 40 and standing < 0.5

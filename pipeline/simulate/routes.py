@@ -23,6 +23,8 @@ CLEARANCE = 3.3  # m: centrelines closer than this are a conflict (lanes are 3.5
 #: A long vehicle's swept corners reach further in turns: for pairs with a truck or bus, paths
 #: that cross at an angle (not parallel lanes) conflict within this distance.
 WIDE_CLEARANCE = 6.0
+#: m: near-parallel centrelines (within 20 degrees) closer than this are a conflict (a merge).
+PARALLEL_CLEARANCE = 2.2
 
 
 @dataclass
@@ -105,17 +107,23 @@ def build_routes(lmap: LaneletMap, speed_limit: float, lat_acc: float = 2.2, dec
     return [r for r in routes if r.length >= min_length]
 
 
+#: Contacts (separate meetings) of one route pair that get a zone each; any further ones join the last.
+MAX_CONTACTS = 3
+
+
 @dataclass
 class Conflicts:
-    """Per ordered route pair (a, b): a's zone [enter, leave] in a's arc length (NaN: none) and
-    whether a has priority over b."""
+    """Per ordered route pair (a, b) and contact k (up to MAX_CONTACTS places where the two
+    routes meet, in order along the lower-numbered route, the same k seen from both): a's zone
+    [enter, leave] in a's arc length (NaN: none) and whether a has priority over b there."""
 
-    enter: np.ndarray  # (R, R)
+    enter: np.ndarray  # (R, R, Z)
     leave: np.ndarray
-    priority: np.ndarray  # bool (R, R)
-    #: The same zones for pairs involving a long vehicle (WIDE_CLEARANCE), at least as large.
+    priority: np.ndarray  # bool (R, R, Z)
+    #: The same for pairs involving a long vehicle (WIDE_CLEARANCE): zones at least as large.
     wide_enter: np.ndarray
     wide_leave: np.ndarray
+    wide_priority: np.ndarray
     #: (R, L): where lanelet l starts on route r (NaN if not on it), for car-following.
     lanelet_start: np.ndarray
     lanelet_index: dict[int, int]
@@ -148,11 +156,9 @@ def _priority_from_map(lmap: LaneletMap, a: Route, sa: float, b: Route, sb: floa
 
 def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
     n = len(routes)
-    enter = np.full((n, n), np.nan)
-    leave = np.full((n, n), np.nan)
-    wide_enter = np.full((n, n), np.nan)
-    wide_leave = np.full((n, n), np.nan)
-    priority = np.zeros((n, n), dtype=bool)
+    shape = (n, n, MAX_CONTACTS)
+    close_zones = [np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(shape, dtype=bool)]
+    wide_zones = [np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(shape, dtype=bool)]
     ids = sorted({lid for r in routes for lid in r.lanelets})
     index = {lid: k for k, lid in enumerate(ids)}
     starts = np.full((n, len(ids)), np.nan)
@@ -170,28 +176,53 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
                 continue
             d = np.linalg.norm(ra.xy[ia][:, None] - rb.xy[ib][None], axis=2)
             angle = np.abs(np.cos(ra.heading[ia][:, None] - rb.heading[ib][None]))
-            close = d < CLEARANCE
-            wide = close | ((d < WIDE_CLEARANCE) & (angle < np.cos(np.radians(20))))
-            if wide.any():
-                pa, pb = np.nonzero(wide)
-                sa, sb = ra.s[ia[pa]], rb.s[ib[pb]]
-                wide_enter[a, b], wide_leave[a, b] = sa.min(), sa.max()
-                wide_enter[b, a], wide_leave[b, a] = sb.min(), sb.max()
-            if not close.any():
-                if wide.any():
-                    rule = _priority_from_map(lmap, ra, sa.min(), rb, sb.min())
-                    priority[a, b], priority[b, a] = rule > 0, rule < 0
-                continue
-            pa, pb = np.nonzero(close)
-            sa, sb = ra.s[ia[pa]], rb.s[ib[pb]]
-            enter[a, b], leave[a, b] = sa.min(), sa.max()
-            enter[b, a], leave[b, a] = sb.min(), sb.max()
-            rule = _priority_from_map(lmap, ra, sa.min(), rb, sb.min())
-            if rule == 0:
-                ta, tb = _approach_turn(ra, sa.min()), _approach_turn(rb, sb.min())
-                rule = 1 if ta + 0.25 < tb else (-1 if tb + 0.25 < ta else 0)
-            priority[a, b], priority[b, a] = rule > 0, rule < 0
-    return Conflicts(enter, leave, priority, wide_enter, wide_leave, starts, index)
+            crossing = angle < np.cos(np.radians(20))
+            # Side by side (same or opposite direction), only centrelines closer than two cars'
+            # widths meet: adjacent lanes of 3.0-3.3 m, common on real maps, do not (a truck or
+            # bus, up to 2.5 m wide and swinging out, does meet them).
+            close = (d < PARALLEL_CLEARANCE) | ((d < CLEARANCE) & crossing)
+            wide = (d < CLEARANCE) | ((d < WIDE_CLEARANCE) & crossing)
+            for zones, near in ((close_zones, close), (wide_zones, wide)):
+                for k, (sa, sb) in enumerate(_contacts(ra.s[ia], rb.s[ib], near)):
+                    _set_zone(zones, a, b, k, sa, sb, _priority(lmap, ra, sa.min(), rb, sb.min()))
+    return Conflicts(*close_zones, *wide_zones, starts, index)
+
+
+def _set_zone(zones: list[np.ndarray], a: int, b: int, k: int, sa: np.ndarray, sb: np.ndarray, rule: int) -> None:
+    """Contact k of routes a and b: a's zone from a's arc lengths ``sa``, b's from ``sb``."""
+    enter, leave, priority = zones
+    enter[a, b, k], leave[a, b, k] = sa.min(), sa.max()
+    enter[b, a, k], leave[b, a, k] = sb.min(), sb.max()
+    priority[a, b, k], priority[b, a, k] = rule > 0, rule < 0
+
+
+def _priority(lmap: LaneletMap, ra: Route, sa: float, rb: Route, sb: float) -> int:
+    """+1: a goes first at the contact reached at ``sa`` / ``sb``; -1: b; 0: neither. The map's
+    right_of_way elements decide, else the straighter approach (the one turning less)."""
+    rule = _priority_from_map(lmap, ra, sa, rb, sb)
+    if rule == 0:
+        ta, tb = _approach_turn(ra, sa), _approach_turn(rb, sb)
+        rule = 1 if ta + 0.25 < tb else (-1 if tb + 0.25 < ta else 0)
+    return rule
+
+
+#: Close points of two routes further apart than this along the first route are separate contacts.
+CONTACT_GAP_M = 5.0
+
+
+def _contacts(sa: np.ndarray, sb: np.ndarray, close: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Arc lengths on routes a and b of the close point pairs (``close`` (A, B) over sampled
+    points at ``sa``, ``sb``) of each contact of a with b, in order along a (at most
+    MAX_CONTACTS; further ones join the last). Where two routes meet twice (touch at a
+    roundabout's entry and again at its exit, or cross and later merge) each meeting is its
+    own zone: one zone spanning both would make a wait for b along everything in between."""
+    pa, pb = np.nonzero(close)
+    if not len(pa):
+        return []
+    at_a = sa[pa]
+    order = np.argsort(at_a, kind="stable")
+    breaks = np.flatnonzero(np.diff(at_a[order]) > CONTACT_GAP_M)[: MAX_CONTACTS - 1] + 1
+    return [(at_a[part], sb[pb[part]]) for part in np.split(order, breaks)]
 
 
 def _free_mask(route: Route, shared: set[int]) -> np.ndarray:

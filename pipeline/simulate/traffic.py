@@ -35,6 +35,9 @@ PATIENCE_S = 3.0
 CLEAR_MARGIN_S = 2.0
 #: Below this speed (m/s) a vehicle counts as standing.
 STANDING = 0.1
+#: A vehicle enters a junction box only if its leader is faster than this (m/s) or leaves it
+#: room past the box's exit (don't block the box).
+BOX_LEADER_SPEED = 3.0
 
 
 @dataclass(frozen=True)
@@ -135,9 +138,12 @@ class Traffic:
         self.rlen = np.array([r.length for r in routes])
         self.rlane = np.concatenate([[conflicts.lanelet_index[r.lanelets[k]] for k in r.point_lanelet]
                                      for r in routes])
-        self.first_conflict = np.where(np.isfinite(conflicts.enter), conflicts.enter, np.inf).min(axis=1)
+        self.first_conflict = np.where(np.isfinite(conflicts.enter), conflicts.enter, np.inf).min(axis=(1, 2))
         self.first_conflict_wide = np.where(np.isfinite(conflicts.wide_enter), conflicts.wide_enter,
-                                            np.inf).min(axis=1)
+                                            np.inf).min(axis=(1, 2))
+        r = len(routes)
+        self.box_in, self.box_out = junction_boxes(conflicts.wide_enter.reshape(r, -1),
+                                                   conflicts.wide_leave.reshape(r, -1))
         entries = sorted({r.lanelets[0] for r in routes})
         self.entry_routes = {e: [i for i, r in enumerate(routes) if r.lanelets[0] == e] for e in entries}
         self.next_arrival = {e: rng.exponential(60.0 / cfg.arrivals_per_minute) for e in entries}
@@ -225,7 +231,7 @@ class Traffic:
         g = gap_lead[np.arange(n), lead]
         v_lead = np.where(np.isfinite(g), veh.v[lead], 0.0)
 
-        stop = self._yield_stop_gaps(half, queued=g < 10.0)
+        stop = np.fmin(self._yield_stop_gaps(half, queued=g < 10.0), self._box_stop_gaps(half, g, v_lead))
         use_stop = stop < g
         g = np.where(use_stop, stop, g)
         v_lead = np.where(use_stop, 0.0, v_lead)
@@ -250,12 +256,8 @@ class Traffic:
         """
         veh = self.veh
         n = len(veh.s)
-        ri, rj = veh.route[:, None], veh.route[None, :]
-        long_pair = (veh.length[:, None] > LONG_VEHICLE_M) | (veh.length[None, :] > LONG_VEHICLE_M)
-        zone = np.where(long_pair, self.c.wide_enter[ri, rj], self.c.enter[ri, rj])
-        leave = np.where(long_pair, self.c.wide_leave[ri, rj], self.c.leave[ri, rj])
-        prio = self.c.priority[ri, rj]
         s_i, h_i, v_i = veh.s[:, None], half[:, None], veh.v[:, None]
+        zone, leave, prio = self._pair_zones(half)
         d_in = zone - (s_i + h_i)  # my front to my zone entry
         d_out = leave - (s_i - h_i)  # my rear to my zone exit
         valid = np.isfinite(zone) & ~np.eye(n, dtype=bool)
@@ -304,6 +306,42 @@ class Traffic:
         must = (self.order == -1) & (d_in > 0)
         gap = np.where(must, stop_at - STOP_MARGIN, np.inf)
         return gap.min(axis=1) if n else np.zeros(0)
+
+    def _pair_zones(self, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, N) zone entry, exit and priority of every vehicle pair at the first contact of
+        their routes that neither has cleared yet (wide zones for pairs with a long vehicle;
+        NaN / False where none is left)."""
+        veh = self.veh
+        ri, rj = veh.route[:, None], veh.route[None, :]
+        long_pair = ((veh.length[:, None] > LONG_VEHICLE_M) | (veh.length[None, :] > LONG_VEHICLE_M))[..., None]
+        c = self.c
+        enter = np.where(long_pair, c.wide_enter[ri, rj], c.enter[ri, rj])  # (N, N, Z)
+        leave = np.where(long_pair, c.wide_leave[ri, rj], c.leave[ri, rj])
+        prio = np.where(long_pair, c.wide_priority[ri, rj], c.priority[ri, rj])
+        with np.errstate(invalid="ignore"):
+            d_out = leave - (veh.s - half)[:, None, None]
+            live = np.isfinite(enter) & (d_out > 0) & (d_out.transpose(1, 0, 2) > 0)
+        k = np.argmax(live, axis=2)[..., None]
+        some = live.any(axis=2)
+        pick = [np.take_along_axis(a, k, axis=2)[..., 0] for a in (enter, leave, prio)]
+        return np.where(some, pick[0], np.nan), np.where(some, pick[1], np.nan), some & pick[2]
+
+    def _box_stop_gaps(self, half: np.ndarray, gap: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
+        """Distance to the entry of the next junction box of every vehicle whose leader (at
+        ``gap``, slower than BOX_LEADER_SPEED) leaves it no room past the box's exit: it waits
+        outside instead of stopping inside, where it would block crossing traffic (and the
+        crossing traffic, in turn, its own leader: a gridlock). inf where it may go on."""
+        veh = self.veh
+        n = len(veh.s)
+        front = veh.s + half
+        box_in, box_out = self.box_in[veh.route], self.box_out[veh.route]  # (N, B)
+        ahead = box_in > front[:, None]
+        k = np.argmax(ahead, axis=1)
+        b_in, b_out = box_in[np.arange(n), k], box_out[np.arange(n), k]
+        with np.errstate(invalid="ignore"):  # inf - inf where there is no leader or no box: not blocked
+            room = front + gap - b_out  # from the box exit to the leader rear
+        blocked = ahead.any(axis=1) & np.isfinite(gap) & (room < 2 * half + IDM.s0) & (v_lead < BOX_LEADER_SPEED)
+        return np.where(blocked & (b_in - front < HORIZON), b_in - front - 1.0, np.inf)
 
     # ---------------------------------------------------------------- motion
     def _steering(self) -> np.ndarray:
@@ -390,6 +428,28 @@ class Traffic:
             log.v.append(w.speed)
             alive.append(w)
         self.walkers = alive
+
+
+def junction_boxes(enter: np.ndarray, leave: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each route's conflict zones (against any route; R x R arrays in its own arc length, NaN:
+    none) merged where they overlap into boxes: (R, B) entries and exits, in order along the
+    route, padded with inf."""
+    boxes = []
+    for r in range(len(enter)):
+        have = np.isfinite(enter[r]) & np.isfinite(leave[r])
+        merged: list[list[float]] = []
+        for a, b in sorted(zip(enter[r, have].tolist(), leave[r, have].tolist(), strict=True)):
+            if merged and a <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], b)
+            else:
+                merged.append([a, b])
+        boxes.append(merged)
+    width = max((len(b) for b in boxes), default=0) or 1
+    box_in, box_out = np.full((len(boxes), width), np.inf), np.full((len(boxes), width), np.inf)
+    for r, merged in enumerate(boxes):
+        for k, (a, b) in enumerate(merged):
+            box_in[r, k], box_out[r, k] = a, b
+    return box_in, box_out
 
 
 def _walk_paths(lmap: LaneletMap) -> list[np.ndarray]:
