@@ -15,20 +15,16 @@ from torch import nn
 
 from model.losses import wta_loss
 from model.starnet import StarNet
-from pipeline.errors import InputError
 
 
 class WithNeighbours(nn.Module):
     """The training objective: (loss, info) of a batch of :class:`model.data.NeighbourTargets`;
     a batch without ``nb_slot`` (a context warm-up batch) is scored on its target alone."""
 
-    def __init__(self, model: nn.Module, weight: float, beta: float = 1.0) -> None:
+    def __init__(self, model: StarNet, weight: float, beta: float = 1.0) -> None:
+        """``model``: a single-agent StarNet with the shared target encoder (model.train checks
+        the settings before anything loads)."""
         super().__init__()
-        if type(model) is not StarNet:
-            raise InputError("--neighbour-loss", "only the single-agent starnet decodes its neighbours")
-        if model.cfg.target_encoder != "shared":
-            raise InputError("--neighbour-loss", "needs --target-encoder shared (the neighbours' past "
-                                                 "actions go through the shared action encoder)")
         self.model, self.weight, self.beta = model, weight, beta
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:

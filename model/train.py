@@ -173,10 +173,14 @@ def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfi
 
 
 def _check_neighbour_loss(model_name: str, model_cfg: ModelConfig) -> None:
+    """``TrainConfig.neighbour_loss``'s needs (model/neighbour_loss.py), before any data loads."""
     if model_name != "starnet":
         raise InputError("--neighbour-loss", f"only the single-agent starnet decodes its neighbours, not {model_name}")
     if not model_cfg.use_neighbours:
         raise InputError("--neighbour-loss", "needs the neighbours (drop --no-neighbours)")
+    if model_cfg.target_encoder != "shared":
+        raise InputError("--neighbour-loss", "needs --target-encoder shared (the neighbours' past "
+                                             "actions go through the shared action encoder)")
 
 
 def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, int, _Clock]:

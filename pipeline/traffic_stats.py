@@ -165,22 +165,16 @@ def grid_figures(grid: Grid, cfg: SampleConfig) -> WindowFigures:
     return out
 
 
-def recordings(data: Path, split: str = "all") -> pl.DataFrame:
-    """The staged recordings of ``data`` (dataset, location, recording, split, first/last step)."""
-    recs = pl.read_parquet(Path(data) / "recordings" / "**" / "*.parquet", hive_partitioning=True)
-    return recs if split == "all" else recs.filter(pl.col("split") == split)
-
-
 def data_figures(data: Path, split: str = "all", cfg: SampleConfig | None = None) -> dict[str, WindowFigures]:
     """Window figures of every staged recording of ``data`` (one split or all), by map type."""
-    from pipeline.partitions import Partition
+    from pipeline.sampler import recording_jobs
 
     cfg = cfg or SampleConfig()
     by_type: dict[str, WindowFigures] = {}
-    for r in recordings(data, split).iter_rows(named=True):
-        tracks = pl.read_parquet(Path(data) / Partition("tracks", r["dataset"], r["location"]).file(r["recording"]))
-        grid = build_grid(tracks, r["first_step"], r["last_step"])
-        by_type.setdefault(map_type(r["location"]), WindowFigures()).add(grid_figures(grid, cfg))
+    for job in recording_jobs(Path(data)):
+        if split in ("all", job.info.split):
+            grid = build_grid(pl.read_parquet(job.tracks), job.first_step, job.last_step)
+            by_type.setdefault(map_type(job.info.location), WindowFigures()).add(grid_figures(grid, cfg))
     return by_type
 
 

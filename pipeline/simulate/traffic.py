@@ -431,9 +431,9 @@ class Traffic:
 
 
 def junction_boxes(enter: np.ndarray, leave: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each route's conflict zones (against any route; R x R arrays in its own arc length, NaN:
-    none) merged where they overlap into boxes: (R, B) entries and exits, in order along the
-    route, padded with inf."""
+    """Each route's conflict zones (R, K) (against every route and contact, in its own arc
+    length; NaN: none) merged where they overlap into boxes: (R, B) entries and exits, in order
+    along the route, padded with inf."""
     boxes = []
     for r in range(len(enter)):
         have = np.isfinite(enter[r]) & np.isfinite(leave[r])
