@@ -3,7 +3,8 @@
 Every staged data folder given is measured over the sampler's own windows, per map type
 (intersection, roundabout, merge); ``--simulate`` first simulates, stages and measures each
 generated map and each real inD map given (``--ind-maps``), one recording of ``--sim-minutes``
-each, with ``--seed``. Prints a Markdown table (a column per data folder and map type).
+each, with ``--seed``, and counts the overlaps and off-road states of the same traffic. Prints a
+Markdown table (a column per data folder and map type).
 
     # the real INTERACTION recordings (staged) against fresh simulated traffic on every map:
     python benchmarks/realism.py --data interaction=STAGED --simulate --ind-maps ../shared/data/inD-maps/lanelets
@@ -21,6 +22,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from pipeline.simulate.mapgen import GENERATED  # noqa: E402
+from pipeline.simulate.realism import Realism, measure  # noqa: E402
+from pipeline.simulate.run import default_config, place_map, recording_logs  # noqa: E402
 from pipeline.traffic_stats import MAP_TYPES, TrafficStats, data_figures, summarize  # noqa: E402
 
 ROWS = [  # (label, how to read it from TrafficStats)
@@ -34,8 +37,10 @@ DISTRIBUTIONS = [("speed (m/s)", "speed"), ("|lon. acc.| (m/s^2)", "lon_acc"), (
                  ("time gap (s)", "time_gap")]
 
 
-def simulate_all(root: Path, ind_maps: Path | None, minutes: float, seed: int) -> list[tuple[str, Path]]:
-    """Each map simulated into its own inD release, staged: (label, staged folder) per map."""
+def simulate_all(root: Path, ind_maps: Path | None, minutes: float,
+                 seed: int) -> list[tuple[str, Path, Realism]]:
+    """Each map simulated into its own inD release, staged: (label, staged folder, the safety
+    figures of the same traffic from the simulator's own states) per map."""
     specs = [(name, name) for name in GENERATED]
     if ind_maps is not None:
         specs += [(osm.parent.name, str(osm)) for osm in sorted(ind_maps.glob("*/location*.osm"))]
@@ -46,18 +51,28 @@ def simulate_all(root: Path, ind_maps: Path | None, minutes: float, seed: int) -
                       "--seed", str(seed + i)], ["prepare", "inD", "--raw", str(raw), "--out", str(staged)]):
             subprocess.run([sys.executable, str(REPO / "cli.py"), *args], check=True, cwd=REPO,
                            stdout=subprocess.DEVNULL)
-        out.append((f"sim {label}", staged))
+        lmap = place_map(spec, root / f"{label}-map").load()
+        logs, _, _ = recording_logs(lmap, minutes, default_config(spec), seed + i, 0)
+        out.append((f"sim {label}", staged, measure(logs, lmap)))
     return out
 
 
-def table(columns: list[tuple[str, TrafficStats]]) -> str:
-    head = "| figure | " + " | ".join(name for name, _ in columns) + " |"
+SAFETY = [  # (label, how to read it from the simulator's Realism figures; "-" for recorded data)
+    ("overlapping vehicle pairs (simulator states)", lambda r: f"{r.overlapping_pairs}"),
+    ("vehicle states off the drivable lanelets", lambda r: f"{1 - r.inside_drivable:.4f}"),
+]
+
+
+def table(columns: list[tuple[str, TrafficStats, Realism | None]]) -> str:
+    head = "| figure | " + " | ".join(name for name, _, _ in columns) + " |"
     lines = [head, "|---" * (len(columns) + 1) + "|"]
     for label, read in ROWS:
-        lines.append(f"| {label} | " + " | ".join(read(s) for _, s in columns) + " |")
+        lines.append(f"| {label} | " + " | ".join(read(s) for _, s, _ in columns) + " |")
     for label, name in DISTRIBUTIONS:
-        cells = [" / ".join(f"{v:.2f}" for v in getattr(s, name)) for _, s in columns]
+        cells = [" / ".join(f"{v:.2f}" for v in getattr(s, name)) for _, s, _ in columns]
         lines.append(f"| {label}: p50 / p90 / p99 | " + " | ".join(cells) + " |")
+    for label, read in SAFETY:
+        lines.append(f"| {label} | " + " | ".join("-" if r is None else read(r) for _, _, r in columns) + " |")
     return "\n".join(lines)
 
 
@@ -70,14 +85,16 @@ def main() -> None:
     ap.add_argument("--sim-minutes", type=float, default=10.0, help="simulated minutes per map")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    folders = [(label, Path(path)) for label, _, path in (d.partition("=") for d in args.data)]
+    folders: list[tuple[str, Path, Realism | None]] = [
+        (label, Path(path), None) for label, _, path in (d.partition("=") for d in args.data)]
     with tempfile.TemporaryDirectory() as tmp:
         if args.simulate:
             folders += simulate_all(Path(tmp), args.ind_maps, args.sim_minutes, args.seed)
         columns = []
-        for label, path in folders:
+        for label, path, safety in folders:
             stats = summarize(data_figures(path, args.split), MAP_TYPES)
-            columns += [(f"{label}: {kind}", s) for kind, s in stats.items() if kind != "all" or len(stats) > 2]
+            columns += [(f"{label}: {kind}", s, safety) for kind, s in stats.items()
+                        if kind != "all" or len(stats) > 2]
     print(table(columns))
 
 

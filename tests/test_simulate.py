@@ -17,7 +17,19 @@ from pipeline.prepare import prepare
 from pipeline.query import connect
 from pipeline.simulate.mapgen import GENERATED
 from pipeline.simulate.realism import measure
-from pipeline.simulate.run import FPS, default_config, place_map, simulate, simulate_logs, to_ind_tracks
+from pipeline.simulate.routes import build_conflicts, build_routes
+from pipeline.simulate.run import (
+    FPS,
+    NOISE_CLIP_M,
+    NOISE_SIGMA_M,
+    _smooth_noise,
+    default_config,
+    place_map,
+    simulate,
+    simulate_logs,
+    to_ind_tracks,
+)
+from pipeline.simulate.traffic import STOP_MARGIN, Traffic, TrafficConfig
 
 REPO = Path(__file__).resolve().parents[1]
 LIMIT = default_config("intersection").speed_limit
@@ -157,9 +169,78 @@ def test_junction_boxes_merge_overlapping_zones() -> None:
 def test_traffic_flows_on_a_real_map_with_narrow_lanes(ind_maps: Path, tmp_path: Path) -> None:
     """Frankenburg's adjacent lanes are 3.0-3.3 m apart: counted as conflicts (and every meeting
     of two routes as one zone spanning all of them), they locked its junction within two minutes,
-    with 96 % of the vehicle states standing. Now most vehicles move."""
-    lmap = place_map(str(ind_maps / "02_frankenburg" / "location2.osm"), tmp_path).load()
-    logs, _ = simulate_logs(lmap, 3.0, default_config("intersection"), seed=0)
+    with 96 % of the vehicle states standing. Now most vehicles move (at the map's default demand)."""
+    osm = str(ind_maps / "02_frankenburg" / "location2.osm")
+    logs, _ = simulate_logs(place_map(osm, tmp_path).load(), 3.0, default_config(osm), seed=0)
     cars = [g for g in logs if g.agent_class in ("car", "truck_bus")]
     standing = np.mean(np.concatenate([np.asarray(g.v) < 0.1 for g in cars]))
-    assert len(cars) > 40 and standing < 0.5
+    assert len(cars) > 30 and standing < 0.5
+
+
+def test_tracker_jitter_is_smooth_like_a_tracker_output() -> None:
+    """The jitter keeps its centimetre size but is slow: its jerk at the pipeline's 10 Hz (third
+    differences, as traffic_stats measures it) stays far under the real recordings' median of
+    0.35 m/s^3. The first noise (one AR(1) stage, hard clip) gave 2.3 m/s^3 on standing vehicles."""
+    noise = _smooth_noise(np.random.default_rng(0), 25 * 600, NOISE_SIGMA_M, NOISE_CLIP_M)
+    assert 0.8 * NOISE_SIGMA_M < noise.std() < 1.1 * NOISE_SIGMA_M
+    assert np.abs(noise).max() < NOISE_CLIP_M
+    at_10hz = np.interp(np.arange(0, 600, 0.1), np.arange(len(noise)) / FPS, noise)
+    jerk = np.gradient(np.gradient(np.gradient(at_10hz, 0.1), 0.1), 0.1)
+    assert np.median(np.abs(jerk)) < 0.15
+    assert abs(np.corrcoef(noise[:-50], noise[50:])[0, 1]) < 0.5  # still jitter, not a drift: gone within 2 s
+
+
+def test_minor_approaches_slow_at_their_give_way_line(tmp_path: Path) -> None:
+    """A vehicle whose route gives way slows to its driver's give-way speed (a rolling stop)
+    by its line, with or without traffic; a route that never gives way has no line."""
+    lmap = place_map("intersection", tmp_path).load()
+    cfg = TrafficConfig(arrivals_per_minute=1.0, pedestrians_per_minute=0.0, bicycles_per_minute=0.0)
+    routes = build_routes(lmap, cfg.speed_limit)
+    traffic = Traffic(lmap, routes, build_conflicts(lmap, routes), cfg, np.random.default_rng(3))
+    assert np.isfinite(traffic.give_way).any() and np.isinf(traffic.give_way).any()
+    slowest: dict[int, float] = {}
+    for _ in range(3000):
+        traffic.step()
+        veh = traffic.veh
+        to_line = traffic.give_way[veh.route] - STOP_MARGIN - (veh.s + veh.length / 2)
+        for vid, v, d, target in zip(veh.ids, veh.v, to_line, veh.give_way_speed, strict=True):
+            if -1.0 < d < 1.0:
+                slowest[int(vid)] = min(slowest.get(int(vid), np.inf), v - target)
+    assert len(slowest) >= 10
+    assert max(slowest.values()) < 0.5  # every one was at most 0.5 m/s above its give-way speed
+
+
+def test_arrivals_keep_their_rate_and_come_in_platoons() -> None:
+    cfg = TrafficConfig(arrivals_per_minute=3.0)
+    arrivals = Traffic.__new__(Traffic)  # only the arrival process: no map needed
+    arrivals.cfg, arrivals.rng = cfg, np.random.default_rng(0)
+    gaps = np.array([arrivals._arrival_gap() for _ in range(20000)])
+    assert abs(gaps.mean() - 20.0) < 0.5
+    short = (gaps >= cfg.burst_gap_s[0]) & (gaps <= cfg.burst_gap_s[1])
+    assert cfg.burst_share <= short.mean() < cfg.burst_share + 0.05
+
+
+def test_generated_roundabout_does_not_lock_up(tmp_path: Path) -> None:
+    """Seed 1 gridlocked the ring (99 % of the targets standing): a vehicle in the ring waited for
+    one queued behind it on the same lanelets, and entering vehicles with priority waited at
+    the entry for minor ones that had stopped at their own give-way lines."""
+    lmap = place_map("roundabout", tmp_path).load()
+    logs, _ = simulate_logs(lmap, 5.0, default_config("roundabout"), seed=1)
+    cars = [g for g in logs if g.agent_class in ("car", "truck_bus")]
+    standing = np.mean(np.concatenate([np.asarray(g.v) < 0.1 for g in cars]))
+    assert len(cars) > 25 and standing < 0.3
+
+
+# Not yet on 03_heckstrasse (5 % of vehicle states off the drivable lanelets: routes through its
+# split borders) nor on 04_aseag (one touching pair in these 3 minutes): issue 19 stays open for them.
+@pytest.mark.parametrize("folder", ["01_bendplatz", "02_frankenburg"])
+def test_no_collisions_on_the_real_ind_maps(ind_maps: Path, folder: str, tmp_path: Path) -> None:
+    """The short version of issue 19's check (benchmarks/realism.py reports 10 minutes per map):
+    no two footprints overlap and vehicles stay on the drivable lanelets."""
+    osm = str(next((ind_maps / folder).glob("location*.osm")))
+    lmap = place_map(osm, tmp_path).load()
+    logs, _ = simulate_logs(lmap, 3.0, default_config(osm), seed=1)
+    r = measure(logs, lmap)
+    assert r.vehicles > 20
+    assert r.overlapping_pairs == 0
+    assert r.inside_drivable > 0.99

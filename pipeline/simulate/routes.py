@@ -171,10 +171,17 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
             ra, rb = routes[a], routes[b]
             shared = set(ra.lanelets) & set(rb.lanelets)
             ma, mb = _free_mask(ra, shared), _free_mask(rb, shared)
-            ia, ib = np.flatnonzero(ma)[::step], np.flatnonzero(mb)[::step]
-            if not len(ia) or not len(ib):
+            if not ma.any() or not mb.any():
                 continue
+            ia, ib = np.arange(0, len(ma), step), np.arange(0, len(mb), step)
+            fa, fb = ma[ia], mb[ib]
+            # Points both on lanelets the two share are car following's; a shared point meets a
+            # free one only where that free one lies far from the shared lanelets (the routes
+            # come back past each other), not just after they part.
+            far_a, far_b = _far_from_shared(ra, ma)[ia], _far_from_shared(rb, mb)[ib]
+            counted = (fa[:, None] & fb[None, :]) | (fa & far_a)[:, None] | (fb & far_b)[None, :]
             d = np.linalg.norm(ra.xy[ia][:, None] - rb.xy[ib][None], axis=2)
+            d = np.where(counted, d, np.inf)
             angle = np.abs(np.cos(ra.heading[ia][:, None] - rb.heading[ib][None]))
             crossing = angle < np.cos(np.radians(20))
             # Side by side (same or opposite direction), only centrelines closer than two cars'
@@ -223,6 +230,20 @@ def _contacts(sa: np.ndarray, sb: np.ndarray, close: np.ndarray) -> list[tuple[n
     order = np.argsort(at_a, kind="stable")
     breaks = np.flatnonzero(np.diff(at_a[order]) > CONTACT_GAP_M)[: MAX_CONTACTS - 1] + 1
     return [(at_a[part], sb[pb[part]]) for part in np.split(order, breaks)]
+
+
+#: m along a route from the lanelets it shares with another beyond which it meets that one anew.
+REMEET_M = 30.0
+
+
+def _far_from_shared(route: Route, free: np.ndarray) -> np.ndarray:
+    """(M,) the route's points more than REMEET_M along it from any of its shared points."""
+    shared_s = route.s[~free]
+    if not len(shared_s):
+        return np.ones(len(free), dtype=bool)
+    k = np.searchsorted(shared_s, route.s)
+    left, right = shared_s[np.clip(k - 1, 0, len(shared_s) - 1)], shared_s[np.clip(k, 0, len(shared_s) - 1)]
+    return np.minimum(np.abs(route.s - left), np.abs(route.s - right)) > REMEET_M
 
 
 def _free_mask(route: Route, shared: set[int]) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 Per recording: warm the traffic up (not recorded), simulate at 10 Hz, then write 25 Hz tracks
 as a drone tracker would report them: positions and headings interpolated in time with
-centimetre, temporally correlated noise; velocities and accelerations from the noise-free motion
+centimetre, smooth (low-pass) noise; velocities and accelerations from the noise-free motion
 (trackers smooth). The map is read through the same reader and projection as ``prepare inD``,
 so simulated positions and staged positions live in one frame.
 """
@@ -33,6 +33,9 @@ STEPS_PER_MINUTE = 600
 NOISE_SIGMA_M = 0.012
 NOISE_CLIP_M = 0.03
 HEADING_JITTER_RAD = 0.004
+#: Per-frame pole of each of the jitter's three low-pass stages, and the taps that keep 99.99 % of it.
+NOISE_POLE = 0.93
+NOISE_TAPS = 128
 
 
 @dataclass(frozen=True)
@@ -85,15 +88,28 @@ def simulate_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: in
     return list(traffic.logs.values()), warmup
 
 
-def _correlated_noise(rng: np.random.Generator, n: int, sigma: float, clip: float) -> np.ndarray:
-    """AR(1) noise (correlation 0.9 per frame): drone trackers jitter smoothly, not white."""
-    e = rng.normal(0.0, sigma * np.sqrt(1 - 0.81), n)
-    out = np.empty(n)
-    acc = rng.normal(0.0, sigma)
-    for i in range(n):
-        acc = 0.9 * acc + e[i]
-        out[i] = acc
-    return np.clip(out, -clip, clip)
+def recording_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: int,
+                   rec_id: int) -> tuple[list[AgentLog], int, np.random.Generator]:
+    """The traffic of recording ``rec_id`` of ``simulate(..., seed=seed)``: every agent's log,
+    the warm-up steps, and the generator that then draws the recording's tracker noise."""
+    rng = np.random.default_rng([seed, rec_id])
+    logs, warmup = simulate_logs(lmap, minutes, cfg, int(rng.integers(2**31)))
+    return logs, warmup, rng
+
+
+def _smooth_noise(rng: np.random.Generator, n: int, sigma: float, clip: float) -> np.ndarray:
+    """(n,) stationary tracker jitter of standard deviation ``sigma``, softly bounded by ``clip``.
+
+    White noise through three first-order low-pass stages (NOISE_POLE per frame, a time constant
+    of about half a second each): drone trackers smooth their tracks, so the jitter is slow and
+    its third differences (jerk) stay near the real recordings' (a single stage's kinks made the
+    jerk of standing vehicles 6x the real median). tanh, not a hard clip, so no kinks either.
+    """
+    kernel = NOISE_POLE ** np.arange(NOISE_TAPS)
+    kernel = np.convolve(np.convolve(kernel, kernel), kernel)
+    white = rng.normal(0.0, 1.0, n + len(kernel) - 1)
+    out = np.convolve(white, kernel, mode="valid") * (sigma / np.linalg.norm(kernel))
+    return clip * np.tanh(out / clip)
 
 
 def to_ind_tracks(logs: list[AgentLog], warmup: int, steps: int,
@@ -119,9 +135,9 @@ def to_ind_tracks(logs: list[AgentLog], warmup: int, steps: int,
         xs, ys, hs = np.interp(tf, t, x), np.interp(tf, t, y), np.interp(tf, t, psi)
         vx, vy = np.gradient(xs, 1 / FPS), np.gradient(ys, 1 / FPS)
         n = len(frames)
-        xs = xs + _correlated_noise(rng, n, NOISE_SIGMA_M, NOISE_CLIP_M)
-        ys = ys + _correlated_noise(rng, n, NOISE_SIGMA_M, NOISE_CLIP_M)
-        hs = hs + _correlated_noise(rng, n, HEADING_JITTER_RAD, 3 * HEADING_JITTER_RAD)
+        xs = xs + _smooth_noise(rng, n, NOISE_SIGMA_M, NOISE_CLIP_M)
+        ys = ys + _smooth_noise(rng, n, NOISE_SIGMA_M, NOISE_CLIP_M)
+        hs = hs + _smooth_noise(rng, n, HEADING_JITTER_RAD, 3 * HEADING_JITTER_RAD)
         tracks.append((IndTrack(len(tracks), log.agent_class, int(frames[0]), xs, ys, hs, round(log.length, 2),
                                 round(log.width, 2), vx, vy), log))
     return tracks
@@ -135,12 +151,16 @@ class SimulateReport:
     rows: int
 
 
-#: Vehicles per minute per entry lanelet that keep each generated map busy but flowing.
-DEFAULT_ARRIVALS = {"intersection": 5.0, "roundabout": 3.0, "merge": 6.0}
+#: Vehicles per minute per entry lanelet that keep each generated map busy but flowing: the
+#: real recordings' intersections and roundabouts have 3-10 % of their targets standing for a
+#: whole window, and demand near a map's capacity makes queues of most of them (issue 19).
+DEFAULT_ARRIVALS = {"intersection": 2.5, "roundabout": 1.5, "merge": 3.0}
+#: The same for any other map (a real one): per entry lanelet, of which real maps have many.
+OTHER_MAP_ARRIVALS = 2.0
 
 
 def default_config(map_spec: str) -> TrafficConfig:
-    return TrafficConfig(arrivals_per_minute=DEFAULT_ARRIVALS.get(map_spec, 3.0))
+    return TrafficConfig(arrivals_per_minute=DEFAULT_ARRIVALS.get(map_spec, OTHER_MAP_ARRIVALS))
 
 
 def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, recordings: int = 1,
@@ -156,8 +176,7 @@ def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, re
     steps = round(minutes * STEPS_PER_MINUTE)
     for r in range(recordings):
         rec_id = first_recording + r
-        rng = np.random.default_rng([seed, rec_id])
-        logs, warmup = simulate_logs(lmap, minutes, cfg, int(rng.integers(2**31)))
+        logs, warmup, rng = recording_logs(lmap, minutes, cfg, seed, rec_id)
         tracks = [t for t, _ in to_ind_tracks(logs, warmup, steps, rng)]
         meta = IndRecordingMeta(rec_id, sim_map.location_id, sim_map.origin[0], sim_map.origin[1],
                                 sim_map.px_to_meter, FPS, cfg.speed_limit)

@@ -35,19 +35,35 @@ PATIENCE_S = 3.0
 CLEAR_MARGIN_S = 2.0
 #: Below this speed (m/s) a vehicle counts as standing.
 STANDING = 0.1
+#: m before its give-way line by which a minor approach's desired speed is down to its give-way speed.
+GIVE_WAY_RUN_IN_M = 4.0
 #: A vehicle enters a junction box only if its leader is faster than this (m/s) or leaves it
 #: room past the box's exit (don't block the box).
 BOX_LEADER_SPEED = 3.0
 
 
 @dataclass(frozen=True)
-class IDMParams:
-    """The intelligent driver model's parameters."""
+class DriverRanges:
+    """Drivers differ (uniform ranges, drawn per vehicle at its arrival): real traffic mixes
+    calm and brisk drivers, and a model that learns one driver learns an easy problem."""
 
-    a: float = 1.5  # m/s^2, maximum acceleration
+    speed_factor: tuple[float, float] = (0.85, 1.1)  # desired speed / the route's speed profile
+    headway: tuple[float, float] = (0.9, 2.0)  # s, IDM's desired time gap
+    accel: tuple[float, float] = (1.0, 2.2)  # m/s^2, IDM's maximum acceleration
+    #: m/s at the give-way line of a minor approach, whether or not anything comes: drivers
+    #: slow down to look (a rolling stop), the slowest nearly stop.
+    give_way_speed: tuple[float, float] = (0.8, 4.0)
+
+
+DRIVERS = DriverRanges()
+
+
+@dataclass(frozen=True)
+class IDMParams:
+    """The intelligent driver model's parameters common to all drivers (the rest: DriverRanges)."""
+
     b: float = 2.0  # m/s^2, comfortable deceleration
     s0: float = 2.0  # m, standstill gap
-    headway: float = 1.2  # s, desired time gap
 
 
 IDM = IDMParams()
@@ -67,6 +83,10 @@ class TrafficConfig:
     bicycles_per_minute: float = 1.0
     speed_limit: float = 13.89  # m/s (50 km/h)
     warmup_s: float = 60.0
+    #: Share of arrivals that follow the one before within ``burst_gap_s`` (platoons released
+    #: by an upstream signal or a slow leader); the mean rate stays ``arrivals_per_minute``.
+    burst_share: float = 0.3
+    burst_gap_s: tuple[float, float] = (1.5, 3.5)
 
 
 @dataclass
@@ -96,7 +116,10 @@ class Vehicles:
     route: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     length: np.ndarray = field(default_factory=lambda: np.zeros(0))
     width: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    factor: np.ndarray = field(default_factory=lambda: np.zeros(0))  # desired speed / route speed
+    speed_factor: np.ndarray = field(default_factory=lambda: np.zeros(0))  # desired speed / route speed
+    headway: np.ndarray = field(default_factory=lambda: np.zeros(0))  # s, desired time gap
+    accel: np.ndarray = field(default_factory=lambda: np.zeros(0))  # m/s^2, maximum acceleration
+    give_way_speed: np.ndarray = field(default_factory=lambda: np.zeros(0))  # m/s at a give-way line
     waited: np.ndarray = field(default_factory=lambda: np.zeros(0))  # seconds standing still
     ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # agent id of its log
 
@@ -125,6 +148,26 @@ class Walker:
     s: float = 0.0
 
 
+@dataclass(frozen=True)
+class _Pairs:
+    """(N, N) arrays over the active vehicle pairs (i, j) at their next shared conflict zone,
+    seen from i (the transpose: seen from j), and (N,) ones per vehicle."""
+
+    zone: np.ndarray  # i's zone entry, arc length on its route (NaN: no zone left)
+    prio: np.ndarray  # i has priority over j there
+    d_in: np.ndarray  # i's front to its zone entry
+    d_out: np.ndarray  # i's rear to its zone exit
+    valid: np.ndarray  # the pair has a zone left (i != j)
+    t_arrive: np.ndarray  # s until i reaches the zone at its speed
+    t_clear: np.ndarray  # s until i has cleared the zone, accelerating from its speed
+    t_start: np.ndarray  # s until i would reach the zone accelerating from a standstill
+    t_go: np.ndarray  # s until i would reach the zone accelerating from its speed
+    can_stop: np.ndarray  # i can still stop comfortably before the zone
+    parked: np.ndarray  # (N,) standing in a queue
+    first_zone: np.ndarray  # (N,) arc length of the first zone on i's route (its junction entry)
+    inside: np.ndarray  # (N,) i is past its first zone (inside the junction)
+
+
 class Traffic:
     def __init__(self, lmap: LaneletMap, routes: list[Route], conflicts: Conflicts, cfg: TrafficConfig,
                  rng: np.random.Generator) -> None:
@@ -146,12 +189,15 @@ class Traffic:
                                                    conflicts.wide_leave.reshape(r, -1))
         entries = sorted({r.lanelets[0] for r in routes})
         self.entry_routes = {e: [i for i, r in enumerate(routes) if r.lanelets[0] == e] for e in entries}
-        self.next_arrival = {e: rng.exponential(60.0 / cfg.arrivals_per_minute) for e in entries}
+        self.next_arrival = {e: self._arrival_gap() for e in entries}
+        self.give_way = _give_way_lines(conflicts)
         self.walks = _walk_paths(lmap)
         self.next_walker = rng.exponential(60.0 / max(cfg.pedestrians_per_minute, 1e-9)) if self.walks else np.inf
         self.next_bike = rng.exponential(60.0 / max(cfg.bicycles_per_minute, 1e-9)) if self.walks else np.inf
         self.veh = Vehicles()
-        self.order = np.zeros((0, 0), dtype=np.int8)  # order[i, j] = 1: i goes first at our zone
+        #: order[i, j] > 0: i goes first at our zone, < 0: j does, 0: undecided; +-2: turned round
+        #: by the deadlock breaker or car following (final until released), +-1: any other decision.
+        self.order = np.zeros((0, 0), dtype=np.int8)
         self.logs: dict[int, AgentLog] = {}
         self.walkers: list[Walker] = []
         self.step_index = 0
@@ -167,17 +213,27 @@ class Traffic:
             same_entry = np.array([self.routes[k].lanelets[0] == entry for k in veh.route], dtype=bool)
             if same_entry.size and (same_entry & (veh.s < ENTRY_CLEARANCE_M)).any():
                 continue  # entry blocked: the arrival waits (queues upstream)
-            self.next_arrival[entry] = t + self.rng.exponential(60.0 / self.cfg.arrivals_per_minute)
+            self.next_arrival[entry] = t + self._arrival_gap()
             cls = "truck_bus" if self.rng.random() < self.cfg.truck_share else "car"
             (l0, l1), (w0, w1) = VEHICLE_TYPES[cls]
             length, width = self.rng.uniform(l0, l1), self.rng.uniform(w0, w1)
             k = self.offset[r]
             leader_gap = self._entry_gap(r)
             v0 = min(self.rspeed[k], max(0.0, leader_gap - 4.0) / 2.0)
-            factor = self.rng.uniform(0.9, 1.05)
+            driver = {f.name: self.rng.uniform(*getattr(DRIVERS, f.name)) for f in fields(DriverRanges)}
             veh.append(x=self.rxy[k, 0], y=self.rxy[k, 1], psi=self.rhead[k], v=v0, s=0.0, route=r, length=length,
-                       width=width, factor=factor, waited=0.0, ids=self._new_agent(cls, length, width))
+                       width=width, waited=0.0, ids=self._new_agent(cls, length, width), **driver)
             self.order = np.pad(self.order, ((0, 1), (0, 1)))
+
+    def _arrival_gap(self) -> float:
+        """Seconds to an entry's next arrival: a platoon follower (``burst_share`` of them, a
+        short gap) or else an exponential gap, so that the mean rate is ``arrivals_per_minute``."""
+        cfg = self.cfg
+        mean = 60.0 / cfg.arrivals_per_minute
+        burst = cfg.burst_share * float(np.mean(cfg.burst_gap_s))
+        if burst >= mean or self.rng.random() >= cfg.burst_share:
+            return float(self.rng.exponential(max(mean - burst, 1e-3) / (1.0 - cfg.burst_share)))
+        return float(self.rng.uniform(*cfg.burst_gap_s))
 
     def _entry_gap(self, r: int) -> float:
         if not len(self.veh):
@@ -231,81 +287,145 @@ class Traffic:
         g = gap_lead[np.arange(n), lead]
         v_lead = np.where(np.isfinite(g), veh.v[lead], 0.0)
 
-        stop = np.fmin(self._yield_stop_gaps(half, queued=g < 10.0), self._box_stop_gaps(half, g, v_lead))
+        stop = np.fmin(self._yield_stop_gaps(half, queued=g < 10.0, behind=ahead & np.isfinite(along)),
+                       self._box_stop_gaps(half, g, v_lead))
         use_stop = stop < g
         g = np.where(use_stop, stop, g)
         v_lead = np.where(use_stop, 0.0, v_lead)
 
-        v0 = np.maximum(self.rspeed[self._index(veh.s, veh.route)] * veh.factor, 0.5)
-        a, b, s0, headway = IDM.a, IDM.b, IDM.s0, IDM.headway
+        v0 = np.maximum(self.rspeed[self._index(veh.s, veh.route)] * veh.speed_factor, 0.5)
+        # A minor approach slows towards its give-way line, then goes on (a rolling stop). The
+        # desired speed reaches the give-way speed GIVE_WAY_RUN_IN_M early: IDM lags behind a
+        # falling desired speed.
+        to_line = self.give_way[veh.route] - STOP_MARGIN - (veh.s + half)
+        with np.errstate(invalid="ignore"):
+            taper = np.sqrt(veh.give_way_speed**2 + 2 * IDM.b * np.maximum(to_line - GIVE_WAY_RUN_IN_M, 0.0))
+            v0 = np.where(to_line > 0, np.fmin(v0, taper), v0)
+        a, b, s0, headway = veh.accel, IDM.b, IDM.s0, veh.headway
         s_star = s0 + np.maximum(0.0, veh.v * headway + veh.v * (veh.v - v_lead) / (2 * np.sqrt(a * b)))
         interaction = np.where(np.isfinite(g), (s_star / np.maximum(g, 0.1)) ** 2, 0.0)
         acc = a * (1 - (veh.v / v0) ** 4 - interaction)
         return np.clip(acc, -8.0, a)
 
-    def _yield_stop_gaps(self, half: np.ndarray, queued: np.ndarray) -> np.ndarray:
+    def _yield_stop_gaps(self, half: np.ndarray, queued: np.ndarray, behind: np.ndarray) -> np.ndarray:
         """Distance to the stop line of every conflict zone where another vehicle goes first.
 
         Who goes first is decided once per pair of vehicles, when both come within
-        ``HORIZON`` of their zones, and kept until the first has cleared its zone: a vehicle
-        that can still stop comfortably gives way to one that cannot; otherwise priority (a
-        minor vehicle goes first only if it clears the zone well before the major one
-        arrives), else first come first served. A decision never flips back and forth, so
-        vehicles never both drive into a zone; if the one going first is itself stuck for
-        long outside the zone, the waiting one gets the turn (no deadlock).
+        ``HORIZON`` of their zones, and kept until the first has cleared its zone (see
+        :meth:`_decide`). Then the decisions that would make vehicles wait for nothing are
+        turned round (:meth:`_turn_round`). Outside a junction a vehicle gives way at its
+        entry, never half-way through it.
         """
+        n = len(self.veh.s)
+        pairs = self._pairs(half, queued)
+        self._decide(pairs)
+        self._turn_round(pairs, behind)
+        front = (self.veh.s + half)[:, None]
+        # ... except where it has priority (and lets a minor one clear first): it drives on.
+        at_zone = pairs.inside[:, None] | (pairs.prio & ~pairs.prio.T)
+        stop_at = np.where(at_zone, pairs.zone, np.fmin(pairs.zone, pairs.first_zone[:, None])) - front
+        must = (self.order < 0) & (pairs.d_in > 0)
+        gap = np.where(must, stop_at - STOP_MARGIN, np.inf)
+        return gap.min(axis=1) if n else np.zeros(0)
+
+    def _pairs(self, half: np.ndarray, queued: np.ndarray) -> _Pairs:
         veh = self.veh
         n = len(veh.s)
         s_i, h_i, v_i = veh.s[:, None], half[:, None], veh.v[:, None]
         zone, leave, prio = self._pair_zones(half)
-        d_in = zone - (s_i + h_i)  # my front to my zone entry
-        d_out = leave - (s_i - h_i)  # my rear to my zone exit
-        valid = np.isfinite(zone) & ~np.eye(n, dtype=bool)
-        d_in_t, d_out_t = d_in.T, d_out.T  # the same seen from the other vehicle
-        cand = valid & (d_out > 0) & (d_out_t > 0) & (d_in < HORIZON) & (d_in_t < HORIZON)
-        # A vehicle standing in a queue takes part when it leads (decisions lapse meanwhile).
-        parked = queued & (veh.v < STANDING)
-        cand &= ~parked[:, None] & ~parked[None, :]
-        a = IDM.a
-        t_arrive = np.maximum(d_in, 0.0) / np.maximum(v_i, 1.0)
-        t_clear = (np.sqrt(v_i**2 + 2 * a * np.maximum(d_out, 0.0)) - v_i) / a
-        can_stop = d_in > v_i**2 / (2 * COMFORT_DECEL) + 1.0
-        t_arrive_t, t_clear_t, can_stop_t = t_arrive.T, t_clear.T, can_stop.T
-        first = np.where(prio & ~prio.T, ~(t_clear_t + CLEAR_MARGIN_S < t_arrive),
-                         np.where(prio.T & ~prio, t_clear + CLEAR_MARGIN_S < t_arrive_t, t_arrive <= t_arrive_t))
-        first = np.where(can_stop & ~can_stop_t, False, np.where(~can_stop & can_stop_t, True, first))
-        first = np.where(d_in <= 0, True, np.where(d_in_t <= 0, False, first))
-        # Inside a junction (past my route's first conflict zone) I go before those outside it.
+        d_in = zone - (s_i + h_i)
+        d_out = leave - (s_i - h_i)
+        a = veh.accel[:, None]
         first_zone = np.where(veh.length > LONG_VEHICLE_M, self.first_conflict_wide[veh.route],
                               self.first_conflict[veh.route])
-        inside = veh.s + half > first_zone
+        return _Pairs(zone=zone, prio=prio, d_in=d_in, d_out=d_out,
+                      valid=np.isfinite(zone) & ~np.eye(n, dtype=bool),
+                      parked=queued & (veh.v < STANDING),
+                      t_arrive=np.maximum(d_in, 0.0) / np.maximum(v_i, 1.0),
+                      t_clear=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_out, 0.0)) - v_i) / a,
+                      t_start=np.sqrt(2 * np.maximum(d_in, 0.0) / a),
+                      t_go=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_in, 0.0)) - v_i) / a,
+                      can_stop=d_in > v_i**2 / (2 * COMFORT_DECEL) + 1.0,
+                      first_zone=first_zone, inside=veh.s + half > first_zone)
+
+    def _decide(self, p: _Pairs) -> None:
+        """New decisions for pairs that come within HORIZON, and release of settled ones.
+
+        A vehicle that can still stop comfortably gives way to one that cannot; otherwise
+        priority (a minor vehicle goes first only if it clears the zone well before the major
+        one arrives), else first come first served; a vehicle inside the junction goes before
+        those outside it. A vehicle standing in a queue takes part when it leads (its
+        decisions lapse meanwhile)."""
+        n = len(self.veh.s)
+        d_in_t, d_out_t = p.d_in.T, p.d_out.T  # the same seen from the other vehicle
+        cand = p.valid & (p.d_out > 0) & (d_out_t > 0) & (p.d_in < HORIZON) & (d_in_t < HORIZON)
+        cand &= ~p.parked[:, None] & ~p.parked[None, :]
+        prio, t_arrive, t_clear = p.prio, p.t_arrive, p.t_clear
+        first = np.where(prio & ~prio.T, t_arrive <= t_clear.T + CLEAR_MARGIN_S,
+                         np.where(prio.T & ~prio, t_clear + CLEAR_MARGIN_S < t_arrive.T, t_arrive <= t_arrive.T))
+        first = np.where(p.can_stop & ~p.can_stop.T, False, np.where(~p.can_stop & p.can_stop.T, True, first))
+        first = np.where(p.d_in <= 0, True, np.where(d_in_t <= 0, False, first))
+        inside = p.inside
         first = np.where(inside[:, None] & ~inside[None, :], True,
                          np.where(~inside[:, None] & inside[None, :], False, first))
         new = cand & (self.order == 0) & np.triu(np.ones((n, n), dtype=bool), 1)
         decided = np.where(new, np.where(first, 1, -1), 0).astype(np.int8)
         self.order = self.order + decided - decided.T
         # Release pairs whose first vehicle has cleared its zone, or that are no longer relevant.
-        done = ((self.order == 1) & (d_out <= 0)) | ((self.order == -1) & (d_out_t <= 0)) | ~valid
-        done |= (self.order == -1) & parked[None, :] & (d_in_t > 0)
+        done = ((self.order > 0) & (p.d_out <= 0)) | ((self.order < 0) & (d_out_t <= 0)) | ~p.valid
+        done |= (self.order < 0) & p.parked[None, :] & (d_in_t > 0)
         done |= done.T
         self.order[done] = 0
-        # Deadlock breaker: between two standing vehicles (the first outside its zone), the one
-        # that has waited longer goes first. Waiting times order vehicles strictly, so no cycle
-        # of vehicles waiting for each other survives.
+
+    def _turn_round(self, p: _Pairs, behind: np.ndarray) -> None:
+        """Turn round the decisions that would make a vehicle wait for nothing. Each flips a pair
+        whose first vehicle stands outside the zone, so no two vehicles drive in together.
+
+        - A vehicle with priority takes its turn back from a minor one that was let go first
+          (it would clear the zone well before) but no longer would, and can still stop
+          comfortably before its stop line (it slowed at its give-way line, or waits there).
+        - A vehicle does not wait for one without priority over it that stands at another
+          give-way line (waiting for a third vehicle) when it clears the zone before that one
+          could reach it from a standstill.
+        - Deadlock breaker: between two standing vehicles, the one that has waited longer goes
+          first. Waiting times order vehicles strictly, so no cycle of waits survives. Final
+          until the pair is released: the two rules above never turn it back.
+        - Whatever was decided before, a vehicle inside the junction does not wait for one
+          outside it that stands before their zone (the decision was taken before it entered).
+        - Inside a junction, a vehicle never waits for one that drives behind it on its own
+          lanelets (``behind`` (N, N): i behind j), which could only pass it by driving through
+          it. (Outside, the one ahead may itself wait at its line: car following keeps order.)
+        """
+        veh = self.veh
+        n = len(veh.s)
+        standing = veh.v < STANDING
+        d_in_t = p.d_in.T
+        in_zone = (p.valid & (p.d_in <= 0) & (p.d_out > 0)).any(axis=1)
+        may_flip = (d_in_t > 0) & ~in_zone[None, :] & standing[None, :]  # j stands outside the zone
+        may_flip &= ~(p.inside[None, :] & ~p.inside[:, None])  # never hold up one inside for one outside
+        over_me = p.prio.T & ~p.prio  # j has priority over i
+        waiting = (self.order < 0) & may_flip
+        soft = waiting & (self.order > -2)
+        held = ((self.order < 0) & (p.d_in > 0)).sum(axis=1)  # the zones each vehicle waits at
+        held_elsewhere = held[None, :] - ((self.order.T < 0) & (d_in_t > 0))  # ... other than ours
+        late = p.t_go <= p.t_clear.T + CLEAR_MARGIN_S
+        before_line = veh.v[None, :] ** 2 / (2 * COMFORT_DECEL) + 1.0 < p.d_in.T - STOP_MARGIN
+        turn = (self.order == -1) & p.prio & ~p.prio.T & before_line & late
+        turn |= soft & ~over_me & (held_elsewhere > 0) & (p.t_clear < p.t_start.T) & (p.d_in > 0)
+        turn &= ~turn.T
+        self.order[turn] = 1
+        self.order[turn.T] = -1
         key = veh.waited + 1e-6 * np.arange(n)
-        stuck = (self.order == -1) & (veh.waited[:, None] > PATIENCE_S) & (veh.v[None, :] < STANDING)
-        in_zone = (valid & (d_in <= 0) & (d_out > 0)).any(axis=1)
-        stuck &= (key[:, None] > key[None, :]) & (d_in_t > 0) & ~in_zone[None, :]
-        stuck &= ~(inside[None, :] & ~inside[:, None])  # never hold up one inside for one outside
+        stuck = (self.order < 0) & may_flip & (veh.waited[:, None] > PATIENCE_S) & (key[:, None] > key[None, :])
         stuck &= ~stuck.T
-        self.order[stuck] = 1
-        self.order[stuck.T] = -1
-        # Outside a junction a vehicle gives way at its entry, never half-way through it.
-        entry = first_zone[:, None]
-        stop_at = np.where(inside[:, None], zone, np.fmin(zone, entry)) - (s_i + h_i)
-        must = (self.order == -1) & (d_in > 0)
-        gap = np.where(must, stop_at - STOP_MARGIN, np.inf)
-        return gap.min(axis=1) if n else np.zeros(0)
+        self.order[stuck] = 2
+        self.order[stuck.T] = -2
+        entered = (self.order < 0) & p.inside[:, None] & ~p.inside[None, :] & standing[None, :] & (d_in_t > 0)
+        self.order[entered] = 2
+        self.order[entered.T] = -2
+        tail = behind & ~behind.T & p.valid & p.inside[None, :]
+        self.order[tail] = -2
+        self.order[tail.T] = 2
 
     def _pair_zones(self, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(N, N) zone entry, exit and priority of every vehicle pair at the first contact of
@@ -450,6 +570,13 @@ def junction_boxes(enter: np.ndarray, leave: np.ndarray) -> tuple[np.ndarray, np
         for k, (a, b) in enumerate(merged):
             box_in[r, k], box_out[r, k] = a, b
     return box_in, box_out
+
+
+def _give_way_lines(c: Conflicts) -> np.ndarray:
+    """(R,) where each route's first zone lies at which another route has priority over it (its
+    give-way line, in its arc length); inf on a route that never has to give way."""
+    yields = c.priority.transpose(1, 0, 2) & np.isfinite(c.enter)  # [r, b, k]: b has priority over r
+    return np.where(yields, c.enter, np.inf).min(axis=(1, 2))
 
 
 def _walk_paths(lmap: LaneletMap) -> list[np.ndarray]:
