@@ -195,8 +195,9 @@ class Traffic:
         self.next_walker = rng.exponential(60.0 / max(cfg.pedestrians_per_minute, 1e-9)) if self.walks else np.inf
         self.next_bike = rng.exponential(60.0 / max(cfg.bicycles_per_minute, 1e-9)) if self.walks else np.inf
         self.veh = Vehicles()
-        #: order[i, j] > 0: i goes first at our zone, < 0: j does, 0: undecided; +-2: turned round
-        #: by the deadlock breaker or car following (final until released), +-1: any other decision.
+        #: order[i, j] > 0: i goes first at our zone, < 0: j does, 0: undecided; +-2: final turns
+        #: of :meth:`_turn_round` (deadlock breaker, inside over outside, car following; kept until
+        #: released), +-1: any other decision.
         self.order = np.zeros((0, 0), dtype=np.int8)
         self.logs: dict[int, AgentLog] = {}
         self.walkers: list[Walker] = []
@@ -379,7 +380,8 @@ class Traffic:
 
     def _turn_round(self, p: _Pairs, behind: np.ndarray) -> None:
         """Turn round the decisions that would make a vehicle wait for nothing. Each flips a pair
-        whose first vehicle stands outside the zone, so no two vehicles drive in together.
+        only where the one that must now wait still can (it stands outside the zone, or can stop
+        comfortably before its line), so no two vehicles drive in together.
 
         - A vehicle with priority takes its turn back from a minor one that was let go first
           (it would clear the zone well before) but no longer would, and can still stop
