@@ -18,6 +18,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -60,6 +62,8 @@ def simulate_all(root: Path, ind_maps: Path | None, minutes: float,
 SAFETY = [  # (label, how to read it from the simulator's Realism figures; "-" for recorded data)
     ("overlapping vehicle pairs (simulator states)", lambda r: f"{r.overlapping_pairs}"),
     ("vehicle states off the drivable lanelets", lambda r: f"{1 - r.inside_drivable:.4f}"),
+    ("least distance from a walker to a vehicle (m)",
+     lambda r: f"{r.min_walker_gap:.2f}" if np.isfinite(r.min_walker_gap) else "no walkers"),
 ]
 
 

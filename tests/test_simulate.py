@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import lanelet2
@@ -244,3 +245,18 @@ def test_no_collisions_on_the_real_ind_maps(ind_maps: Path, folder: str, tmp_pat
     assert r.vehicles > 20
     assert r.overlapping_pairs == 0
     assert r.inside_drivable > 0.99
+
+
+def test_walkers_and_vehicles_keep_apart_on_a_real_map(ind_maps: Path, tmp_path: Path) -> None:
+    """Vehicles stop for a walker in their path, and walkers wait at the kerb rather than step in
+    front of (or into the side of) a vehicle that cannot stop: on Aseag, with walkers ignoring
+    vehicles and vehicles ignoring walkers, a walker touched a vehicle (0.00 m) in these 3 minutes."""
+    osm = str(ind_maps / "04_aseag" / "location4.osm")
+    lmap = place_map(osm, tmp_path).load()
+    cfg = replace(default_config(osm), pedestrians_per_minute=20.0)
+    logs, _ = simulate_logs(lmap, 3.0, cfg, seed=1)
+    r = measure(logs, lmap)
+    walkers = [g for g in logs if g.agent_class in ("pedestrian", "bicycle")]
+    assert len(walkers) > 40
+    assert r.min_walker_gap > 0.25
+    assert any(0.0 in g.v for g in walkers)  # some walker did wait

@@ -29,6 +29,8 @@ class Realism:
     stop_and_go: int
     cv_fde_turning: float
     cv_fde_straight: float
+    #: m, the least distance between a pedestrian or cyclist and a vehicle footprint (inf: no walkers)
+    min_walker_gap: float = float("inf")
 
 
 def _corners(x, y, psi, length, width) -> np.ndarray:
@@ -61,6 +63,7 @@ def measure(logs: list[AgentLog], lmap: LaneletMap) -> Realism:
         a, b = tree.query(boxes[idx], predicate="intersects")
         for i, j in zip(a[a < b], b[a < b], strict=True):
             pairs.add((int(owner[idx[i]]), int(owner[idx[j]])))
+    walker_gap = _min_walker_gap(logs, steps, boxes)
     area = lmap.drivable_area()
     shapely.prepare(area)
     inside = float(shapely.contains_xy(area, x, y).mean())
@@ -90,4 +93,23 @@ def measure(logs: list[AgentLog], lmap: LaneletMap) -> Realism:
         max_abs_lateral_acc=lat, max_speed=vmax, turning_share=turning / max(1, len(cars)), stop_and_go=stop_go,
         cv_fde_turning=float(np.mean(fde_turn)) if fde_turn else float("nan"),
         cv_fde_straight=float(np.mean(fde_straight)) if fde_straight else float("nan"),
+        min_walker_gap=walker_gap,
     )
+
+
+def _min_walker_gap(logs: list[AgentLog], steps: np.ndarray, boxes: np.ndarray) -> float:
+    """The least distance between a walker's position and a vehicle footprint at the same step
+    (vehicle footprints ``boxes`` at ``steps``, one per vehicle state)."""
+    walkers = [g for g in logs if g.agent_class in ("pedestrian", "bicycle") and len(g.x)]
+    if not walkers:
+        return float("inf")
+    w_steps = np.concatenate([g.first_step + np.arange(len(g.x)) for g in walkers])
+    w_pts = shapely.points(np.concatenate([g.x for g in walkers]), np.concatenate([g.y for g in walkers]))
+    tree = shapely.STRtree(boxes)
+    best = float("inf")
+    for k in range(len(w_pts)):  # the vehicle states within 20 m, then the same step only
+        near = tree.query(w_pts[k], predicate="dwithin", distance=20.0)
+        near = near[steps[near] == w_steps[k]]
+        if len(near):
+            best = min(best, float(shapely.distance(w_pts[k], boxes[near]).min()))
+    return best

@@ -37,6 +37,11 @@ CLEAR_MARGIN_S = 2.0
 STANDING = 0.1
 #: m before its give-way line by which a minor approach's desired speed is down to its give-way speed.
 GIVE_WAY_RUN_IN_M = 4.0
+#: Walkers: a vehicle keeps this much room beside its side for a walker on its path, stops this
+#: far short of the walker, and looks this far ahead along its path for walkers.
+WALKER_CLEARANCE_M = 0.6
+WALKER_STOP_M = 2.0
+WALKER_LOOKAHEAD_M = 30.0
 #: A vehicle enters a junction box only if its leader is faster than this (m/s) or leaves it
 #: room past the box's exit (don't block the box).
 BOX_LEADER_SPEED = 3.0
@@ -146,6 +151,7 @@ class Walker:
     cum: np.ndarray  # (P,) cumulative length along the path
     speed: float
     s: float = 0.0
+    xy: np.ndarray = field(default_factory=lambda: np.zeros(2))  # where it is now
 
 
 @dataclass(frozen=True)
@@ -290,6 +296,9 @@ class Traffic:
 
         stop = np.fmin(self._yield_stop_gaps(half, queued=g < 10.0, behind=ahead & np.isfinite(along)),
                        self._box_stop_gaps(half, g, v_lead))
+        if self.walkers:  # yield to a walker in my path (on a crosswalk: walkways are off my path)
+            here = np.array([w.xy for w in self.walkers])
+            stop = np.fmin(stop, self._walker_distances(half, here).min(axis=1) - WALKER_STOP_M)
         use_stop = stop < g
         g = np.where(use_stop, stop, g)
         v_lead = np.where(use_stop, 0.0, v_lead)
@@ -307,6 +316,18 @@ class Traffic:
         interaction = np.where(np.isfinite(g), (s_star / np.maximum(g, 0.1)) ** 2, 0.0)
         acc = a * (1 - (veh.v / v0) ** 4 - interaction)
         return np.clip(acc, -8.0, a)
+
+    def _walker_distances(self, half: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """(N, M): distance from each vehicle's front along its path (up to WALKER_LOOKAHEAD_M)
+        to where the path comes within WALKER_CLEARANCE_M of its side of each point (M, 2);
+        inf where it does not."""
+        veh = self.veh
+        ahead = np.arange(0.0, WALKER_LOOKAHEAD_M, 1.0)
+        probe = self._index((veh.s + half)[:, None] + ahead[None, :], veh.route[:, None])  # (N, K)
+        diff = self.rxy[probe][:, :, None, :] - points[None, None, :, :]  # (N, K, M, 2)
+        reach = (veh.width / 2 + WALKER_CLEARANCE_M)[:, None, None]
+        hit = np.einsum("nkmd,nkmd->nkm", diff, diff) < reach**2
+        return np.where(hit, ahead[None, :, None], np.inf).min(axis=1)
 
     def _yield_stop_gaps(self, half: np.ndarray, queued: np.ndarray, behind: np.ndarray) -> np.ndarray:
         """Distance to the stop line of every conflict zone where another vehicle goes first.
@@ -534,22 +555,46 @@ class Traffic:
                 path = path[::-1]
             length, width = (0.5, 0.5) if kind == "pedestrian" else (1.8, 0.6)
             vid = self._new_agent(kind, length, width)
-            self.walkers.append(Walker(vid, path, cumulative_length(path), self.rng.uniform(*speed)))
+            self.walkers.append(Walker(vid, path, cumulative_length(path), self.rng.uniform(*speed), xy=path[0]))
 
     def _move_walkers(self) -> None:
+        """Advance each walker along its path, except one whose next step would put it in the path
+        of a vehicle that could no longer stop for it (it waits at the kerb; once in a path,
+        it goes on and the vehicle waits)."""
+        waits = self._walkers_waiting()
         alive = []
-        for w in self.walkers:
-            w.s += w.speed * DT
+        for w, wait in zip(self.walkers, waits, strict=True):
+            if not wait:
+                w.s += w.speed * DT
             if w.s >= w.cum[-1]:
                 continue
             p = resample_at(w.path, np.array([w.s, min(w.s + 0.5, w.cum[-1])]))
+            w.xy = p[0]
             log = self.logs[w.id]
             log.x.append(float(p[0, 0]))
             log.y.append(float(p[0, 1]))
             log.psi.append(float(np.arctan2(p[1, 1] - p[0, 1], p[1, 0] - p[0, 0] + 1e-12)))
-            log.v.append(w.speed)
+            log.v.append(0.0 if wait else w.speed)
             alive.append(w)
         self.walkers = alive
+
+    def _walkers_waiting(self) -> list[bool]:
+        veh = self.veh
+        if not self.walkers or not len(veh):
+            return [False] * len(self.walkers)
+        half = veh.length / 2
+        here = np.array([w.xy for w in self.walkers])
+        nxt = np.array([resample_at(w.path, np.array([min(w.s + w.speed * DT, w.cum[-1])]))[0]
+                        for w in self.walkers])
+        now_in, next_in = self._walker_distances(half, here), self._walker_distances(half, nxt)
+        cannot_stop = next_in < (veh.v**2 / (2 * COMFORT_DECEL) + WALKER_STOP_M + 1.0)[:, None]
+        # ... nor into the side of a vehicle passing by: distance to its centre line, rear to front.
+        ux, uy = np.cos(veh.psi), np.sin(veh.psi)
+        dx, dy = nxt[None, :, 0] - veh.x[:, None], nxt[None, :, 1] - veh.y[:, None]  # (N, M)
+        along = np.clip(dx * ux[:, None] + dy * uy[:, None], -half[:, None], half[:, None])
+        side = np.hypot(dx - along * ux[:, None], dy - along * uy[:, None])
+        beside = side < (veh.width / 2 + WALKER_CLEARANCE_M)[:, None]
+        return ((cannot_stop & np.isinf(now_in)) | beside).any(axis=0).tolist()
 
 
 def junction_boxes(enter: np.ndarray, leave: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
