@@ -227,6 +227,9 @@ _FIT_NEIGHBOUR_LOSS = typer.Option(None, "--neighbour-loss", help="Not in the pa
                                    "their loss with this weight (0: off).")
 _FIT_GRU_HIDDEN = typer.Option(None, "--gru-hidden", help="Width of the decoder's GRU (recipe cpu: "
                                "256, paper: 512).")
+_FIT_DECODER_HEAD = typer.Option(None, "--decoder-head", help="The action decoder's head: gru (the paper's, "
+                                 "one GRU step per mode) or linear (not in the paper: every mode's actions from "
+                                 "one linear layer; both go through the kinematic layer).")
 _FIT_TRACK_ENCODER = typer.Option(None, "--track-encoder", help="actornet (the paper's 1D CNN) or mlp "
                                   "(not in the paper: a fraction of the CPU per track).")
 _FIT_TARGET_ENCODER = typer.Option(None, "--target-encoder", help="StarNet's target encoder: shared "
@@ -282,6 +285,7 @@ def fit(
     context_warmup_epochs: float | None = _FIT_CONTEXT_WARMUP_EPOCHS,
     neighbour_loss: float | None = _FIT_NEIGHBOUR_LOSS,
     gru_hidden: int | None = _FIT_GRU_HIDDEN,
+    decoder_head: str | None = _FIT_DECODER_HEAD,
     track_encoder: str | None = _FIT_TRACK_ENCODER,
     target_encoder: str | None = _FIT_TARGET_ENCODER,
     context_residual: bool | None = _FIT_CONTEXT_RESIDUAL,
@@ -319,7 +323,7 @@ def fit(
 #: the ablation flags --no-map / --no-neighbours set use_map / use_neighbours to their negation.
 FIT_MODEL_OPTIONS = {name: name for name in ("decoder_state", "map_chunks", "neighbours", "track_encoder",
                                              "joint_residual", "star_edges", "target_encoder", "context_residual",
-                                             "gru_hidden")}
+                                             "gru_hidden", "decoder_head")}
 FIT_TRAIN_OPTIONS = {name: name for name in ("epochs", "batch_size", "lr", "schedule", "seed", "max_val_samples",
                                              "context_warmup", "context_warmup_epochs",
                                              "neighbour_loss")}

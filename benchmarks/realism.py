@@ -25,7 +25,7 @@ sys.path.insert(0, str(REPO))
 
 from pipeline.simulate.mapgen import GENERATED  # noqa: E402
 from pipeline.simulate.realism import Realism, measure  # noqa: E402
-from pipeline.simulate.run import default_config, place_map, recording_logs  # noqa: E402
+from pipeline.simulate.run import simulate  # noqa: E402
 from pipeline.traffic_stats import MAP_TYPES, TrafficStats, data_figures, summarize  # noqa: E402
 
 ROWS = [  # (label, how to read it from TrafficStats)
@@ -49,13 +49,12 @@ def simulate_all(root: Path, ind_maps: Path | None, minutes: float,
     out = []
     for i, (label, spec) in enumerate(specs):
         raw, staged = root / f"{label}-raw", root / f"{label}-staged"
-        for args in (["simulate", "--out", str(raw), "--map", spec, "--minutes", str(minutes), "--recordings", "1",
-                      "--seed", str(seed + i)], ["prepare", "inD", "--raw", str(raw), "--out", str(staged)]):
-            subprocess.run([sys.executable, str(REPO / "cli.py"), *args], check=True, cwd=REPO,
-                           stdout=subprocess.DEVNULL)
-        lmap = place_map(spec, root / f"{label}-map").load()
-        logs, _, _ = recording_logs(lmap, minutes, default_config(spec), seed + i, 0)
-        out.append((f"sim {label}", staged, measure(logs, lmap)))
+        safety: list[Realism] = []
+        # What `starnet simulate --recordings 1` writes; the traffic is measured as it is simulated.
+        simulate(raw, spec, minutes, 1, seed + i, observe=lambda _, logs, lmap: safety.append(measure(logs, lmap)))
+        subprocess.run([sys.executable, str(REPO / "cli.py"), "prepare", "inD", "--raw", str(raw), "--out",
+                        str(staged)], check=True, cwd=REPO, stdout=subprocess.DEVNULL)
+        out.append((f"sim {label}", staged, safety[0]))
     return out
 
 

@@ -55,6 +55,11 @@ VARIANTS = {
     "mlp, decoder GRU 128": ("mlp", replace(BASE, gru_hidden=128), None),
     "mlp, decoder 128/64, GRU 128": ("mlp", replace(BASE, decoder_widths=(128, 64), gru_hidden=128), None),
     "mlp-xy (direct position head)": ("mlp-xy", BASE, None),
+    "mlp, linear action head": ("mlp", replace(BASE, decoder_head="linear"), None),
+    "cpu recipe, warm-up step, linear action head": ("starnet", replace(RECIPES["cpu"].model, decoder_head="linear"),
+                                                     without_context),
+    "cpu recipe, linear action head": ("starnet", replace(RECIPES["cpu"].model, decoder_head="linear"), None),
+    "cpu recipe": ("starnet", RECIPES["cpu"].model, None),
 }
 
 

@@ -20,6 +20,10 @@ class ModelConfig:
     decoder_widths: tuple[int, int] = (512, 256)
     gru_hidden: int = 512
     gru_layers: int = 2
+    #: The decoder's head: "gru" (the paper: a GRU iterated once per mode) or "linear" (not in
+    #: the paper: one linear layer from the decoder MLP's features to every mode's action track
+    #: and score at once). Both feed the kinematic layer, so both stay kinematically feasible.
+    decoder_head: str = "gru"
     modes: int = 3  # m
     future: int = 30
     max_accel: float = 8.0  # m/s^2, bound of predicted accelerations

@@ -113,12 +113,12 @@ def test_mlp_reads_the_targets_own_past_only(sim_data: Path, name: str) -> None:
     assert actions.shape[2] == (0 if name == "mlp-xy" else SMALL.future)
 
 
-@pytest.mark.parametrize("name", ["mlp", "mlp-xy"])
-def test_mlp_learns_real_samples(sampled_interaction: Path, name: str) -> None:
+@pytest.mark.parametrize("name, head", [("mlp", "gru"), ("mlp", "linear"), ("mlp-xy", "gru")])
+def test_mlp_learns_real_samples(sampled_interaction: Path, name: str, head: str) -> None:
     torch.manual_seed(0)
     ds = StoreDataset(sampled_interaction / "store" / "train")
     batch = ds.__getitems__(list(range(0, 64 * 997, 997)))
-    ade = fit_batch(build_model(name, SMALL), batch, 300)
+    ade = fit_batch(build_model(name, replace(SMALL, decoder_head=head)), batch, 300)
     assert ade < 0.5, ade  # constant velocity on these samples: over 1 m
 
 

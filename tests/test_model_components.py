@@ -142,3 +142,26 @@ def test_directed_star_vectors_ignore_the_centre_and_bad_names_are_refused() -> 
         assert (change == 0) == directed
     with pytest.raises(InputError, match="star graph edges"):
         StarNet(replace(SMALL, star_edges="both"))
+
+
+def test_linear_decoder_head_gives_each_mode_its_own_feasible_actions() -> None:
+    """``decoder_head="linear"``: no GRU; every mode's actions and score come from one linear layer,
+    stay inside the action bounds, and go through the same kinematic layer as the GRU head's
+    (positions == rollout of the actions). Unknown heads are refused with the option's name."""
+    from pipeline.errors import InputError
+
+    torch.manual_seed(0)
+    cfg = replace(SMALL, decoder_head="linear", decoder_state=True)
+    dec = ActionDecoder(cfg).eval()
+    assert not hasattr(dec, "gru") and dec.head.out_features == cfg.modes * (2 * cfg.future + 1)
+    z, w = torch.randn(5, cfg.d_track) * 20, torch.randn(5, cfg.d_action) * 20
+    scalars = torch.rand(5, len(SCALARS)) * 10
+    with torch.no_grad():
+        pos, logits, actions = dec.decode(z, w, scalars)
+    assert pos.shape == (5, cfg.modes, cfg.future, 2) and logits.shape == (5, cfg.modes)
+    assert actions[..., 0].abs().max() <= cfg.max_accel and actions[..., 1].abs().max() <= cfg.max_steer
+    assert (actions[:, 0] - actions[:, 1]).abs().min(-1).values.max() > 0  # modes differ
+    lr = (scalars[:, LENGTH] / 2).clamp(min=0.5)[:, None]
+    torch.testing.assert_close(pos, rollout(scalars[:, V0][:, None], actions, lr))
+    with pytest.raises(InputError, match="--decoder-head"):
+        ActionDecoder(replace(SMALL, decoder_head="lstm"))

@@ -26,6 +26,7 @@ from pipeline.simulate.run import (
     _smooth_noise,
     default_config,
     place_map,
+    recording_logs,
     simulate,
     simulate_logs,
     to_ind_tracks,
@@ -95,9 +96,16 @@ def test_round_trip_through_prepare_within_5cm(tmp_path: Path) -> None:
 
 def test_official_columns_and_determinism(tmp_path: Path) -> None:
     a = simulate(tmp_path / "a", "merge", minutes=0.5, recordings=2, seed=7)
-    b = simulate(tmp_path / "b", "merge", minutes=0.5, recordings=2, seed=7)
+    seen: dict[int, list] = {}
+    b = simulate(tmp_path / "b", "merge", minutes=0.5, recordings=2, seed=7, first_recording=3,
+                 observe=lambda rec, logs, lmap: seen.setdefault(rec, logs))
     c = simulate(tmp_path / "c", "merge", minutes=0.5, recordings=1, seed=8)
     digest = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
+    # The observer sees each recording's own traffic: what simulate_logs gives for its seed.
+    assert sorted(seen) == [3, 4] and seen[3] != seen[4]
+    lmap = place_map("merge", tmp_path / "m").load()
+    assert seen[4] == recording_logs(lmap, 0.5, default_config("merge"), 7, 4)[0]
+    b = simulate(tmp_path / "b", "merge", minutes=0.5, recordings=2, seed=7)
     assert [digest(p) for p in a.recordings] == [digest(p) for p in b.recordings]
     assert digest(a.recordings[0]) != digest(c.recordings[0])
     tracks = pl.read_csv(a.recordings[0])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import re
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -163,9 +164,16 @@ def default_config(map_spec: str) -> TrafficConfig:
     return TrafficConfig(arrivals_per_minute=DEFAULT_ARRIVALS.get(map_spec, OTHER_MAP_ARRIVALS))
 
 
+#: Called with each recording's id, its agents' noise-free logs and the map it ran on.
+RecordingObserver = Callable[[int, list[AgentLog], LaneletMap], None]
+
+
 def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, recordings: int = 1,
-             seed: int = 0, first_recording: int = 0, cfg: TrafficConfig | None = None) -> SimulateReport:
-    """Write ``recordings`` recordings of ``minutes`` each on one map into ``out`` (inD layout)."""
+             seed: int = 0, first_recording: int = 0, cfg: TrafficConfig | None = None,
+             observe: RecordingObserver | None = None) -> SimulateReport:
+    """Write ``recordings`` recordings of ``minutes`` each on one map into ``out`` (inD layout);
+    ``observe`` sees each recording's traffic as simulated (a benchmark measures it without
+    simulating it again)."""
     cfg = cfg or default_config(map_spec)
     if minutes <= 0 or recordings < 1:
         raise InputError("simulate", "--minutes must be > 0 and --recordings >= 1")
@@ -177,6 +185,8 @@ def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, re
     for r in range(recordings):
         rec_id = first_recording + r
         logs, warmup, rng = recording_logs(lmap, minutes, cfg, seed, rec_id)
+        if observe is not None:
+            observe(rec_id, logs, lmap)
         tracks = [t for t, _ in to_ind_tracks(logs, warmup, steps, rng)]
         meta = IndRecordingMeta(rec_id, sim_map.location_id, sim_map.origin[0], sim_map.origin[1],
                                 sim_map.px_to_meter, FPS, cfg.speed_limit)
