@@ -242,7 +242,8 @@ _FIT_CONTEXT_RESIDUAL = typer.Option(None, "--context-residual/--no-context-resi
 _FIT_NEIGHBOURS = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
                                "(0: all; joint candidates are always kept).")
 _FIT_STAR_EDGES = typer.Option(None, "--star-edges", help="StarNet's star graph edges: undirected "
-                               "(centre <-> vectors) or directed (vectors -> centre, the paper's).")
+                               "(centre <-> vectors; recipe paper) or directed (vectors -> centre, the "
+                               "paper's; recipe cpu).")
 _FIT_JOINT_RESIDUAL = typer.Option(None, "--joint-residual/--no-joint-residual",
                                    help="Not in the paper: joint-StarNet adds the Joint MHA's "
                                    "output to z^k_k, starting as the identity (for --init from StarNet).")

@@ -145,7 +145,7 @@ class Recipe:
 #: batch 8, lr 1e-4, x0.2 after two epochs without improvement, 10 epochs).
 RECIPES = {
     "cpu": Recipe(replace(SIZES["fast"], decoder_state=True, map_chunks=16, neighbours=8, track_encoder="mlp",
-                          joint_residual=True, context_residual=True),
+                          joint_residual=True, context_residual=True, star_edges="directed"),
                   TrainConfig(epochs=20, batch_size=64, lr=7e-4, schedule="cosine", max_val_samples=3000,
                               context_warmup=0.5),
                   threads=1),

@@ -41,6 +41,7 @@ def test_paper_recipe_is_the_paper_and_options_replace_single_settings() -> None
     assert not paper.model.decoder_state and paper.model.map_chunks == 0 and paper.model.neighbours == 0
     cpu = apply_recipe(RECIPES["cpu"])
     assert cpu.threads == 1 and cpu.train.schedule == "cosine" and cpu.model.d_track == SIZES["fast"].d_track
+    assert (cpu.model.star_edges, paper.model.star_edges) == ("directed", "undirected")  # DESIGN 8: undirected
     # --size replaces the sizes only: the recipe's switches stay; None options leave the recipe's value.
     big = apply_recipe(RECIPES["cpu"], size="paper", model={"decoder_state": None, "map_chunks": 5},
                        train={"lr": 3e-3, "epochs": None})
