@@ -152,7 +152,8 @@ def simulate(
     base = default_config(map_spec)
     cfg = replace(base, arrivals_per_minute=rate or base.arrivals_per_minute, truck_share=trucks,
                   pedestrians_per_minute=pedestrians)
-    report = run(out, map_spec, minutes, recordings, seed, first_recording, cfg)
+    report = run(out, map_spec, minutes, recordings, seed, first_recording, cfg,
+                 warn=lambda m: console.print(labelled("warning:", "yellow", m)))
     console.print(f"wrote {len(report.recordings)} recordings ({report.tracks:,} tracks, "
                   f"{report.rows:,} rows at 25 Hz) on location {report.location_id} -> {out}")
 

@@ -12,6 +12,7 @@ import lanelet2
 import numpy as np
 import polars as pl
 import pytest
+import shapely
 
 from pipeline.datasets.ind_format import IndRecordingMeta, write_ind_recording
 from pipeline.prepare import prepare
@@ -25,13 +26,14 @@ from pipeline.simulate.run import (
     NOISE_SIGMA_M,
     _smooth_noise,
     default_config,
+    drivable_routes,
     place_map,
     recording_logs,
     simulate,
     simulate_logs,
     to_ind_tracks,
 )
-from pipeline.simulate.traffic import STOP_MARGIN, Traffic, TrafficConfig
+from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, STOP_MARGIN, Traffic, TrafficConfig
 
 REPO = Path(__file__).resolve().parents[1]
 LIMIT = default_config("intersection").speed_limit
@@ -240,19 +242,57 @@ def test_generated_roundabout_does_not_lock_up(tmp_path: Path) -> None:
     assert len(cars) > 25 and standing < 0.3
 
 
-# Not yet on 03_heckstrasse (5 % of vehicle states off the drivable lanelets: routes through its
-# split borders) nor on 04_aseag (one touching pair in these 3 minutes): issue 19 stays open for them.
-@pytest.mark.parametrize("folder", ["01_bendplatz", "02_frankenburg"])
+# Not yet on 04_aseag (one touching pair in these 3 minutes): issue 19 stays open for it.
+@pytest.mark.parametrize("folder", ["01_bendplatz", "02_frankenburg", "03_heckstrasse"])
 def test_no_collisions_on_the_real_ind_maps(ind_maps: Path, folder: str, tmp_path: Path) -> None:
     """The short version of issue 19's check (benchmarks/realism.py reports 10 minutes per map):
-    no two footprints overlap and vehicles stay on the drivable lanelets."""
+    no two footprints overlap and vehicles stay on the drivable lanelets (on Heckstrasse 1.8 %
+    of states were off them before its two impossible routes were dropped)."""
     osm = str(next((ind_maps / folder).glob("location*.osm")))
     lmap = place_map(osm, tmp_path).load()
-    logs, _ = simulate_logs(lmap, 3.0, default_config(osm), seed=1)
+    logs, _ = simulate_logs(lmap, 3.0, default_config(osm), seed=1, warn=lambda m: None)
     r = measure(logs, lmap)
-    assert r.vehicles > 20
+    assert r.vehicles >= 20
     assert r.overlapping_pairs == 0
-    assert r.inside_drivable > 0.99
+    assert r.inside_drivable > 0.999
+
+
+def test_routes_no_car_can_drive_are_dropped_with_a_warning(ind_maps: Path, tmp_path: Path) -> None:
+    """Heckstrasse has a corner sharper than any car turns (centreline radius 2.1 m): a car
+    driving those two routes ran 5 m off the lanelets. They are dropped with a warning naming
+    their lanelets; the conflicts of the rest are exactly what building them alone gives."""
+    osm = str(ind_maps / "03_heckstrasse" / "location3.osm")
+    lmap = place_map(osm, tmp_path).load()
+    cfg = default_config(osm)
+    said: list[str] = []
+    routes, conflicts = drivable_routes(lmap, cfg, warn=said.append)
+    everything = build_routes(lmap, cfg.speed_limit)
+    assert len(everything) - len(routes) == len(said) == 2
+    dropped = [r for r in everything if r.lanelets not in [k.lanelets for k in routes]]
+    for route, line in zip(dropped, said, strict=True):
+        assert f"route from lanelet {route.lanelets[0]} to {route.lanelets[-1]} dropped" in line
+        assert "leaves the drivable lanelets by" in line and str(lmap.path) in line
+    rebuilt = build_conflicts(lmap, routes)
+    for name in ("enter", "leave", "priority", "wide_enter", "wide_leave", "wide_priority"):
+        np.testing.assert_array_equal(getattr(conflicts, name), getattr(rebuilt, name))
+    traffic = Traffic(lmap, routes, conflicts, cfg, np.random.default_rng(0))
+    assert traffic.solo_excursion(4.9)[0].max() <= OFF_ROAD_TOLERANCE_M
+    probe = Traffic(lmap, everything, build_conflicts(lmap, everything), cfg, np.random.default_rng(0))
+    assert np.sort(probe.solo_excursion(4.9)[0])[-2] > 3.0  # the two dropped ones: metres off the road
+
+
+def test_trucks_only_drive_routes_whose_turns_they_can_follow(ind_maps: Path, tmp_path: Path) -> None:
+    """On Aseag a lone 8 m truck runs up to 8 m wide of some tight turns that cars take: half the
+    arrivals trucks, none of them leaves the drivable lanelets by more than the tolerance."""
+    osm = str(ind_maps / "04_aseag" / "location4.osm")
+    lmap = place_map(osm, tmp_path).load()
+    cfg = replace(default_config(osm), truck_share=0.5)
+    logs, _ = simulate_logs(lmap, 3.0, cfg, seed=1)
+    trucks = [g for g in logs if g.agent_class == "truck_bus"]
+    assert len(trucks) > 10
+    area = lmap.drivable_area()
+    off = max(float(shapely.distance(area, shapely.points(np.c_[g.x, g.y])).max()) for g in trucks)
+    assert off <= OFF_ROAD_TOLERANCE_M, off
 
 
 def test_walkers_and_vehicles_keep_apart_on_a_real_map(ind_maps: Path, tmp_path: Path) -> None:

@@ -128,6 +128,14 @@ class Conflicts:
     lanelet_start: np.ndarray
     lanelet_index: dict[int, int]
 
+    def subset(self, keep: np.ndarray) -> Conflicts:
+        """The conflicts among the routes ``keep`` (indices, in order): what ``build_conflicts``
+        gives for those routes alone, since every zone depends on its two routes only."""
+        pair = np.ix_(keep, keep)
+        return Conflicts(self.enter[pair], self.leave[pair], self.priority[pair], self.wide_enter[pair],
+                         self.wide_leave[pair], self.wide_priority[pair], self.lanelet_start[keep],
+                         self.lanelet_index)
+
 
 def _approach_turn(route: Route, s_at: float, window: float = 20.0) -> float:
     i1 = int(np.searchsorted(route.s, s_at))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,8 +27,8 @@ from pipeline.errors import InputError
 from pipeline.lanelet_map import LaneletMap
 from pipeline.osm import read_osm, utm_projector
 from pipeline.simulate.mapgen import GENERATED, GENERATED_ORIGIN_UTM, GENERATED_PX_TO_METER, write_generated
-from pipeline.simulate.routes import build_conflicts, build_routes
-from pipeline.simulate.traffic import AgentLog, Traffic, TrafficConfig
+from pipeline.simulate.routes import DS, Conflicts, Route, build_conflicts, build_routes
+from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, VEHICLE_TYPES, AgentLog, Traffic, TrafficConfig
 
 FPS = 25.0
 STEPS_PER_MINUTE = 600
@@ -77,24 +78,51 @@ def place_map(spec: str, out: Path) -> SimMap:
     return SimMap(location_id, target, (float(round(x0)), float(round(y0))), GENERATED_PX_TO_METER)
 
 
-def simulate_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: int) -> tuple[list[AgentLog], int]:
-    """Run traffic for warm-up + ``minutes``; returns every agent's log and the warm-up steps."""
+def _warn(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def drivable_routes(lmap: LaneletMap, cfg: TrafficConfig,
+                    warn: Callable[[str], None] = _warn) -> tuple[list[Route], Conflicts]:
+    """The map's routes that a car can drive without leaving the drivable lanelets, and their
+    conflicts; each other route (a corner sharper than any car turns, borders that do not join)
+    is dropped with a warning naming its lanelets and where the car left the road."""
     routes = build_routes(lmap, cfg.speed_limit)
     if not routes:
         raise InputError(lmap.path, "no drivable route from an entry lanelet to an exit lanelet")
-    traffic = Traffic(lmap, routes, build_conflicts(lmap, routes), cfg, np.random.default_rng(seed))
+    conflicts = build_conflicts(lmap, routes)
+    probe = Traffic(lmap, routes, conflicts, cfg, np.random.default_rng(0))
+    excursion, where = probe.solo_excursion(VEHICLE_TYPES["car"][0][1])
+    for route, metres, s in zip(routes, excursion, where, strict=True):
+        if metres > OFF_ROAD_TOLERANCE_M:
+            at = route.lanelets[route.point_lanelet[min(int(s / DS), len(route.s) - 1)]]
+            warn(f"{lmap.path}: route from lanelet {route.lanelets[0]} to {route.lanelets[-1]} dropped: a car "
+                 f"driving it leaves the drivable lanelets by {metres:.1f} m on lanelet {at}")
+    keep = np.flatnonzero(excursion <= OFF_ROAD_TOLERANCE_M)
+    if not len(keep):
+        raise InputError(lmap.path, "no route that a car can drive without leaving the drivable lanelets")
+    if len(keep) == len(routes):
+        return routes, conflicts
+    return [routes[k] for k in keep], conflicts.subset(keep)
+
+
+def simulate_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: int,
+                  warn: Callable[[str], None] = _warn) -> tuple[list[AgentLog], int]:
+    """Run traffic for warm-up + ``minutes``; returns every agent's log and the warm-up steps."""
+    routes, conflicts = drivable_routes(lmap, cfg, warn)
+    traffic = Traffic(lmap, routes, conflicts, cfg, np.random.default_rng(seed))
     warmup = round(cfg.warmup_s * 10)
     for _ in range(warmup + round(minutes * STEPS_PER_MINUTE)):
         traffic.step()
     return list(traffic.logs.values()), warmup
 
 
-def recording_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: int,
-                   rec_id: int) -> tuple[list[AgentLog], int, np.random.Generator]:
+def recording_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: int, rec_id: int,
+                   warn: Callable[[str], None] = _warn) -> tuple[list[AgentLog], int, np.random.Generator]:
     """The traffic of recording ``rec_id`` of ``simulate(..., seed=seed)``: every agent's log,
     the warm-up steps, and the generator that then draws the recording's tracker noise."""
     rng = np.random.default_rng([seed, rec_id])
-    logs, warmup = simulate_logs(lmap, minutes, cfg, int(rng.integers(2**31)))
+    logs, warmup = simulate_logs(lmap, minutes, cfg, int(rng.integers(2**31)), warn)
     return logs, warmup, rng
 
 
@@ -170,10 +198,17 @@ RecordingObserver = Callable[[int, list[AgentLog], LaneletMap], None]
 
 def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, recordings: int = 1,
              seed: int = 0, first_recording: int = 0, cfg: TrafficConfig | None = None,
-             observe: RecordingObserver | None = None) -> SimulateReport:
+             observe: RecordingObserver | None = None, warn: Callable[[str], None] = _warn) -> SimulateReport:
     """Write ``recordings`` recordings of ``minutes`` each on one map into ``out`` (inD layout);
     ``observe`` sees each recording's traffic as simulated (a benchmark measures it without
-    simulating it again)."""
+    simulating it again); ``warn`` gets each dropped route once."""
+    said: set[str] = set()
+
+    def warn_once(message: str) -> None:
+        if message not in said:
+            said.add(message)
+            warn(message)
+
     cfg = cfg or default_config(map_spec)
     if minutes <= 0 or recordings < 1:
         raise InputError("simulate", "--minutes must be > 0 and --recordings >= 1")
@@ -184,7 +219,7 @@ def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, re
     steps = round(minutes * STEPS_PER_MINUTE)
     for r in range(recordings):
         rec_id = first_recording + r
-        logs, warmup, rng = recording_logs(lmap, minutes, cfg, seed, rec_id)
+        logs, warmup, rng = recording_logs(lmap, minutes, cfg, seed, rec_id, warn_once)
         if observe is not None:
             observe(rec_id, logs, lmap)
         tracks = [t for t, _ in to_ind_tracks(logs, warmup, steps, rng)]

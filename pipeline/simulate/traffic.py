@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+import shapely
 
 from pipeline import kinematics
 from pipeline.config import DT
@@ -27,6 +28,9 @@ HORIZON = 50.0  # m: two vehicles decide who goes first when both are this close
 LONG_VEHICLE_M = 5.5
 #: An arrival waits while a vehicle of its entry lanelet is still within this of the entry.
 ENTRY_CLEARANCE_M = 14.0
+#: m a lone vehicle's centre may get outside the drivable lanelets on a route it is sent on (a
+#: route starts on the map's edge; a curve too tight for the vehicle takes it metres out).
+OFF_ROAD_TOLERANCE_M = 0.3
 #: Deceleration (m/s^2) a vehicle still counts as a comfortable stop before its zone.
 COMFORT_DECEL = 3.0
 #: Seconds standing still after which a vehicle that must wait may take its turn (deadlock breaker).
@@ -200,7 +204,11 @@ class Traffic:
         self.walks = _walk_paths(lmap)
         self.next_walker = rng.exponential(60.0 / max(cfg.pedestrians_per_minute, 1e-9)) if self.walks else np.inf
         self.next_bike = rng.exponential(60.0 / max(cfg.bicycles_per_minute, 1e-9)) if self.walks else np.inf
+        self.drivable = lmap.drivable_area()
+        shapely.prepare(self.drivable)
         self.veh = Vehicles()
+        #: Routes a truck can drive without running wide of the lanelets (else its arrival is a car).
+        self.truck_route = self.solo_excursion(VEHICLE_TYPES["truck_bus"][0][1])[0] <= OFF_ROAD_TOLERANCE_M
         #: order[i, j] > 0: i goes first at our zone, < 0: j does, 0: undecided; +-2: final turns
         #: of :meth:`_turn_round` (deadlock breaker, inside over outside, car following; kept until
         #: released), +-1: any other decision.
@@ -223,6 +231,8 @@ class Traffic:
             self.next_arrival[entry] = t + self._arrival_gap()
             cls = "truck_bus" if self.rng.random() < self.cfg.truck_share else "car"
             (l0, l1), (w0, w1) = VEHICLE_TYPES[cls]
+            if cls == "truck_bus" and not self.truck_route[r]:
+                cls, ((l0, l1), (w0, w1)) = "car", VEHICLE_TYPES["car"]  # a truck would run wide off the road
             length, width = self.rng.uniform(l0, l1), self.rng.uniform(w0, w1)
             k = self.offset[r]
             leader_gap = self._entry_gap(r)
@@ -516,6 +526,37 @@ class Traffic:
         d = np.hypot(pts[..., 0] - veh.x[:, None], pts[..., 1] - veh.y[:, None])
         best = cand[np.arange(len(cand)), np.argmin(d, axis=1)]
         veh.s = np.maximum(veh.s, best * DS)
+
+    def solo_excursion(self, length: float, max_steps: int = 4000) -> tuple[np.ndarray, np.ndarray]:
+        """(R,) how far (m) a lone vehicle of ``length`` gets outside the drivable lanelets on each
+        route, driven by this simulator's own steering at the route's speed profile (the fastest
+        driver's), and (R,) the arc length where it was farthest: 0 where it stays on the road;
+        where a curve is tighter than its steering bound allows, it runs wide by metres."""
+        active, n = self.veh, len(self.routes)
+        start = self.offset[:-1]
+        solo = Vehicles(**{f.name: np.zeros(n, dtype=getattr(active, f.name).dtype) for f in fields(Vehicles)})
+        solo.x, solo.y, solo.psi = self.rxy[start, 0], self.rxy[start, 1], self.rhead[start]
+        solo.v, solo.route, solo.length = self.rspeed[start].copy(), np.arange(n), np.full(n, float(length))
+        self.veh, worst, where = solo, np.zeros(n), np.zeros(n)
+        try:
+            for _ in range(max_steps):
+                driving = solo.s < self.rlen - 1.0
+                if not driving.any():
+                    break
+                target = DRIVERS.speed_factor[1] * self.rspeed[self._index(solo.s, solo.route)]
+                acc = np.clip((target - solo.v) / DT, -IDM.b * 2, DRIVERS.accel[1])
+                solo.x, solo.y, solo.psi, solo.v = kinematics.step(solo.x, solo.y, solo.psi, solo.v, acc,
+                                                                   self._steering(), solo.length / 2)
+                self._advance_s()
+                out = driving & ~shapely.contains_xy(self.drivable, solo.x, solo.y)
+                if out.any():
+                    gone = np.zeros(n)
+                    gone[out] = shapely.distance(self.drivable, shapely.points(solo.x[out], solo.y[out]))
+                    where = np.where(gone > worst, solo.s, where)
+                    worst = np.maximum(worst, gone)
+        finally:
+            self.veh = active
+        return worst, where
 
     def step(self) -> None:
         t = self.step_index * DT
