@@ -25,8 +25,8 @@ from pipeline.simulate.run import (
     NOISE_CLIP_M,
     NOISE_SIGMA_M,
     _smooth_noise,
+    build_traffic,
     default_config,
-    drivable_routes,
     place_map,
     recording_logs,
     simulate,
@@ -265,7 +265,8 @@ def test_routes_no_car_can_drive_are_dropped_with_a_warning(ind_maps: Path, tmp_
     lmap = place_map(osm, tmp_path).load()
     cfg = default_config(osm)
     said: list[str] = []
-    routes, conflicts = drivable_routes(lmap, cfg, warn=said.append)
+    traffic = build_traffic(lmap, cfg, 0, warn=said.append)
+    routes, conflicts = traffic.routes, traffic.c
     everything = build_routes(lmap, cfg.speed_limit)
     assert len(everything) - len(routes) == len(said) == 2
     dropped = [r for r in everything if r.lanelets not in [k.lanelets for k in routes]]
@@ -275,7 +276,6 @@ def test_routes_no_car_can_drive_are_dropped_with_a_warning(ind_maps: Path, tmp_
     rebuilt = build_conflicts(lmap, routes)
     for name in ("enter", "leave", "priority", "wide_enter", "wide_leave", "wide_priority"):
         np.testing.assert_array_equal(getattr(conflicts, name), getattr(rebuilt, name))
-    traffic = Traffic(lmap, routes, conflicts, cfg, np.random.default_rng(0))
     assert traffic.solo_excursion(4.9)[0].max() <= OFF_ROAD_TOLERANCE_M
     probe = Traffic(lmap, everything, build_conflicts(lmap, everything), cfg, np.random.default_rng(0))
     assert np.sort(probe.solo_excursion(4.9)[0])[-2] > 3.0  # the two dropped ones: metres off the road

@@ -27,7 +27,7 @@ from pipeline.errors import InputError
 from pipeline.lanelet_map import LaneletMap
 from pipeline.osm import read_osm, utm_projector
 from pipeline.simulate.mapgen import GENERATED, GENERATED_ORIGIN_UTM, GENERATED_PX_TO_METER, write_generated
-from pipeline.simulate.routes import DS, Conflicts, Route, build_conflicts, build_routes
+from pipeline.simulate.routes import DS, build_conflicts, build_routes
 from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, VEHICLE_TYPES, AgentLog, Traffic, TrafficConfig
 
 FPS = 25.0
@@ -82,17 +82,16 @@ def _warn(message: str) -> None:
     print(f"warning: {message}", file=sys.stderr)
 
 
-def drivable_routes(lmap: LaneletMap, cfg: TrafficConfig,
-                    warn: Callable[[str], None] = _warn) -> tuple[list[Route], Conflicts]:
-    """The map's routes that a car can drive without leaving the drivable lanelets, and their
-    conflicts; each other route (a corner sharper than any car turns, borders that do not join)
-    is dropped with a warning naming its lanelets and where the car left the road."""
+def build_traffic(lmap: LaneletMap, cfg: TrafficConfig, seed: int, warn: Callable[[str], None] = _warn) -> Traffic:
+    """The map's traffic on the routes that a car can drive without leaving the drivable lanelets;
+    each other route (a corner sharper than any car turns, borders that do not join) is dropped
+    with a warning naming its lanelets and where the car left the road."""
     routes = build_routes(lmap, cfg.speed_limit)
     if not routes:
         raise InputError(lmap.path, "no drivable route from an entry lanelet to an exit lanelet")
     conflicts = build_conflicts(lmap, routes)
-    probe = Traffic(lmap, routes, conflicts, cfg, np.random.default_rng(0))
-    excursion, where = probe.solo_excursion(VEHICLE_TYPES["car"][0][1])
+    traffic = Traffic(lmap, routes, conflicts, cfg, np.random.default_rng(seed))
+    excursion, where = traffic.solo_excursion(VEHICLE_TYPES["car"][0][1])
     for route, metres, s in zip(routes, excursion, where, strict=True):
         if metres > OFF_ROAD_TOLERANCE_M:
             at = route.lanelets[route.point_lanelet[min(int(s / DS), len(route.s) - 1)]]
@@ -102,15 +101,14 @@ def drivable_routes(lmap: LaneletMap, cfg: TrafficConfig,
     if not len(keep):
         raise InputError(lmap.path, "no route that a car can drive without leaving the drivable lanelets")
     if len(keep) == len(routes):
-        return routes, conflicts
-    return [routes[k] for k in keep], conflicts.subset(keep)
+        return traffic
+    return Traffic(lmap, [routes[k] for k in keep], conflicts.subset(keep), cfg, np.random.default_rng(seed))
 
 
 def simulate_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: int,
                   warn: Callable[[str], None] = _warn) -> tuple[list[AgentLog], int]:
     """Run traffic for warm-up + ``minutes``; returns every agent's log and the warm-up steps."""
-    routes, conflicts = drivable_routes(lmap, cfg, warn)
-    traffic = Traffic(lmap, routes, conflicts, cfg, np.random.default_rng(seed))
+    traffic = build_traffic(lmap, cfg, seed, warn)
     warmup = round(cfg.warmup_s * 10)
     for _ in range(warmup + round(minutes * STEPS_PER_MINUTE)):
         traffic.step()
