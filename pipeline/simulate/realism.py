@@ -50,7 +50,8 @@ def measure(logs: list[AgentLog], lmap: LaneletMap) -> Realism:
     psi = np.concatenate([g.psi for g in cars])
     length = np.array([g.length for g in cars])[owner]
     width = np.array([g.width for g in cars])[owner]
-    boxes = shapely.polygons(_corners(x, y, psi, length, width))
+    corners = _corners(x, y, psi, length, width)
+    boxes = shapely.polygons(corners)
     pairs: set[tuple[int, int]] = set()
     order = np.argsort(steps, kind="stable")
     bounds = np.flatnonzero(np.diff(steps[order])) + 1
@@ -63,7 +64,7 @@ def measure(logs: list[AgentLog], lmap: LaneletMap) -> Realism:
         a, b = tree.query(boxes[idx], predicate="intersects")
         for i, j in zip(a[a < b], b[a < b], strict=True):
             pairs.add((int(owner[idx[i]]), int(owner[idx[j]])))
-    walker_gap = _min_walker_gap(logs, steps, boxes)
+    walker_gap = _min_walker_gap(logs, steps, corners)
     area = lmap.drivable_area()
     shapely.prepare(area)
     inside = float(shapely.contains_xy(area, x, y).mean())
@@ -97,19 +98,24 @@ def measure(logs: list[AgentLog], lmap: LaneletMap) -> Realism:
     )
 
 
-def _min_walker_gap(logs: list[AgentLog], steps: np.ndarray, boxes: np.ndarray) -> float:
+#: m between the copies of the map that each step's states are moved to, so that one spatial
+#: query finds only pairs of the same step (far more than any map is wide).
+STEP_SPACING_M = 1.0e5
+
+
+def _min_walker_gap(logs: list[AgentLog], steps: np.ndarray, corners: np.ndarray) -> float:
     """The least distance between a walker's position and a vehicle footprint at the same step
-    (vehicle footprints ``boxes`` at ``steps``, one per vehicle state)."""
+    (vehicle footprint ``corners`` (S, 4, 2) at ``steps``, one per vehicle state)."""
     walkers = [g for g in logs if g.agent_class in ("pedestrian", "bicycle") and len(g.x)]
     if not walkers:
         return float("inf")
     w_steps = np.concatenate([g.first_step + np.arange(len(g.x)) for g in walkers])
-    w_pts = shapely.points(np.concatenate([g.x for g in walkers]), np.concatenate([g.y for g in walkers]))
-    tree = shapely.STRtree(boxes)
-    best = float("inf")
-    for k in range(len(w_pts)):  # the vehicle states within 20 m, then the same step only
-        near = tree.query(w_pts[k], predicate="dwithin", distance=20.0)
-        near = near[steps[near] == w_steps[k]]
-        if len(near):
-            best = min(best, float(shapely.distance(w_pts[k], boxes[near]).min()))
-    return best
+    w_pts = shapely.points(np.concatenate([g.x for g in walkers]) + w_steps * STEP_SPACING_M,
+                           np.concatenate([g.y for g in walkers]))
+    shifted = corners.copy()
+    shifted[..., 0] += steps[:, None] * STEP_SPACING_M
+    boxes = shapely.polygons(shifted)
+    walker, box = shapely.STRtree(boxes).query(w_pts, predicate="dwithin", distance=20.0)
+    if not len(walker):
+        return float("inf")
+    return float(shapely.distance(w_pts[walker], boxes[box]).min())

@@ -11,9 +11,11 @@ has priority, else first come first served.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 from pipeline.geometry import cumulative_length, resample_at
 from pipeline.lanelet_map import LaneletMap
@@ -25,6 +27,14 @@ CLEARANCE = 3.3  # m: centrelines closer than this are a conflict (lanes are 3.5
 WIDE_CLEARANCE = 6.0
 #: m: near-parallel centrelines (within 20 degrees) closer than this are a conflict (a merge).
 PARALLEL_CLEARANCE = 2.2
+#: m, the longest and widest truck or bus (length, width): on curves its corners swing out of its
+#: lane, so for the wide zones two routes also meet where two such footprints on them would touch
+#: (and for the close zones, where two of the largest cars' would).
+LARGEST_TRUCK_M = (8.0, 2.5)
+#: m, the longest and widest car: on the routes' tightest curves its steering lags the centreline.
+LARGEST_CAR_M = (4.9, 1.95)
+#: m added to each footprint's half-width and half-length for the steering's tracking error.
+FOOTPRINT_MARGIN_M = 0.25
 
 
 @dataclass
@@ -162,7 +172,20 @@ def _priority_from_map(lmap: LaneletMap, a: Route, sa: float, b: Route, sb: floa
     return 0
 
 
-def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
+@dataclass(frozen=True)
+class DrivenPaths:
+    """Where the largest car and the largest truck drive each route (``Traffic.solo_drive``): per
+    route (M, 3) its centre's x, y and heading as it passes each route point; None where that
+    vehicle does not drive the route (then its centreline stands in)."""
+
+    car: list[np.ndarray | None]
+    truck: list[np.ndarray | None]
+
+
+def build_conflicts(lmap: LaneletMap, routes: list[Route], driven: DrivenPaths | None = None) -> Conflicts:
+    """The zones of every route pair, from their points 1 m apart that come near each other:
+    centrelines closer than a clearance, or footprints that touch where the vehicles drive
+    (``driven``; without it, on the centrelines)."""
     n = len(routes)
     shape = (n, n, MAX_CONTACTS)
     close_zones = [np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(shape, dtype=bool)]
@@ -173,34 +196,103 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route]) -> Conflicts:
     for i, r in enumerate(routes):
         for lid, s0 in r.lanelet_start.items():
             starts[i, index[lid]] = s0
-    step = max(1, round(1.0 / DS))  # compare points 1 m apart
-    for a in range(n):
-        for b in range(a + 1, n):
-            ra, rb = routes[a], routes[b]
-            shared = set(ra.lanelets) & set(rb.lanelets)
-            ma, mb = _free_mask(ra, shared), _free_mask(rb, shared)
-            if not ma.any() or not mb.any():
-                continue
-            ia, ib = np.arange(0, len(ma), step), np.arange(0, len(mb), step)
-            fa, fb = ma[ia], mb[ib]
-            # Points both on lanelets the two share are car following's; a shared point meets a
-            # free one only where that free one lies far from the shared lanelets (the routes
-            # come back past each other), not just after they part.
-            far_a, far_b = _far_from_shared(ra, ma)[ia], _far_from_shared(rb, mb)[ib]
-            counted = (fa[:, None] & fb[None, :]) | (fa & far_a)[:, None] | (fb & far_b)[None, :]
-            d = np.linalg.norm(ra.xy[ia][:, None] - rb.xy[ib][None], axis=2)
-            d = np.where(counted, d, np.inf)
-            angle = np.abs(np.cos(ra.heading[ia][:, None] - rb.heading[ib][None]))
-            crossing = angle < np.cos(np.radians(20))
-            # Side by side (same or opposite direction), only centrelines closer than two cars'
-            # widths meet: adjacent lanes of 3.0-3.3 m, common on real maps, do not (a truck or
-            # bus, up to 2.5 m wide and swinging out, does meet them).
-            close = (d < PARALLEL_CLEARANCE) | ((d < CLEARANCE) & crossing)
-            wide = (d < CLEARANCE) | ((d < WIDE_CLEARANCE) & crossing)
-            for zones, near in ((close_zones, close), (wide_zones, wide)):
-                for k, (sa, sb) in enumerate(_contacts(ra.s[ia], rb.s[ib], near)):
-                    _set_zone(zones, a, b, k, sa, sb, _priority(lmap, ra, sa.min(), rb, sb.min()))
+    points = _RoutePoints(routes, driven)
+    for a, b, pa, pb in points.near_pairs():
+        ra, rb = routes[a], routes[b]
+        shared = set(ra.lanelets) & set(rb.lanelets)
+        ma, mb = _free_mask(ra, shared), _free_mask(rb, shared)
+        if not ma.any() or not mb.any():
+            continue
+        # Points both on lanelets the two share are car following's; a shared point meets a
+        # free one only where that free one lies far from the shared lanelets (the routes come
+        # back past each other), not just after they part.
+        fa, fb = ma[pa], mb[pb]
+        counted = (fa & fb) | (fa & _far_from_shared(ra, ma)[pa]) | (fb & _far_from_shared(rb, mb)[pb])
+        close, wide = points.too_near(a, pa, b, pb)
+        for zones, near in ((close_zones, close & counted), (wide_zones, wide & counted)):
+            for k, (sa, sb) in enumerate(_contacts(ra.s[pa[near]], rb.s[pb[near]])):
+                _set_zone(zones, a, b, k, sa, sb, _priority(lmap, ra, sa.min(), rb, sb.min()))
     return Conflicts(*close_zones, *wide_zones, starts, index)
+
+
+#: m between the route points compared for conflicts.
+CONFLICT_STEP_M = 1.0
+#: m, the farthest two compared points can be and still conflict: two of the largest trucks'
+#: footprints touching, with 0.5 m each for their centres being off the centreline.
+CONFLICT_REACH_M = float(np.hypot(*LARGEST_TRUCK_M)) + 2 * FOOTPRINT_MARGIN_M + 1.0
+
+
+class _RoutePoints:
+    """Every route's points ``CONFLICT_STEP_M`` apart in one array, with the largest truck's pose
+    at each, and the pairs of them on different routes within ``CONFLICT_REACH_M``."""
+
+    def __init__(self, routes: list[Route], driven: DrivenPaths | None) -> None:
+        self.step = max(1, round(CONFLICT_STEP_M / DS))
+        picked = [np.arange(0, len(r.s), self.step) for r in routes]
+        self.route = np.concatenate([np.full(len(k), r) for r, k in enumerate(picked)])
+        self.local = np.concatenate(picked)  # index into its route's points
+        self.first = np.concatenate([[0], np.cumsum([len(k) for k in picked])])
+        self.xy = np.concatenate([r.xy[k] for r, k in zip(routes, picked, strict=True)])
+        self.heading = np.concatenate([r.heading[k] for r, k in zip(routes, picked, strict=True)])
+        centreline = [np.column_stack([r.xy, r.heading]) for r in routes]
+
+        def at_points(paths: list[np.ndarray | None] | None) -> np.ndarray:
+            chosen = [p if p is not None else c for p, c in zip(paths or centreline, centreline, strict=True)]
+            return np.concatenate([p[k] for p, k in zip(chosen, picked, strict=True)])
+
+        self.car = at_points(driven.car if driven else None)  # (P, 3)
+        self.truck = at_points(driven.truck if driven else None)
+
+    def near_pairs(self) -> Iterator[tuple[int, int, np.ndarray, np.ndarray]]:
+        """(a, b, pa, pb) for each route pair a < b with points near each other: pairwise
+        indices into a's and b's points, in order of a's point, then b's."""
+        pts = shapely.points(self.xy)
+        i, j = shapely.STRtree(pts).query(pts, predicate="dwithin", distance=CONFLICT_REACH_M)
+        keep = self.route[i] < self.route[j]
+        i, j = i[keep], j[keep]
+        order = np.lexsort((j, i, self.route[j], self.route[i]))
+        i, j = i[order], j[order]
+        pair = self.route[i] * len(self.first) + self.route[j]
+        for part in np.split(np.arange(len(i)), np.flatnonzero(np.diff(pair)) + 1):
+            if len(part):
+                pi, pj = i[part], j[part]
+                yield int(self.route[pi[0]]), int(self.route[pj[0]]), self.local[pi], self.local[pj]
+
+    def too_near(self, a: int, pa: np.ndarray, b: int, pb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(P,) twice: whether a's points ``pa`` and b's ``pb`` (pairwise) are too near for two
+        cars (close) and for a pair with a long vehicle (wide)."""
+        i, j = self.first[a] + pa // self.step, self.first[b] + pb // self.step
+        d = np.linalg.norm(self.xy[i] - self.xy[j], axis=1)
+        crossing = np.abs(np.cos(self.heading[i] - self.heading[j])) < np.cos(np.radians(20))
+        # Side by side (same or opposite direction), only centrelines closer than two cars'
+        # widths meet: adjacent lanes of 3.0-3.3 m, common on real maps, do not. A truck or bus,
+        # up to 2.5 m wide, meets them, and on a bend its corners swing into the oncoming lane
+        # (the footprints' test, on the truck's own path where given).
+        close = (d < PARALLEL_CLEARANCE) | ((d < CLEARANCE) & crossing)
+        test = np.flatnonzero(~close)
+        close[test] = _boxes_touch(self.car[i[test]], self.car[j[test]], LARGEST_CAR_M)
+        wide = close | (d < CLEARANCE) | ((d < WIDE_CLEARANCE) & crossing)
+        # Trucks beside oncoming lanes only: beside traffic of their own direction (merges,
+        # adjacent lanes) car following and the merge zones keep them apart.
+        test = np.flatnonzero(~wide & (np.cos(self.heading[i] - self.heading[j]) < 0))
+        wide[test] = _boxes_touch(self.truck[i[test]], self.truck[j[test]], LARGEST_TRUCK_M)
+        return close, wide
+
+
+def _boxes_touch(a: np.ndarray, b: np.ndarray, size: tuple[float, float]) -> np.ndarray:
+    """(P,) whether footprints of ``size`` (length, width, plus FOOTPRINT_MARGIN_M all round) at
+    poses ``a`` and ``b`` (P, 3: centre x, y, heading) overlap: the separating axis test. Two
+    boxes of one size project onto either box's long axis with the same radius (and lateral)."""
+    half_l, half_w = np.array(size) / 2 + FOOTPRINT_MARGIN_M
+    c, s = np.abs(np.cos(a[:, 2] - b[:, 2])), np.abs(np.sin(a[:, 2] - b[:, 2]))
+    reach_long = half_l * (1 + c) + half_w * s
+    reach_lat = half_w * (1 + c) + half_l * s
+    gx, gy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    touch = np.ones(len(a), dtype=bool)
+    for h in (a[:, 2], b[:, 2]):
+        cos, sin = np.cos(h), np.sin(h)
+        touch &= (np.abs(gx * cos + gy * sin) <= reach_long) & (np.abs(gy * cos - gx * sin) <= reach_lat)
+    return touch
 
 
 def _set_zone(zones: list[np.ndarray], a: int, b: int, k: int, sa: np.ndarray, sb: np.ndarray, rule: int) -> None:
@@ -225,19 +317,17 @@ def _priority(lmap: LaneletMap, ra: Route, sa: float, rb: Route, sb: float) -> i
 CONTACT_GAP_M = 5.0
 
 
-def _contacts(sa: np.ndarray, sb: np.ndarray, close: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Arc lengths on routes a and b of the close point pairs (``close`` (A, B) over sampled
-    points at ``sa``, ``sb``) of each contact of a with b, in order along a (at most
+def _contacts(at_a: np.ndarray, at_b: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Arc lengths on routes a and b of the close point pairs (pairwise ``at_a``, ``at_b``, in
+    order of a's point, then b's) of each contact of a with b, in order along a (at most
     MAX_CONTACTS; further ones join the last). Where two routes meet twice (touch at a
     roundabout's entry and again at its exit, or cross and later merge) each meeting is its
     own zone: one zone spanning both would make a wait for b along everything in between."""
-    pa, pb = np.nonzero(close)
-    if not len(pa):
+    if not len(at_a):
         return []
-    at_a = sa[pa]
     order = np.argsort(at_a, kind="stable")
     breaks = np.flatnonzero(np.diff(at_a[order]) > CONTACT_GAP_M)[: MAX_CONTACTS - 1] + 1
-    return [(at_a[part], sb[pb[part]]) for part in np.split(order, breaks)]
+    return [(at_a[part], at_b[part]) for part in np.split(order, breaks)]
 
 
 #: m along a route from the lanelets it shares with another beyond which it meets that one anew.
@@ -256,4 +346,5 @@ def _far_from_shared(route: Route, free: np.ndarray) -> np.ndarray:
 
 def _free_mask(route: Route, shared: set[int]) -> np.ndarray:
     """Points not on lanelets both routes share (car following handles those)."""
-    return np.array([route.lanelets[k] not in shared for k in route.point_lanelet])
+    on_shared = np.isin(np.asarray(route.lanelets), list(shared))
+    return ~on_shared[route.point_lanelet]

@@ -27,7 +27,7 @@ from pipeline.errors import InputError
 from pipeline.lanelet_map import LaneletMap
 from pipeline.osm import read_osm, utm_projector
 from pipeline.simulate.mapgen import GENERATED, GENERATED_ORIGIN_UTM, GENERATED_PX_TO_METER, write_generated
-from pipeline.simulate.routes import DS, build_conflicts, build_routes
+from pipeline.simulate.routes import DS, DrivenPaths, build_conflicts, build_routes
 from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, VEHICLE_TYPES, AgentLog, Traffic, TrafficConfig
 
 FPS = 25.0
@@ -89,20 +89,23 @@ def build_traffic(lmap: LaneletMap, cfg: TrafficConfig, seed: int, warn: Callabl
     routes = build_routes(lmap, cfg.speed_limit)
     if not routes:
         raise InputError(lmap.path, "no drivable route from an entry lanelet to an exit lanelet")
-    conflicts = build_conflicts(lmap, routes)
-    traffic = Traffic(lmap, routes, conflicts, cfg, np.random.default_rng(seed))
-    excursion, where = traffic.solo_excursion(VEHICLE_TYPES["car"][0][1])
-    for route, metres, s in zip(routes, excursion, where, strict=True):
+    traffic = Traffic(lmap, routes, build_conflicts(lmap, routes), cfg, np.random.default_rng(seed))
+    car = traffic.solo_drive(VEHICLE_TYPES["car"][0][1])
+    for route, metres, s in zip(routes, car.excursion, car.where, strict=True):
         if metres > OFF_ROAD_TOLERANCE_M:
             at = route.lanelets[route.point_lanelet[min(int(s / DS), len(route.s) - 1)]]
             warn(f"{lmap.path}: route from lanelet {route.lanelets[0]} to {route.lanelets[-1]} dropped: a car "
                  f"driving it leaves the drivable lanelets by {metres:.1f} m on lanelet {at}")
-    keep = np.flatnonzero(excursion <= OFF_ROAD_TOLERANCE_M)
+    keep = np.flatnonzero(car.excursion <= OFF_ROAD_TOLERANCE_M)
     if not len(keep):
         raise InputError(lmap.path, "no route that a car can drive without leaving the drivable lanelets")
-    if len(keep) == len(routes):
-        return traffic
-    return Traffic(lmap, [routes[k] for k in keep], conflicts.subset(keep), cfg, np.random.default_rng(seed))
+    # On tight curves the steering lags the centreline and a truck's corners swing out of its
+    # lane: the zones are drawn anew from the paths that the cars and trucks actually sweep.
+    kept = [routes[k] for k in keep]
+    driven = DrivenPaths(car=[car.poses[k] for k in keep],
+                         truck=[traffic.truck_drive.poses[k] if traffic.truck_route[k] else None for k in keep])
+    conflicts = build_conflicts(lmap, kept, driven)
+    return Traffic(lmap, kept, conflicts, cfg, np.random.default_rng(seed))
 
 
 def simulate_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: int,

@@ -19,18 +19,23 @@ from pipeline import kinematics
 from pipeline.config import DT
 from pipeline.geometry import cumulative_length, resample_at
 from pipeline.lanelet_map import LaneletMap
-from pipeline.simulate.routes import DS, Conflicts, Route
+from pipeline.simulate.routes import DS, LARGEST_CAR_M, LARGEST_TRUCK_M, Conflicts, Route
 
 MAX_STEER = 0.7  # rad (40 degrees)
 STOP_MARGIN = 4.5  # m between a yielding vehicle's front and the conflict zone
 HORIZON = 50.0  # m: two vehicles decide who goes first when both are this close to their zones
 #: Vehicles longer than this sweep the wide conflict zones (trucks and buses swing out in turns).
 LONG_VEHICLE_M = 5.5
+#: s of travel ahead at which a driver already keeps to the speed profile (slows before a curve).
+CURVE_ANTICIPATION_S = 1.0
 #: An arrival waits while a vehicle of its entry lanelet is still within this of the entry.
 ENTRY_CLEARANCE_M = 14.0
+#: m: nor while any vehicle's centre is this close to the entry point (two of the largest
+#: footprints, 8.4 m across together, cannot touch).
+SPAWN_CLEARANCE_M = 9.0
 #: m a lone vehicle's centre may get outside the drivable lanelets on a route it is sent on (a
-#: route starts on the map's edge; a curve too tight for the vehicle takes it metres out).
-OFF_ROAD_TOLERANCE_M = 0.3
+#: curve too tight for the vehicle takes it metres out; 0.15-0.23 m on a few real inD routes).
+OFF_ROAD_TOLERANCE_M = 0.05
 #: Deceleration (m/s^2) a vehicle still counts as a comfortable stop before its zone.
 COMFORT_DECEL = 3.0
 #: Seconds standing still after which a vehicle that must wait may take its turn (deadlock breaker).
@@ -46,6 +51,9 @@ GIVE_WAY_RUN_IN_M = 4.0
 WALKER_CLEARANCE_M = 0.6
 WALKER_STOP_M = 2.0
 WALKER_LOOKAHEAD_M = 30.0
+#: m a walker keeps from the side of a vehicle's path when it waits for the vehicle: more than
+#: the vehicle's own room, since a turning car's inner corners sweep inside its path.
+WALKER_KERB_M = 1.2
 #: A vehicle enters a junction box only if its leader is faster than this (m/s) or leaves it
 #: room past the box's exit (don't block the box).
 BOX_LEADER_SPEED = 3.0
@@ -77,8 +85,8 @@ class IDMParams:
 
 IDM = IDMParams()
 VEHICLE_TYPES = {  # class -> (length range, width range)
-    "car": ((4.0, 4.9), (1.75, 1.95)),
-    "truck_bus": ((6.0, 8.0), (2.3, 2.5)),
+    "car": ((4.0, LARGEST_CAR_M[0]), (1.75, LARGEST_CAR_M[1])),
+    "truck_bus": ((6.0, LARGEST_TRUCK_M[0]), (2.3, LARGEST_TRUCK_M[1])),
 }
 
 
@@ -110,6 +118,15 @@ class AgentLog:
     y: list[float] = field(default_factory=list)
     psi: list[float] = field(default_factory=list)
     v: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class SoloDrive:
+    """A lone vehicle on every route (``Traffic.solo_drive``)."""
+
+    excursion: np.ndarray  # (R,) m, the farthest it got outside the drivable lanelets (0: never)
+    where: np.ndarray  # (R,) arc length at which it was farthest out
+    poses: list[np.ndarray]  # per route (M, 3): x, y, heading as it passed each route point
 
 
 @dataclass
@@ -207,8 +224,10 @@ class Traffic:
         self.drivable = lmap.drivable_area()
         shapely.prepare(self.drivable)
         self.veh = Vehicles()
-        #: Routes a truck can drive without running wide of the lanelets (else its arrival is a car).
-        self.truck_route = self.solo_excursion(VEHICLE_TYPES["truck_bus"][0][1])[0] <= OFF_ROAD_TOLERANCE_M
+        #: The largest truck alone on each route: where it can drive without running wide of the
+        #: lanelets (elsewhere its arrival is a car), and the path its footprint sweeps.
+        self.truck_drive = self.solo_drive(LARGEST_TRUCK_M[0])
+        self.truck_route = self.truck_drive.excursion <= OFF_ROAD_TOLERANCE_M
         #: order[i, j] > 0: i goes first at our zone, < 0: j does, 0: undecided; +-2: final turns
         #: of :meth:`_turn_round` (deadlock breaker, inside over outside, car following; kept until
         #: released), +-1: any other decision.
@@ -228,6 +247,9 @@ class Traffic:
             same_entry = np.array([self.routes[k].lanelets[0] == entry for k in veh.route], dtype=bool)
             if same_entry.size and (same_entry & (veh.s < ENTRY_CLEARANCE_M)).any():
                 continue  # entry blocked: the arrival waits (queues upstream)
+            start = self.rxy[self.offset[r]]
+            if (np.hypot(veh.x - start[0], veh.y - start[1]) < SPAWN_CLEARANCE_M).any():
+                continue  # a vehicle of another route passes the entry point: the arrival waits too
             self.next_arrival[entry] = t + self._arrival_gap()
             cls = "truck_bus" if self.rng.random() < self.cfg.truck_share else "car"
             (l0, l1), (w0, w1) = VEHICLE_TYPES[cls]
@@ -313,7 +335,11 @@ class Traffic:
         g = np.where(use_stop, stop, g)
         v_lead = np.where(use_stop, 0.0, v_lead)
 
-        v0 = np.maximum(self.rspeed[self._index(veh.s, veh.route)] * veh.speed_factor, 0.5)
+        # The desired speed is the profile's here or CURVE_ANTICIPATION_S ahead, whichever is
+        # lower: IDM lags behind a falling desired speed, and a driver slows before a curve.
+        ahead = self._index(veh.s + CURVE_ANTICIPATION_S * veh.v, veh.route)
+        profile = np.fmin(self.rspeed[self._index(veh.s, veh.route)], self.rspeed[ahead])
+        v0 = np.maximum(profile * veh.speed_factor, 0.5)
         # A minor approach slows towards its give-way line, then goes on (a rolling stop). The
         # desired speed reaches the give-way speed GIVE_WAY_RUN_IN_M early: IDM lags behind a
         # falling desired speed.
@@ -327,15 +353,16 @@ class Traffic:
         acc = a * (1 - (veh.v / v0) ** 4 - interaction)
         return np.clip(acc, -8.0, a)
 
-    def _walker_distances(self, half: np.ndarray, points: np.ndarray) -> np.ndarray:
+    def _walker_distances(self, half: np.ndarray, points: np.ndarray,
+                          clearance: float = WALKER_CLEARANCE_M) -> np.ndarray:
         """(N, M): distance from each vehicle's front along its path (up to WALKER_LOOKAHEAD_M)
-        to where the path comes within WALKER_CLEARANCE_M of its side of each point (M, 2);
-        inf where it does not."""
+        to where the path comes within ``clearance`` of its side of each point (M, 2); inf
+        where it does not."""
         veh = self.veh
         ahead = np.arange(0.0, WALKER_LOOKAHEAD_M, 1.0)
         probe = self._index((veh.s + half)[:, None] + ahead[None, :], veh.route[:, None])  # (N, K)
         diff = self.rxy[probe][:, :, None, :] - points[None, None, :, :]  # (N, K, M, 2)
-        reach = (veh.width / 2 + WALKER_CLEARANCE_M)[:, None, None]
+        reach = (veh.width / 2 + clearance)[:, None, None]
         hit = np.einsum("nkmd,nkmd->nkm", diff, diff) < reach**2
         return np.where(hit, ahead[None, :, None], np.inf).min(axis=1)
 
@@ -527,17 +554,18 @@ class Traffic:
         best = cand[np.arange(len(cand)), np.argmin(d, axis=1)]
         veh.s = np.maximum(veh.s, best * DS)
 
-    def solo_excursion(self, length: float, max_steps: int = 4000) -> tuple[np.ndarray, np.ndarray]:
-        """(R,) how far (m) a lone vehicle of ``length`` gets outside the drivable lanelets on each
-        route, driven by this simulator's own steering at the route's speed profile (the fastest
-        driver's), and (R,) the arc length where it was farthest: 0 where it stays on the road;
-        where a curve is tighter than its steering bound allows, it runs wide by metres."""
+    def solo_drive(self, length: float, max_steps: int = 4000) -> SoloDrive:
+        """A lone vehicle of ``length`` driven along every route by this simulator's own steering,
+        at the route's speed profile (the fastest driver's): how far it gets outside the drivable
+        lanelets (where a curve is tighter than its steering bound allows, it runs wide by
+        metres), and its pose as it passes each route point."""
         active, n = self.veh, len(self.routes)
         start = self.offset[:-1]
         solo = Vehicles(**{f.name: np.zeros(n, dtype=getattr(active, f.name).dtype) for f in fields(Vehicles)})
         solo.x, solo.y, solo.psi = self.rxy[start, 0], self.rxy[start, 1], self.rhead[start]
         solo.v, solo.route, solo.length = self.rspeed[start].copy(), np.arange(n), np.full(n, float(length))
         self.veh, worst, where = solo, np.zeros(n), np.zeros(n)
+        states = [np.stack([solo.s, solo.x, solo.y, solo.psi])]
         try:
             for _ in range(max_steps):
                 driving = solo.s < self.rlen - 1.0
@@ -548,6 +576,7 @@ class Traffic:
                 solo.x, solo.y, solo.psi, solo.v = kinematics.step(solo.x, solo.y, solo.psi, solo.v, acc,
                                                                    self._steering(), solo.length / 2)
                 self._advance_s()
+                states.append(np.stack([solo.s, solo.x, solo.y, solo.psi]))
                 out = driving & ~shapely.contains_xy(self.drivable, solo.x, solo.y)
                 if out.any():
                     gone = np.zeros(n)
@@ -556,7 +585,12 @@ class Traffic:
                     worst = np.maximum(worst, gone)
         finally:
             self.veh = active
-        return worst, where
+        track = np.stack(states)  # (T, 4, R): s, x, y, heading per step and route
+        poses = []
+        for r, route in enumerate(self.routes):
+            k = np.searchsorted(track[:, 0, r], route.s).clip(0, len(track) - 1)
+            poses.append(track[k, 1:, r])
+        return SoloDrive(worst, where, poses)
 
     def step(self) -> None:
         t = self.step_index * DT
@@ -571,13 +605,15 @@ class Traffic:
             veh.psi = (veh.psi + np.pi) % (2 * np.pi) - np.pi
             self._advance_s()
             veh.waited = np.where(veh.v < STANDING, veh.waited + DT, 0.0)
-            for i, vid in enumerate(veh.ids.tolist()):
-                log = self.logs[vid]
+            # A vehicle at the end of its route leaves before this state is logged: at speed a
+            # step takes it up to 1.4 m on, past the end of the last lanelet.
+            done = veh.s >= self.rlen[veh.route] - 1.0
+            for i in np.flatnonzero(~done).tolist():
+                log = self.logs[int(veh.ids[i])]
                 log.x.append(float(veh.x[i]))
                 log.y.append(float(veh.y[i]))
                 log.psi.append(float(veh.psi[i]))
                 log.v.append(float(veh.v[i]))
-            done = veh.s >= self.rlen[veh.route] - 1.0
             if done.any():
                 veh.keep(~done)
                 self.order = self.order[np.ix_(~done, ~done)]
@@ -627,15 +663,21 @@ class Traffic:
         here = np.array([w.xy for w in self.walkers])
         nxt = np.array([resample_at(w.path, np.array([min(w.s + w.speed * DT, w.cum[-1])]))[0]
                         for w in self.walkers])
-        now_in, next_in = self._walker_distances(half, here), self._walker_distances(half, nxt)
-        cannot_stop = next_in < (veh.v**2 / (2 * COMFORT_DECEL) + WALKER_STOP_M + 1.0)[:, None]
+        # In a path: within the room its vehicle keeps (that vehicle stops for the walker). A
+        # walker does not step nearer than WALKER_KERB_M to the path of one that could no longer
+        # stop, and one already in the path of such a vehicle walks on out of it, whatever else
+        # passes: standing there would be the collision.
+        now_in, next_in = self._walker_distances(half, here), self._walker_distances(half, nxt, WALKER_KERB_M)
+        stopping = (veh.v**2 / (2 * COMFORT_DECEL) + WALKER_STOP_M + 1.0)[:, None]
+        cannot_stop = next_in < stopping
+        clearing = (now_in < stopping).any(axis=0)
         # ... nor into the side of a vehicle passing by: distance to its centre line, rear to front.
         ux, uy = np.cos(veh.psi), np.sin(veh.psi)
         dx, dy = nxt[None, :, 0] - veh.x[:, None], nxt[None, :, 1] - veh.y[:, None]  # (N, M)
         along = np.clip(dx * ux[:, None] + dy * uy[:, None], -half[:, None], half[:, None])
         side = np.hypot(dx - along * ux[:, None], dy - along * uy[:, None])
-        beside = side < (veh.width / 2 + WALKER_CLEARANCE_M)[:, None]
-        return ((cannot_stop & np.isinf(now_in)) | beside).any(axis=0).tolist()
+        beside = side < (veh.width / 2 + WALKER_KERB_M)[:, None]
+        return (((cannot_stop & np.isinf(now_in)) | beside).any(axis=0) & ~clearing).tolist()
 
 
 def junction_boxes(enter: np.ndarray, leave: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
