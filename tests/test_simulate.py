@@ -34,7 +34,7 @@ from pipeline.simulate.run import (
     simulate_logs,
     to_ind_tracks,
 )
-from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, STOP_MARGIN, Traffic, TrafficConfig
+from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, STOP_MARGIN, Traffic, TrafficConfig, Vehicles
 
 REPO = Path(__file__).resolve().parents[1]
 LIMIT = default_config("intersection").speed_limit
@@ -291,9 +291,7 @@ def test_generated_roundabout_does_not_lock_up(tmp_path: Path) -> None:
     assert max(shares) < 0.5 and np.mean(shares) < 0.4
 
 
-# Not yet on 04_aseag (one touching pair in these 3 minutes: a car that stopped inside its own
-# conflict zone, clipped by one just spawned): issue 19 stays open for it.
-@pytest.mark.parametrize("folder", ["01_bendplatz", "02_frankenburg", "03_heckstrasse"])
+@pytest.mark.parametrize("folder", ["01_bendplatz", "02_frankenburg", "03_heckstrasse", "04_aseag"])
 def test_no_collisions_on_the_real_ind_maps(ind_maps: Path, folder: str, tmp_path: Path) -> None:
     """The short version of issue 19's check (benchmarks/realism.py reports 10 minutes per map):
     no two footprints overlap and vehicles stay on the drivable lanelets (on Heckstrasse 1.8 %
@@ -305,6 +303,32 @@ def test_no_collisions_on_the_real_ind_maps(ind_maps: Path, folder: str, tmp_pat
     assert r.vehicles >= 20
     assert r.overlapping_pairs == 0
     assert r.inside_drivable > 0.999
+
+
+def test_no_arrival_appears_in_a_zone_a_coming_vehicle_cannot_stop_for(ind_maps: Path, tmp_path: Path) -> None:
+    """On Aseag an entry curve starts 1 m from its zone with a passing route: an arrival there
+    made the passing car brake into its zone, where the arrival then clipped it. Arrivals wait
+    while a vehicle on the map is in that zone or can no longer stop before it."""
+    osm = str(ind_maps / "04_aseag" / "location4.osm")
+    lmap = place_map(osm, tmp_path).load()
+    traffic = build_traffic(lmap, default_config(osm), 0, warn=lambda m: None)
+    index = {(r.lanelets[0], r.lanelets[-1]): k for k, r in enumerate(traffic.routes)}
+    passing, entering = index[(1771625, 1771617)], index[(1771504, 1771617)]
+    enter = np.nanmin(traffic.c.wide_enter[passing, entering])
+    assert np.nanmin(traffic.c.wide_enter[entering, passing]) < 3.0  # the arrival's zone: at its start
+
+    def taken_with_one_at(s: float, v: float) -> bool:
+        traffic.veh = Vehicles()
+        k = traffic.offset[passing] + int(s / 0.5)
+        traffic.veh.append(x=traffic.rxy[k, 0], y=traffic.rxy[k, 1], psi=traffic.rhead[k], v=v, s=s, route=passing,
+                           length=4.5, width=1.8, waited=0.0, ids=0, speed_factor=1.0, headway=1.5, accel=1.5,
+                           give_way_speed=2.0)
+        return traffic._zone_taken_at_entry(entering, 2.0)
+
+    assert taken_with_one_at(enter - 10.0, 8.0)  # 10 m short at 8 m/s: it needs 12.7 m to stop
+    assert taken_with_one_at(enter + 1.0, 0.0)  # standing in the zone
+    assert not taken_with_one_at(enter - 30.0, 8.0)  # it can still stop: the arrival comes, it waits
+    assert not taken_with_one_at(enter - 10.0, 2.0)
 
 
 def test_routes_no_car_can_drive_are_dropped_with_a_warning(ind_maps: Path, tmp_path: Path) -> None:

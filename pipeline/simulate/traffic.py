@@ -250,19 +250,36 @@ class Traffic:
             start = self.rxy[self.offset[r]]
             if (np.hypot(veh.x - start[0], veh.y - start[1]) < SPAWN_CLEARANCE_M).any():
                 continue  # a vehicle of another route passes the entry point: the arrival waits too
+            k = self.offset[r]
+            v0 = min(self.rspeed[k], max(0.0, self._entry_gap(r) - 4.0) / 2.0)
+            if self._zone_taken_at_entry(r, v0):
+                continue  # ... and while it would appear in a zone that a coming vehicle cannot stop for
             self.next_arrival[entry] = t + self._arrival_gap()
             cls = "truck_bus" if self.rng.random() < self.cfg.truck_share else "car"
             (l0, l1), (w0, w1) = VEHICLE_TYPES[cls]
             if cls == "truck_bus" and not self.truck_route[r]:
                 cls, ((l0, l1), (w0, w1)) = "car", VEHICLE_TYPES["car"]  # a truck would run wide off the road
             length, width = self.rng.uniform(l0, l1), self.rng.uniform(w0, w1)
-            k = self.offset[r]
-            leader_gap = self._entry_gap(r)
-            v0 = min(self.rspeed[k], max(0.0, leader_gap - 4.0) / 2.0)
             driver = {f.name: self.rng.uniform(*getattr(DRIVERS, f.name)) for f in fields(DriverRanges)}
             veh.append(x=self.rxy[k, 0], y=self.rxy[k, 1], psi=self.rhead[k], v=v0, s=0.0, route=r, length=length,
                        width=width, waited=0.0, ids=self._new_agent(cls, length, width), **driver)
             self.order = np.pad(self.order, ((0, 1), (0, 1)))
+
+    def _zone_taken_at_entry(self, r: int, v0: float) -> bool:
+        """Whether an arrival on route ``r`` at ``v0`` would be in, or unable to stop before, a
+        zone that a vehicle on the map is in or can no longer stop before (the new one could
+        not give way, and the other could not either)."""
+        veh = self.veh
+        if not len(veh):
+            return False
+        mine = self.c.wide_enter[r][veh.route]  # (N, Z): the zones in r's arc length
+        theirs_in, theirs_out = self.c.wide_enter[veh.route, r], self.c.wide_leave[veh.route, r]
+        half = veh.length / 2
+        mine_near = mine < v0**2 / (2 * COMFORT_DECEL) + 2.0
+        their_stop = (veh.v**2 / (2 * COMFORT_DECEL) + 2.0)[:, None]
+        with np.errstate(invalid="ignore"):  # NaN: no zone, never near
+            theirs_near = (theirs_in - (veh.s + half)[:, None] < their_stop) & (theirs_out > (veh.s - half)[:, None])
+        return bool((mine_near & theirs_near).any())
 
     def _arrival_gap(self) -> float:
         """Seconds to an entry's next arrival: a platoon follower (``burst_share`` of them, a
