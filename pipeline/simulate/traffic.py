@@ -379,7 +379,10 @@ class Traffic:
         ahead = np.arange(0.0, WALKER_LOOKAHEAD_M, 1.0)
         probe = self._index((veh.s + half)[:, None] + ahead[None, :], veh.route[:, None])  # (N, K)
         diff = self.rxy[probe][:, :, None, :] - points[None, None, :, :]  # (N, K, M, 2)
-        reach = (veh.width / 2 + clearance)[:, None, None]
+        # On a curve the body's corners swing out of the path's band by about half-length^2 *
+        # curvature / 2 (0.6 m for a car on a 5 m radius).
+        reach = (veh.width / 2 + clearance)[:, None, None] + 0.5 * (half**2)[:, None, None] * np.abs(
+            self.rcurv[probe])[:, :, None]
         hit = np.einsum("nkmd,nkmd->nkm", diff, diff) < reach**2
         return np.where(hit, ahead[None, :, None], np.inf).min(axis=1)
 
