@@ -223,8 +223,8 @@ CONFLICT_REACH_M = float(np.hypot(*LARGEST_TRUCK_M)) + 2 * FOOTPRINT_MARGIN_M + 
 
 
 class _RoutePoints:
-    """Every route's points ``CONFLICT_STEP_M`` apart in one array, with the largest truck's pose
-    at each, and the pairs of them on different routes within ``CONFLICT_REACH_M``."""
+    """Every route's points ``CONFLICT_STEP_M`` apart in one array, with the largest car's and
+    truck's poses at each, and the pairs of them on different routes within ``CONFLICT_REACH_M``."""
 
     def __init__(self, routes: list[Route], driven: DrivenPaths | None) -> None:
         self.step = max(1, round(CONFLICT_STEP_M / DS))
@@ -266,8 +266,8 @@ class _RoutePoints:
         crossing = np.abs(np.cos(self.heading[i] - self.heading[j])) < np.cos(np.radians(20))
         # Side by side (same or opposite direction), only centrelines closer than two cars'
         # widths meet: adjacent lanes of 3.0-3.3 m, common on real maps, do not. A truck or bus,
-        # up to 2.5 m wide, meets them, and on a bend its corners swing into the oncoming lane
-        # (the footprints' test, on the truck's own path where given).
+        # up to 2.5 m wide, meets them. Where the steering lags a tight curve, or a truck's corners
+        # swing into the oncoming lane, the footprints' test on the paths they drive finds more.
         close = (d < PARALLEL_CLEARANCE) | ((d < CLEARANCE) & crossing)
         test = np.flatnonzero(~close)
         close[test] = _boxes_touch(self.car[i[test]], self.car[j[test]], LARGEST_CAR_M)
