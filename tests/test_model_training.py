@@ -101,11 +101,11 @@ def test_cpu_budget_stops_training_and_ends_the_cosine(sim_data: Path, tmp_path:
     # independent of this machine's speed and load.
     clock = iter(np.arange(1_000_000) * 0.01)
     monkeypatch.setattr("model.train.time.process_time", lambda: float(next(clock)))
-    budget_s = 0.6
+    budget_s = 2.4  # about 120 steps: a few epochs of the simulated data (31 steps each)
     _fit(sim_data, tmp_path / "cpu", epochs=1000, schedule="cosine", cpu_budget_min=budget_s / 60)
     with (tmp_path / "cpu" / "metrics.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    # It stopped on the budget after ~30 steps (not 1000 epochs), at the step that crossed it,
+    # It stopped on the budget after ~120 steps (not 1000 epochs), at the step that crossed it,
     # where the cosine has annealed to (almost) zero rather than to where 1000 epochs put it.
     assert 1 < len(rows) < 10
     last = rows[-1]
