@@ -147,7 +147,7 @@ RECIPES = {
     "cpu": Recipe(replace(SIZES["fast"], decoder_state=True, map_chunks=16, neighbours=8, track_encoder="mlp",
                           joint_residual=True, context_residual=True, star_edges="directed"),
                   TrainConfig(epochs=20, batch_size=64, lr=7e-4, schedule="cosine", max_val_samples=3000,
-                              context_warmup=0.5),
+                              context_warmup=0.5, context_warmup_epochs=20),
                   threads=1),
     "paper": Recipe(SIZES["paper"], TrainConfig(), threads=0),
 }

@@ -42,6 +42,7 @@ def test_paper_recipe_is_the_paper_and_options_replace_single_settings() -> None
     cpu = apply_recipe(RECIPES["cpu"])
     assert cpu.threads == 1 and cpu.train.schedule == "cosine" and cpu.model.d_track == SIZES["fast"].d_track
     assert (cpu.model.star_edges, paper.model.star_edges) == ("directed", "undirected")  # DESIGN 8: undirected
+    assert (cpu.train.context_warmup, cpu.train.context_warmup_epochs) == (0.5, 20)  # capped for long budgets
     # --size replaces the sizes only: the recipe's switches stay; None options leave the recipe's value.
     big = apply_recipe(RECIPES["cpu"], size="paper", model={"decoder_state": None, "map_chunks": 5},
                        train={"lr": 3e-3, "epochs": None})
