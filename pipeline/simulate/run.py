@@ -27,8 +27,8 @@ from pipeline.errors import InputError
 from pipeline.lanelet_map import LaneletMap
 from pipeline.osm import read_osm, utm_projector
 from pipeline.simulate.mapgen import GENERATED, GENERATED_ORIGIN_UTM, GENERATED_PX_TO_METER, write_generated
-from pipeline.simulate.routes import DS, DrivenPaths, build_conflicts, build_routes
-from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, VEHICLE_TYPES, AgentLog, Traffic, TrafficConfig
+from pipeline.simulate.routes import DS, LARGEST_CAR_M, DrivenPaths, build_conflicts, build_routes
+from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, AgentLog, Traffic, TrafficConfig
 
 FPS = 25.0
 STEPS_PER_MINUTE = 600
@@ -90,7 +90,7 @@ def build_traffic(lmap: LaneletMap, cfg: TrafficConfig, seed: int, warn: Callabl
     if not routes:
         raise InputError(lmap.path, "no drivable route from an entry lanelet to an exit lanelet")
     traffic = Traffic(lmap, routes, build_conflicts(lmap, routes), cfg, np.random.default_rng(seed))
-    car = traffic.solo_drive(VEHICLE_TYPES["car"][0][1])
+    car = traffic.solo_drive(LARGEST_CAR_M[0])
     for route, metres, s in zip(routes, car.excursion, car.where, strict=True):
         if metres > OFF_ROAD_TOLERANCE_M:
             at = route.lanelets[route.point_lanelet[min(int(s / DS), len(route.s) - 1)]]
