@@ -223,6 +223,9 @@ _FIT_CONTEXT_WARMUP = typer.Option(None, "--context-warmup", help="Share of the 
                                    "of the CPU (not joint models).")
 _FIT_CONTEXT_WARMUP_EPOCHS = typer.Option(None, "--context-warmup-epochs", help="End the context "
                                           "warm-up after this many epochs at most (0: no cap).")
+_FIT_CONTEXT_RESTART = typer.Option(None, "--context-restart/--no-context-restart", help="Not in the paper: "
+                                    "after the context warm-up, the star graph and the MHA (untrained until "
+                                    "then) run the cosine schedule afresh from --lr over the rest of the run.")
 _FIT_NEIGHBOUR_LOSS = typer.Option(None, "--neighbour-loss", help="Not in the paper: StarNet also decodes "
                                    "the other targets in each sample's context (needs sample --joint) and adds "
                                    "their loss with this weight (0: off).")
@@ -285,6 +288,7 @@ def fit(
     map_chunks: int | None = _FIT_MAP_CHUNKS,
     context_warmup: float | None = _FIT_CONTEXT_WARMUP,
     context_warmup_epochs: float | None = _FIT_CONTEXT_WARMUP_EPOCHS,
+    context_restart: bool | None = _FIT_CONTEXT_RESTART,
     neighbour_loss: float | None = _FIT_NEIGHBOUR_LOSS,
     gru_hidden: int | None = _FIT_GRU_HIDDEN,
     decoder_head: str | None = _FIT_DECODER_HEAD,
@@ -327,7 +331,7 @@ FIT_MODEL_OPTIONS = {name: name for name in ("decoder_state", "map_chunks", "nei
                                              "joint_residual", "star_edges", "target_encoder", "context_residual",
                                              "gru_hidden", "decoder_head")}
 FIT_TRAIN_OPTIONS = {name: name for name in ("epochs", "batch_size", "lr", "schedule", "seed", "max_val_samples",
-                                             "context_warmup", "context_warmup_epochs",
+                                             "context_warmup", "context_warmup_epochs", "context_restart",
                                              "neighbour_loss")}
 FIT_TRAIN_OPTIONS |= {"time_budget": "time_budget_min", "cpu_budget": "cpu_budget_min"}
 

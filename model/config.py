@@ -100,6 +100,10 @@ class TrainConfig:
     #: budget runs on (0: no cap). The target's own past plateaus within tens of epochs, and
     #: every warm-up epoch is one the context phase does not get.
     context_warmup_epochs: float = 0.0
+    #: Not in the paper: with a context warm-up and the cosine schedule, the parameters that only
+    #: the context uses (untrained when the warm-up ends) run the cosine afresh from ``lr`` over
+    #: the rest of the run, while the rest keep the run's schedule.
+    context_restart: bool = False
     #: Not in the paper: StarNet also decodes the other targets in each sample's context (its joint
     #: co-candidates, so the data needs `sample --joint`) and adds their loss with this weight
     #: (model/neighbour_loss.py; 0: the target alone).

@@ -75,6 +75,10 @@ class StarNet(nn.Module):
         #: needs (model/export.py sets it); the default skips the padding's work.
         self.dense = False
 
+    def context_modules(self) -> tuple[nn.Module, ...]:
+        """The modules only a step with context trains (a context warm-up step leaves them alone)."""
+        return self.star, self.mha
+
     def encode(self, batch: dict[str, torch.Tensor], queries: torch.Tensor | None = None
                ) -> tuple[torch.Tensor, torch.Tensor]:
         """Agent embeddings after map-dependent interaction and the target's action embedding.

@@ -85,13 +85,20 @@ def store_meta(ds: Dataset) -> dict:
     return (ds.rows_ds if isinstance(ds, JointStoreDataset) else ds).meta
 
 
-def make_optimizer(model: torch.nn.Module, lr: float) -> torch.optim.Optimizer:
+def make_optimizer(model: torch.nn.Module, lr: float, context_group: bool = False) -> torch.optim.Optimizer:
     """Adam with its fused kernel where this torch has one (one pass over all parameters instead
-    of ~10 small operations per tensor: 5 % of a CPU training step, benchmarks/README.md)."""
+    of ~10 small operations per tensor: 5 % of a CPU training step, benchmarks/README.md).
+    ``context_group``: the model's context modules' parameters in a second group (their own
+    schedule, ``TrainConfig.context_restart``)."""
+    params: list = list(model.parameters())
+    if context_group and hasattr(model, "context_modules"):
+        own = {id(p) for m in model.context_modules() for p in m.parameters()}
+        params = [{"params": [p for p in params if id(p) not in own]},
+                  {"params": [p for p in params if id(p) in own]}]
     try:
-        return torch.optim.Adam(model.parameters(), lr=lr, fused=True)
+        return torch.optim.Adam(params, lr=lr, fused=True)
     except (RuntimeError, TypeError):
-        return torch.optim.Adam(model.parameters(), lr=lr)
+        return torch.optim.Adam(params, lr=lr)
 
 
 def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConfig | None = None,
@@ -163,6 +170,7 @@ class _Run:
     steps_per_epoch: int = 0
     done_steps: int = 0
     seen: int = 0
+    context_start: float | None = None  # the run's progress (0..1) at its first step with context
 
 
 def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfig) -> None:
@@ -193,6 +201,7 @@ def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, in
         run.opt.load_state_dict(state["optimizer"])
         run.sched.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["rng"])
+        run.context_start = state.get("context_start")
         if run.world.main:
             console.print(f"resuming {out} after epoch {state['epoch'] + 1}")
         clock = _Clock(state["spent_s"], state["cpu_s"])
@@ -228,6 +237,19 @@ def _learning_rate(cfg: TrainConfig, progress: float) -> float | None:
     return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
 
 
+def _set_learning_rates(run: _Run, progress: float) -> None:
+    """Every parameter group's lr at ``progress``: the run's cosine, and for the context group
+    (``TrainConfig.context_restart``) the cosine begun afresh where the context began."""
+    lr = _learning_rate(run.cfg, progress)
+    if lr is None:
+        return
+    for i, group in enumerate(run.opt.param_groups):
+        group["lr"] = lr
+        if i == 1 and run.context_start is not None and run.context_start < 1.0:
+            fresh = (progress - run.context_start) / (1.0 - run.context_start)
+            group["lr"] = _learning_rate(run.cfg, fresh)
+
+
 def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, float], bool]:
     """One epoch (or until the budget ends): (steps, summed losses, stopped by the budget)."""
     cfg = run.cfg
@@ -242,12 +264,11 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
         for batch in loader:
             batch = {k: v.to(run.device) for k, v in batch.items()}
             progress = max(run.done_steps / run.total_steps, clock.used())
-            lr = _learning_rate(cfg, progress)
-            if lr is not None:
-                for group in run.opt.param_groups:
-                    group["lr"] = lr
             if cfg.warming_up(progress, run.done_steps / run.steps_per_epoch):
                 batch = without_context(batch)
+            elif run.context_start is None:
+                run.context_start = progress
+            _set_learning_rates(run, progress)
             loss, info = _batch_loss(run, batch)
             run.opt.zero_grad()
             loss.backward()
@@ -311,7 +332,7 @@ def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: Train
     # --no-map leaves the star graph unused, which DDP must be told about.
     net = DistributedDataParallel(trained, find_unused_parameters=not model_cfg.use_map) if world.distributed \
         else trained
-    opt = make_optimizer(model, train_cfg.lr)
+    opt = make_optimizer(model, train_cfg.lr, train_cfg.context_restart and train_cfg.context_warmup > 0)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=train_cfg.lr_factor,
                                                        patience=train_cfg.patience - 1, threshold=1e-3)
     steps_per_epoch = len(train_ds) // world.size // train_cfg.batch_size
@@ -350,7 +371,7 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
         save_checkpoint({"model": run.model.state_dict(), "optimizer": run.opt.state_dict(),
                          "scheduler": run.sched.state_dict(), "epoch": epoch, "best": best.min_fde,
                          "best_epoch": best.epoch, "rng": torch.get_rng_state(), "spent_s": clock.wall_s(),
-                         "cpu_s": clock.cpu_s()}, out / "last.pt")
+                         "cpu_s": clock.cpu_s(), "context_start": run.context_start}, out / "last.pt")
         _log_epoch(out, row, board)
 
 

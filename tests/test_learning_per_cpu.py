@@ -201,6 +201,40 @@ def test_context_warmup_ends_at_its_share_or_its_epoch_cap(sim_data: Path, tmp_p
     assert len(steps) == 3 and len(masked_steps) == steps[0]
 
 
+def test_context_restart_gives_the_context_modules_a_fresh_cosine(sim_data: Path, tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    import model.train as train
+
+    lrs: list[tuple[float, ...]] = []
+    groups: list[set[int]] = []
+    real = train._set_learning_rates
+
+    def spy(run, progress):
+        real(run, progress)
+        lrs.append(tuple(g["lr"] for g in run.opt.param_groups))
+        groups.append({id(p) for p in run.opt.param_groups[-1]["params"]})
+        spy.model = run.model
+
+    monkeypatch.setattr(train, "_set_learning_rates", spy)
+    cfg = TrainConfig(epochs=3, batch_size=16, lr=1e-3, schedule="cosine", context_warmup=1.0,
+                      context_warmup_epochs=1, context_restart=True)
+    fit(sim_data, tmp_path / "restart", "starnet", CHEAP, cfg)
+    per_epoch = len(lrs) // 3
+    context = {id(p) for m in (spy.model.star, spy.model.mha) for p in m.parameters()}
+    assert groups[0] == context and len(spy.model.state_dict()) > len(context)
+    # The warm-up: one schedule for all; from the first step with context, the context group starts at lr.
+    assert all(a == b for a, b in lrs[:per_epoch])
+    assert lrs[per_epoch][1] == pytest.approx(1e-3) and lrs[per_epoch][0] < 1e-3
+    assert all(ctx > rest for rest, ctx in lrs[per_epoch + 1:])
+    assert [ctx for _, ctx in lrs[per_epoch:]] == sorted((ctx for _, ctx in lrs[per_epoch:]), reverse=True)
+    state = torch.load(tmp_path / "restart" / "last.pt", weights_only=True)
+    assert state["context_start"] == pytest.approx(per_epoch / (3 * per_epoch))
+    # Off (the default), one group and one schedule.
+    lrs.clear()
+    fit(sim_data, tmp_path / "plain", "starnet", CHEAP, replace(cfg, context_restart=False))
+    assert all(len(step) == 1 for step in lrs)
+
+
 def test_flat_track_encoder_reads_present_agents_only(sim_data: Path) -> None:
     cfg = replace(SMALL, track_encoder="mlp")
     torch.manual_seed(0)
