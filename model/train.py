@@ -93,8 +93,8 @@ def make_optimizer(model: torch.nn.Module, lr: float, context_group: bool = Fals
     params: list = list(model.parameters())
     if context_group and hasattr(model, "context_modules"):
         own = {id(p) for m in model.context_modules() for p in m.parameters()}
-        params = [{"params": [p for p in params if id(p) not in own]},
-                  {"params": [p for p in params if id(p) in own]}]
+        params = [{"params": [p for p in params if id(p) not in own], "context": False},
+                  {"params": [p for p in params if id(p) in own], "context": True}]
     try:
         return torch.optim.Adam(params, lr=lr, fused=True)
     except (RuntimeError, TypeError):
@@ -198,7 +198,11 @@ def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, in
         state = load_checkpoint(last, run.device, "start the run again without --resume (best.pt, if readable, "
                                 "still holds its best weights)")
         run.model.load_state_dict(state["model"])
-        run.opt.load_state_dict(state["optimizer"])
+        try:
+            run.opt.load_state_dict(state["optimizer"])
+        except ValueError as err:  # e.g. resumed with another --context-restart than it was trained with
+            raise InputError(last, f"its optimiser state does not fit this run's settings ({err}); resume with "
+                             "the options it was started with") from None
         run.sched.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["rng"])
         run.context_start = state.get("context_start")
@@ -243,9 +247,9 @@ def _set_learning_rates(run: _Run, progress: float) -> None:
     lr = _learning_rate(run.cfg, progress)
     if lr is None:
         return
-    for i, group in enumerate(run.opt.param_groups):
+    for group in run.opt.param_groups:
         group["lr"] = lr
-        if i == 1 and run.context_start is not None and run.context_start < 1.0:
+        if group.get("context") and run.context_start is not None and run.context_start < 1.0:
             fresh = (progress - run.context_start) / (1.0 - run.context_start)
             group["lr"] = _learning_rate(run.cfg, fresh)
 

@@ -233,6 +233,10 @@ def test_context_restart_gives_the_context_modules_a_fresh_cosine(sim_data: Path
     lrs.clear()
     fit(sim_data, tmp_path / "plain", "starnet", CHEAP, replace(cfg, context_restart=False))
     assert all(len(step) == 1 for step in lrs)
+    # Resumed with the other setting, the optimiser's state cannot fit: one line naming last.pt.
+    with pytest.raises(InputError, match=r"last\.pt.*options it was started with"):
+        fit(sim_data, tmp_path / "restart", "starnet", CHEAP, replace(cfg, epochs=4, context_restart=False),
+            resume=True)
 
 
 def test_flat_track_encoder_reads_present_agents_only(sim_data: Path) -> None:
