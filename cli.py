@@ -263,7 +263,8 @@ def fit(
     recipe: str = typer.Option("cpu", "--recipe", help="cpu (the best CPU-budget recipe measured: fast sizes, decoder "
                                "state, batch 64, cosine, 1 thread) or paper (the paper's sizes and schedule exactly). "
                                "Every option below replaces one setting of it."),
-    epochs: int | None = typer.Option(None, "--epochs", help="Epochs at most (recipe cpu: 20, paper: 10)."),
+    epochs: int | None = typer.Option(None, "--epochs", help="Epochs at most (recipe cpu: 20, or "
+                                    "no cap when a budget is given; paper: 10)."),
     batch_size: int | None = typer.Option(None, "--batch-size", help="Samples (or joint scenes) per step "
                                           "(recipe cpu: 64, paper: 8)."),
     lr: float | None = typer.Option(None, "--lr", help="Adam learning rate (recipe cpu: 7e-4, paper: 1e-4)."),

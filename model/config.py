@@ -151,10 +151,15 @@ RECIPES = {
     "cpu": Recipe(replace(SIZES["fast"], decoder_state=True, map_chunks=16, neighbours=8, track_encoder="mlp",
                           joint_residual=True, context_residual=True, star_edges="directed"),
                   TrainConfig(epochs=20, batch_size=64, lr=7e-4, schedule="cosine", max_val_samples=3000,
-                              context_warmup=0.5, context_warmup_epochs=20),
+                              context_warmup=0.5, context_warmup_epochs=20, context_restart=True),
                   threads=1),
     "paper": Recipe(SIZES["paper"], TrainConfig(), threads=0),
 }
+
+
+#: A cosine recipe's epoch cap when a CPU or wall budget is given without ``--epochs``: so many
+#: that the budget always ends the run first.
+BUDGET_EPOCHS = 10_000
 
 
 #: The fields of ModelConfig that ``--size`` sets (the rest are switches a recipe keeps).
@@ -173,4 +178,7 @@ def apply_recipe(recipe: Recipe, size: str | None = None, threads: int | None = 
         mc = replace(mc, **{f: getattr(SIZES[size], f) for f in SIZE_FIELDS})
     mc = replace(mc, **{k: v for k, v in (model or {}).items() if v is not None})
     tc = replace(recipe.train, **{k: v for k, v in (train or {}).items() if v is not None})
+    if tc.schedule == "cosine" and (tc.cpu_budget_min or tc.time_budget_min) and (train or {}).get("epochs") is None:
+        # A budget given and no --epochs: the budget alone ends the run (and the cosine anneals over it).
+        tc = replace(tc, epochs=BUDGET_EPOCHS)
     return Recipe(mc, tc, recipe.threads if threads is None else threads)

@@ -43,6 +43,7 @@ def test_paper_recipe_is_the_paper_and_options_replace_single_settings() -> None
     assert cpu.threads == 1 and cpu.train.schedule == "cosine" and cpu.model.d_track == SIZES["fast"].d_track
     assert (cpu.model.star_edges, paper.model.star_edges) == ("directed", "undirected")  # DESIGN 8: undirected
     assert (cpu.train.context_warmup, cpu.train.context_warmup_epochs) == (0.5, 20)  # capped for long budgets
+    assert cpu.train.context_restart and not RECIPES["paper"].train.context_restart
     # --size replaces the sizes only: the recipe's switches stay; None options leave the recipe's value.
     big = apply_recipe(RECIPES["cpu"], size="paper", model={"decoder_state": None, "map_chunks": 5},
                        train={"lr": 3e-3, "epochs": None})
@@ -51,6 +52,13 @@ def test_paper_recipe_is_the_paper_and_options_replace_single_settings() -> None
     assert big.train.lr == 3e-3 and big.train.epochs == RECIPES["cpu"].train.epochs
     with pytest.raises(InputError, match="size"):
         apply_recipe(RECIPES["cpu"], size="huge")
+    # A budget without --epochs: the budget alone ends a cosine run; --epochs still caps it; the
+    # paper's plateau recipe keeps its 10 epochs.
+    assert apply_recipe(RECIPES["cpu"], train={"cpu_budget_min": 120.0, "epochs": None}).train.epochs > 1000
+    assert apply_recipe(RECIPES["cpu"], train={"time_budget_min": 5.0}).train.epochs > 1000
+    assert apply_recipe(RECIPES["cpu"], train={"cpu_budget_min": 120.0, "epochs": 7}).train.epochs == 7
+    assert apply_recipe(RECIPES["cpu"], train={"cpu_budget_min": 0.0}).train.epochs == 20
+    assert apply_recipe(RECIPES["paper"], train={"cpu_budget_min": 120.0}).train.epochs == 10
     # The StarNet levers apply per model: other models keep ActorNet, only starnet warms up.
     from model.registry import recipe_for
 
