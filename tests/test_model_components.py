@@ -94,16 +94,23 @@ def test_inference_kernels_predict_what_the_default_kernels_do(sim_data: Path) -
     ds = StoreDataset(sim_data / "store" / "val")
     torch.manual_seed(0)
     model = StarNet(SIZES["fast"]).eval()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
     before = torch.backends.mkldnn.enabled, torch._C._get_nnpack_enabled()
-    for n in (1, 64):
-        batch = ds.__getitems__(list(range(n)))
-        with torch.inference_mode():
-            reference = model(batch)[0]
-            with inference_kernels(n):
-                assert torch.backends.mkldnn.enabled == (n >= 8) and not torch._C._get_nnpack_enabled()
-                chosen = model(batch)[0]
-        torch.testing.assert_close(chosen, reference, atol=1e-4, rtol=1e-4)  # metres
-    assert (torch.backends.mkldnn.enabled, torch._C._get_nnpack_enabled()) == before
+    try:
+        for n in (1, 64):
+            batch = ds.__getitems__(list(range(n)))
+            with torch.inference_mode():
+                reference = model(batch)[0]
+                with inference_kernels(n):
+                    assert torch.backends.mkldnn.enabled == (n >= 8) and not torch._C._get_nnpack_enabled()
+                    assert torch.get_num_threads() == (1 if n < 8 else 2)
+                    chosen = model(batch)[0]
+            torch.testing.assert_close(chosen, reference, atol=1e-4, rtol=1e-4)  # metres
+            assert (torch.backends.mkldnn.enabled, torch._C._get_nnpack_enabled(), torch.get_num_threads()) == (
+                *before, 2)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_decoder_state_feeds_v0_and_length_to_the_decoder_only_when_asked() -> None:
