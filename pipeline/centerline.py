@@ -41,34 +41,38 @@ def segments_intersect(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarra
 
 
 class _Bounds:
+    """Both bounds' segments and the entry and exit rungs in one array, so a candidate's three
+    segments (its centre segment and its rung, both ways) meet all of them in one vectorised test."""
+
     def __init__(self, left: np.ndarray, right: np.ndarray) -> None:
-        self.seg = {True: (left[:-1], left[1:]), False: (right[:-1], right[1:])}
-        self.entry = (right[0], left[0])
-        self.exit = (left[-1], right[-1])
+        entry, exit_ = (right[0], left[0]), (left[-1], right[-1])
+        self.a = np.concatenate([left[:-1], right[:-1], [entry[0], exit_[0]]])  # (S, 2) segment starts
+        self.b = np.concatenate([left[1:], right[1:], [entry[1], exit_[1]]])  # ... and ends
+        n_left, n_right = len(left) - 1, len(right) - 1
+        self.side = {True: slice(0, n_left), False: slice(n_left, n_left + n_right)}
+        self.bounds = slice(0, n_left + n_right)
+        self.rungs = slice(n_left + n_right, None)  # entry, exit
 
-    def _hits(self, is_left: bool, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-        a, b = self.seg[is_left]
-        return segments_intersect(p, q, a, b)
+    def candidate_blocked(self, is_left: bool, last: np.ndarray, other: np.ndarray, cand: np.ndarray) -> bool:
+        """Whether the rung from ``other`` (on the other bound) to ``cand`` (on bound ``is_left``)
+        is no candidate: its centre segment from ``last`` crosses a bound (a segment not
+        starting at ``last``) or leaves through the entry or the exit rung, or the rung crosses a
+        segment of either bound that does not touch its far end."""
+        centre = 0.5 * (other + cand)
+        p = np.stack([last, other, cand])[:, None]  # (3, 1, 2): the centre segment, the rung both ways
+        q = np.stack([centre, cand, other])[:, None]
+        hit = segments_intersect(p, q, self.a, self.b)  # (3, S)
+        rungs, mine, theirs = self.rungs, self.side[is_left], self.side[not is_left]
+        if (hit[0, self.bounds] & ~np.all(self.a[self.bounds] == last, axis=1)).any():
+            return True
+        if (hit[0, rungs] & (_orient(self.a[rungs], self.b[rungs], centre) > 0)).any():
+            return True
+        return self._meets(hit[1, mine], mine, cand) or self._meets(hit[2, theirs], theirs, other)
 
-    def _crosses(self, line: tuple[np.ndarray, np.ndarray], p: np.ndarray, q: np.ndarray) -> bool:
-        a, b = line
-        if not segments_intersect(p, q, a[None], b[None])[0]:
-            return False
-        return bool(_orient(a, b, q) > 0)
-
-    def centre_segment_blocked(self, p: np.ndarray, q: np.ndarray) -> bool:
-        for side in (True, False):
-            a, _ = self.seg[side]
-            hit = self._hits(side, p, q) & ~np.all(a == p, axis=1)
-            if hit.any():
-                return True
-        return self._crosses(self.entry, p, q) or self._crosses(self.exit, p, q)
-
-    def rung_crosses(self, is_left: bool, p: np.ndarray, q: np.ndarray) -> bool:
-        """Segment p->q meets a segment of one bound that does not touch q."""
-        a, b = self.seg[is_left]
-        hit = self._hits(is_left, p, q) & ~np.all(a == q, axis=1) & ~np.all(b == q, axis=1)
-        return bool(hit.any())
+    def _meets(self, hit: np.ndarray, side: slice, end: np.ndarray) -> bool:
+        """Whether a rung meets a segment of one bound (``hit`` over its segments) that does not
+        touch the rung's far ``end``."""
+        return bool((hit & ~np.all(self.a[side] == end, axis=1) & ~np.all(self.b[side] == end, axis=1)).any())
 
 
 def _closest_candidate(
@@ -85,13 +89,7 @@ def _closest_candidate(
             break
         if best_d is not None and best_d <= half:
             continue
-        cand = bound[k]
-        centre = 0.5 * (other + cand)
-        if (
-            not bounds.centre_segment_blocked(last, centre)
-            and not bounds.rung_crosses(is_left, other, cand)
-            and not bounds.rung_crosses(not is_left, cand, other)
-        ):
+        if not bounds.candidate_blocked(is_left, last, other, bound[k]):
             best_i, best_d = int(k), float(half)
     return best_i, best_d
 

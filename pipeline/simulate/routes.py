@@ -197,7 +197,7 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route], driven: DrivenPaths |
         for lid, s0 in r.lanelet_start.items():
             starts[i, index[lid]] = s0
     points = _RoutePoints(routes, driven)
-    for a, b, pa, pb in points.near_pairs():
+    for a, b, pa, pb, close, wide in points.near_pairs():
         ra, rb = routes[a], routes[b]
         shared = set(ra.lanelets) & set(rb.lanelets)
         ma, mb = _free_mask(ra, shared), _free_mask(rb, shared)
@@ -208,7 +208,6 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route], driven: DrivenPaths |
         # back past each other), not just after they part.
         fa, fb = ma[pa], mb[pb]
         counted = (fa & fb) | (fa & _far_from_shared(ra, ma)[pa]) | (fb & _far_from_shared(rb, mb)[pb])
-        close, wide = points.too_near(a, pa, b, pb)
         for zones, near in ((close_zones, close & counted), (wide_zones, wide & counted)):
             for k, (sa, sb) in enumerate(_contacts(ra.s[pa[near]], rb.s[pb[near]])):
                 _set_zone(zones, a, b, k, sa, sb, _priority(lmap, ra, sa.min(), rb, sb.min()))
@@ -242,41 +241,73 @@ class _RoutePoints:
 
         self.car = at_points(driven.car if driven else None)  # (P, 3)
         self.truck = at_points(driven.truck if driven else None)
+        # Which lanelet each point lies on, and which lanelets each route uses (to tell the
+        # points two routes share from the free ones, see near_pairs).
+        ids = sorted({lid for r in routes for lid in r.lanelets})
+        column = {lid: k for k, lid in enumerate(ids)}
+        self.uses = np.zeros((len(routes), len(ids)), dtype=bool)
+        lane = []
+        for r, (route, k) in enumerate(zip(routes, picked, strict=True)):
+            cols = np.array([column[lid] for lid in route.lanelets])
+            self.uses[r, cols] = True
+            lane.append(cols[route.point_lanelet[k]])
+        self.lanelet = np.concatenate(lane)
 
-    def near_pairs(self) -> Iterator[tuple[int, int, np.ndarray, np.ndarray]]:
-        """(a, b, pa, pb) for each route pair a < b with points near each other: pairwise
-        indices into a's and b's points, in order of a's point, then b's."""
+    def near_pairs(self) -> Iterator[tuple[int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """(a, b, pa, pb, close, wide) for each route pair a < b with points too near each other
+        (``_too_near``), at least one of each pair on a lanelet the other route does not use:
+        pairwise indices into a's and b's points, in order of a's point, then b's, and which
+        pairs are too near for two cars (close) and for a pair with a long vehicle (wide)."""
         pts = shapely.points(self.xy)
         i, j = shapely.STRtree(pts).query(pts, predicate="dwithin", distance=CONFLICT_REACH_M)
         keep = self.route[i] < self.route[j]
         i, j = i[keep], j[keep]
+        # A pair whose two points both lie on lanelets both routes use is car following's, never
+        # a conflict (build_conflicts counts none of them): on a roundabout's ring that is most
+        # of the pairs, so they go before anything else is computed.
+        free_i = ~self.uses[self.route[j], self.lanelet[i]]
+        free_j = ~self.uses[self.route[i], self.lanelet[j]]
+        keep = free_i | free_j
+        i, j = i[keep], j[keep]
+        close, wide = self._too_near(i, j)
+        keep = close | wide
+        i, j, close, wide = i[keep], j[keep], close[keep], wide[keep]
         order = np.lexsort((j, i, self.route[j], self.route[i]))
-        i, j = i[order], j[order]
+        i, j, close, wide = i[order], j[order], close[order], wide[order]
         pair = self.route[i] * len(self.first) + self.route[j]
         for part in np.split(np.arange(len(i)), np.flatnonzero(np.diff(pair)) + 1):
             if len(part):
                 pi, pj = i[part], j[part]
-                yield int(self.route[pi[0]]), int(self.route[pj[0]]), self.local[pi], self.local[pj]
+                yield (int(self.route[pi[0]]), int(self.route[pj[0]]), self.local[pi], self.local[pj], close[part],
+                       wide[part])
 
-    def too_near(self, a: int, pa: np.ndarray, b: int, pb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(P,) twice: whether a's points ``pa`` and b's ``pb`` (pairwise) are too near for two
-        cars (close) and for a pair with a long vehicle (wide)."""
-        i, j = self.first[a] + pa // self.step, self.first[b] + pb // self.step
+    def _too_near(self, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(P,) twice: whether points ``i`` and ``j`` (pairwise, of different routes) are too near
+        for two cars (close) and for a pair with a long vehicle (wide)."""
         d = np.linalg.norm(self.xy[i] - self.xy[j], axis=1)
-        crossing = np.abs(np.cos(self.heading[i] - self.heading[j])) < np.cos(np.radians(20))
+        cos = np.cos(self.heading[i] - self.heading[j])
+        crossing = np.abs(cos) < np.cos(np.radians(20))
         # Side by side (same or opposite direction), only centrelines closer than two cars'
         # widths meet: adjacent lanes of 3.0-3.3 m, common on real maps, do not. A truck or bus,
         # up to 2.5 m wide, meets them. Where the steering lags a tight curve, or a truck's corners
         # swing into the oncoming lane, the footprints' test on the paths they drive finds more.
         close = (d < PARALLEL_CLEARANCE) | ((d < CLEARANCE) & crossing)
-        test = np.flatnonzero(~close)
+        test = np.flatnonzero(~close & _within_touch(self.car[i], self.car[j], LARGEST_CAR_M))
         close[test] = _boxes_touch(self.car[i[test]], self.car[j[test]], LARGEST_CAR_M)
         wide = close | (d < CLEARANCE) | ((d < WIDE_CLEARANCE) & crossing)
         # Trucks beside oncoming lanes only: beside traffic of their own direction (merges,
         # adjacent lanes) car following and the merge zones keep them apart.
-        test = np.flatnonzero(~wide & (np.cos(self.heading[i] - self.heading[j]) < 0))
+        test = np.flatnonzero(~wide & (cos < 0) & _within_touch(self.truck[i], self.truck[j], LARGEST_TRUCK_M))
         wide[test] = _boxes_touch(self.truck[i[test]], self.truck[j[test]], LARGEST_TRUCK_M)
         return close, wide
+
+
+def _within_touch(a: np.ndarray, b: np.ndarray, size: tuple[float, float]) -> np.ndarray:
+    """(P,) whether poses ``a`` and ``b`` (P, 3) are near enough for footprints of ``size`` (with
+    FOOTPRINT_MARGIN_M) to touch: centres within two half-diagonals. Only these need
+    ``_boxes_touch``, which gives False for all others (the slack covers its rounding)."""
+    reach = float(np.hypot(*(np.array(size) + 2 * FOOTPRINT_MARGIN_M))) + 1e-6
+    return np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]) <= reach
 
 
 def _boxes_touch(a: np.ndarray, b: np.ndarray, size: tuple[float, float]) -> np.ndarray:

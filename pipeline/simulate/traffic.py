@@ -59,6 +59,11 @@ WALKER_KERB_M = 1.2
 BOX_LEADER_SPEED = 3.0
 
 
+def _clip(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """``np.clip``'s result without its per-call overhead (~10 us, which a step pays ~12 times)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 @dataclass(frozen=True)
 class DriverRanges:
     """Drivers differ (uniform ranges, drawn per vehicle at its arrival): real traffic mixes
@@ -308,7 +313,7 @@ class Traffic:
     def _index(self, s: np.ndarray, route: np.ndarray) -> np.ndarray:
         """Global route-point index of arc length ``s`` on ``route`` (clamped to the route)."""
         last = self.offset[route + 1] - self.offset[route] - 1
-        return self.offset[route] + np.clip((s / DS).astype(np.int64), 0, last)
+        return self.offset[route] + _clip((s / DS).astype(np.int64), 0, last)
 
     def _rear_distances(self, routes: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(len(routes), N): distance along each given route from ``s`` to the rear of every
@@ -368,7 +373,7 @@ class Traffic:
         s_star = s0 + np.maximum(0.0, veh.v * headway + veh.v * (veh.v - v_lead) / (2 * np.sqrt(a * b)))
         interaction = np.where(np.isfinite(g), (s_star / np.maximum(g, 0.1)) ** 2, 0.0)
         acc = a * (1 - (veh.v / v0) ** 4 - interaction)
-        return np.clip(acc, -8.0, a)
+        return _clip(acc, -8.0, a)
 
     def _walker_distances(self, half: np.ndarray, points: np.ndarray,
                           clearance: float = WALKER_CLEARANCE_M) -> np.ndarray:
@@ -521,9 +526,10 @@ class Traffic:
         with np.errstate(invalid="ignore"):
             d_out = leave - (veh.s - half)[:, None, None]
             live = np.isfinite(enter) & (d_out > 0) & (d_out.transpose(1, 0, 2) > 0)
-        k = np.argmax(live, axis=2)[..., None]
+        k = np.argmax(live, axis=2)
         some = live.any(axis=2)
-        pick = [np.take_along_axis(a, k, axis=2)[..., 0] for a in (enter, leave, prio)]
+        rows, cols = np.ogrid[: len(k), : len(k)]
+        pick = [a[rows, cols, k] for a in (enter, leave, prio)]
         return np.where(some, pick[0], np.nan), np.where(some, pick[1], np.nan), some & pick[2]
 
     def _box_stop_gaps(self, half: np.ndarray, gap: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
@@ -558,8 +564,8 @@ class Traffic:
         lateral = -np.sin(h) * dx + np.cos(h) * dy  # > 0: left of the path
         target = self.rhead[ahead] - np.arctan(lateral / np.maximum(3.0, veh.v))
         beta = (target - veh.psi + np.pi) % (2 * np.pi) - np.pi
-        steer = np.arctan(2.0 * np.tan(np.clip(beta, -1.2, 1.2)))
-        return np.clip(steer, -MAX_STEER, MAX_STEER)
+        steer = np.arctan(2.0 * np.tan(_clip(beta, -1.2, 1.2)))
+        return _clip(steer, -MAX_STEER, MAX_STEER)
 
     def _advance_s(self) -> None:
         """Project positions back onto the route near the predicted arc length."""
@@ -568,7 +574,7 @@ class Traffic:
         window = np.arange(-6, 10)
         cand = base[:, None] + window[None, :]
         n_pts = (self.offset[veh.route + 1] - self.offset[veh.route])[:, None]
-        cand = np.clip(cand, 0, n_pts - 1)
+        cand = _clip(cand, 0, n_pts - 1)
         pts = self.rxy[self.offset[veh.route][:, None] + cand]
         d = np.hypot(pts[..., 0] - veh.x[:, None], pts[..., 1] - veh.y[:, None])
         best = cand[np.arange(len(cand)), np.argmin(d, axis=1)]
@@ -592,7 +598,7 @@ class Traffic:
                 if not driving.any():
                     break
                 target = DRIVERS.speed_factor[1] * self.rspeed[self._index(solo.s, solo.route)]
-                acc = np.clip((target - solo.v) / DT, -IDM.b * 2, DRIVERS.accel[1])
+                acc = _clip((target - solo.v) / DT, -IDM.b * 2, DRIVERS.accel[1])
                 solo.x, solo.y, solo.psi, solo.v = kinematics.step(solo.x, solo.y, solo.psi, solo.v, acc,
                                                                    self._steering(), solo.length / 2)
                 self._advance_s()
@@ -694,7 +700,7 @@ class Traffic:
         # ... nor into the side of a vehicle passing by: distance to its centre line, rear to front.
         ux, uy = np.cos(veh.psi), np.sin(veh.psi)
         dx, dy = nxt[None, :, 0] - veh.x[:, None], nxt[None, :, 1] - veh.y[:, None]  # (N, M)
-        along = np.clip(dx * ux[:, None] + dy * uy[:, None], -half[:, None], half[:, None])
+        along = _clip(dx * ux[:, None] + dy * uy[:, None], -half[:, None], half[:, None])
         side = np.hypot(dx - along * ux[:, None], dy - along * uy[:, None])
         beside = side < (veh.width / 2 + WALKER_KERB_M)[:, None]
         return (((cannot_stop & np.isinf(now_in)) | beside).any(axis=0) & ~clearing).tolist()
