@@ -18,9 +18,10 @@ def cumulative_length(xy: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(seg)])
 
 
-def resample_at(xy: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Points at arc lengths ``s`` along the polyline (clamped to its ends)."""
-    cum = cumulative_length(xy)
+def resample_at(xy: np.ndarray, s: np.ndarray, cum: np.ndarray | None = None) -> np.ndarray:
+    """Points at arc lengths ``s`` along the polyline (clamped to its ends); ``cum``: its
+    ``cumulative_length``, where the caller keeps it (a walker resamples its path every step)."""
+    cum = cumulative_length(xy) if cum is None else cum
     if cum[-1] <= 0.0:
         return np.repeat(xy[:1], len(s), axis=0)
     s = np.clip(s, 0.0, cum[-1])

@@ -27,8 +27,8 @@ from pipeline.errors import InputError
 from pipeline.lanelet_map import LaneletMap
 from pipeline.osm import read_osm, utm_projector
 from pipeline.simulate.mapgen import GENERATED, GENERATED_ORIGIN_UTM, GENERATED_PX_TO_METER, write_generated
-from pipeline.simulate.routes import DS, LARGEST_CAR_M, DrivenPaths, build_conflicts, build_routes
-from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, AgentLog, Traffic, TrafficConfig
+from pipeline.simulate.routes import DS, LARGEST_CAR_M, Conflicts, DrivenPaths, Route, build_conflicts, build_routes
+from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, AgentLog, SoloDrive, Traffic, TrafficConfig
 
 FPS = 25.0
 STEPS_PER_MINUTE = 600
@@ -82,14 +82,32 @@ def _warn(message: str) -> None:
     print(f"warning: {message}", file=sys.stderr)
 
 
-def build_traffic(lmap: LaneletMap, cfg: TrafficConfig, seed: int, warn: Callable[[str], None] = _warn) -> Traffic:
-    """The map's traffic on the routes that a car can drive without leaving the drivable lanelets;
-    each other route (a corner sharper than any car turns, borders that do not join) is dropped
-    with a warning naming its lanelets and where the car left the road."""
+@dataclass(frozen=True)
+class TrafficPlan:
+    """A map's traffic before its first vehicle: the routes a car can drive, their conflict
+    zones and the lone truck's drive on each. No seed enters it, so the recordings of one
+    ``simulate`` share one plan."""
+
+    lmap: LaneletMap
+    cfg: TrafficConfig
+    routes: list[Route]
+    conflicts: Conflicts
+    truck_drive: SoloDrive
+
+    def traffic(self, seed: int) -> Traffic:
+        """A fresh traffic on the plan, its arrivals drawn from ``seed``."""
+        return Traffic(self.lmap, self.routes, self.conflicts, self.cfg, np.random.default_rng(seed),
+                       self.truck_drive)
+
+
+def plan_traffic(lmap: LaneletMap, cfg: TrafficConfig, warn: Callable[[str], None] = _warn) -> TrafficPlan:
+    """The map's traffic plan on the routes that a car can drive without leaving the drivable
+    lanelets; each other route (a corner sharper than any car turns, borders that do not join) is
+    dropped with a warning naming its lanelets and where the car left the road."""
     routes = build_routes(lmap, cfg.speed_limit)
     if not routes:
         raise InputError(lmap.path, "no drivable route from an entry lanelet to an exit lanelet")
-    traffic = Traffic(lmap, routes, build_conflicts(lmap, routes), cfg, np.random.default_rng(seed))
+    traffic = Traffic(lmap, routes, build_conflicts(lmap, routes), cfg, np.random.default_rng(0))
     car = traffic.solo_drive(LARGEST_CAR_M[0])
     for route, metres, s in zip(routes, car.excursion, car.where, strict=True):
         if metres > OFF_ROAD_TOLERANCE_M:
@@ -104,14 +122,19 @@ def build_traffic(lmap: LaneletMap, cfg: TrafficConfig, seed: int, warn: Callabl
     kept = [routes[k] for k in keep]
     driven = DrivenPaths(car=[car.poses[k] for k in keep],
                          truck=[traffic.truck_drive.poses[k] if traffic.truck_route[k] else None for k in keep])
-    conflicts = build_conflicts(lmap, kept, driven)
-    return Traffic(lmap, kept, conflicts, cfg, np.random.default_rng(seed))
+    return TrafficPlan(lmap, cfg, kept, build_conflicts(lmap, kept, driven), traffic.truck_drive.subset(keep))
+
+
+def build_traffic(lmap: LaneletMap, cfg: TrafficConfig, seed: int, warn: Callable[[str], None] = _warn) -> Traffic:
+    """The map's traffic (``plan_traffic``), its arrivals drawn from ``seed``."""
+    return plan_traffic(lmap, cfg, warn).traffic(seed)
 
 
 def simulate_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: int,
-                  warn: Callable[[str], None] = _warn) -> tuple[list[AgentLog], int]:
-    """Run traffic for warm-up + ``minutes``; returns every agent's log and the warm-up steps."""
-    traffic = build_traffic(lmap, cfg, seed, warn)
+                  warn: Callable[[str], None] = _warn, plan: TrafficPlan | None = None) -> tuple[list[AgentLog], int]:
+    """Run traffic for warm-up + ``minutes``; returns every agent's log and the warm-up steps.
+    ``plan``: the map's ``plan_traffic`` for ``cfg``, where the caller has it."""
+    traffic = (plan or plan_traffic(lmap, cfg, warn)).traffic(seed)
     warmup = round(cfg.warmup_s * 10)
     for _ in range(warmup + round(minutes * STEPS_PER_MINUTE)):
         traffic.step()
@@ -119,11 +142,12 @@ def simulate_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: in
 
 
 def recording_logs(lmap: LaneletMap, minutes: float, cfg: TrafficConfig, seed: int, rec_id: int,
-                   warn: Callable[[str], None] = _warn) -> tuple[list[AgentLog], int, np.random.Generator]:
+                   warn: Callable[[str], None] = _warn,
+                   plan: TrafficPlan | None = None) -> tuple[list[AgentLog], int, np.random.Generator]:
     """The traffic of recording ``rec_id`` of ``simulate(..., seed=seed)``: every agent's log,
     the warm-up steps, and the generator that then draws the recording's tracker noise."""
     rng = np.random.default_rng([seed, rec_id])
-    logs, warmup = simulate_logs(lmap, minutes, cfg, int(rng.integers(2**31)), warn)
+    logs, warmup = simulate_logs(lmap, minutes, cfg, int(rng.integers(2**31)), warn, plan)
     return logs, warmup, rng
 
 
@@ -216,11 +240,12 @@ def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, re
     out = Path(out)
     sim_map = place_map(map_spec, out)
     lmap = sim_map.load()
+    plan = plan_traffic(lmap, cfg, warn_once)
     written, n_tracks, n_rows = [], 0, 0
     steps = round(minutes * STEPS_PER_MINUTE)
     for r in range(recordings):
         rec_id = first_recording + r
-        logs, warmup, rng = recording_logs(lmap, minutes, cfg, seed, rec_id, warn_once)
+        logs, warmup, rng = recording_logs(lmap, minutes, cfg, seed, rec_id, warn_once, plan)
         if observe is not None:
             observe(rec_id, logs, lmap)
         tracks = [t for t, _ in to_ind_tracks(logs, warmup, steps, rng)]

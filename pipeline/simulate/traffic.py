@@ -133,6 +133,11 @@ class SoloDrive:
     where: np.ndarray  # (R,) arc length at which it was farthest out
     poses: list[np.ndarray]  # per route (M, 3): x, y, heading as it passed each route point
 
+    def subset(self, keep: np.ndarray) -> SoloDrive:
+        """The drive on the routes ``keep`` (indices, in order): each route's lone vehicle
+        drives alone, so this is what ``solo_drive`` gives on those routes."""
+        return SoloDrive(self.excursion[keep], self.where[keep], [self.poses[k] for k in keep])
+
 
 @dataclass
 class Vehicles:
@@ -202,7 +207,7 @@ class _Pairs:
 
 class Traffic:
     def __init__(self, lmap: LaneletMap, routes: list[Route], conflicts: Conflicts, cfg: TrafficConfig,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator, truck_drive: SoloDrive | None = None) -> None:
         self.routes, self.c, self.cfg, self.rng = routes, conflicts, cfg, rng
         # All route points in one array, so that per-vehicle lookups are single fancy-indexing ops.
         self.offset = np.concatenate([[0], np.cumsum([len(r.s) for r in routes])])
@@ -230,8 +235,9 @@ class Traffic:
         shapely.prepare(self.drivable)
         self.veh = Vehicles()
         #: The largest truck alone on each route: where it can drive without running wide of the
-        #: lanelets (elsewhere its arrival is a car), and the path its footprint sweeps.
-        self.truck_drive = self.solo_drive(LARGEST_TRUCK_M[0])
+        #: lanelets (elsewhere its arrival is a car), and the path its footprint sweeps (given:
+        #: driven before on these routes).
+        self.truck_drive = self.solo_drive(LARGEST_TRUCK_M[0]) if truck_drive is None else truck_drive
         self.truck_route = self.truck_drive.excursion <= OFF_ROAD_TOLERANCE_M
         #: order[i, j] > 0: i goes first at our zone, < 0: j does, 0: undecided; +-2: final turns
         #: of :meth:`_turn_round` (deadlock breaker, inside over outside, car following; kept until
@@ -528,7 +534,8 @@ class Traffic:
             live = np.isfinite(enter) & (d_out > 0) & (d_out.transpose(1, 0, 2) > 0)
         k = np.argmax(live, axis=2)
         some = live.any(axis=2)
-        rows, cols = np.ogrid[: len(k), : len(k)]
+        rows = np.arange(len(k))[:, None]
+        cols = rows.T
         pick = [a[rows, cols, k] for a in (enter, leave, prio)]
         return np.where(some, pick[0], np.nan), np.where(some, pick[1], np.nan), some & pick[2]
 
@@ -671,7 +678,7 @@ class Traffic:
                 w.s += w.speed * DT
             if w.s >= w.cum[-1]:
                 continue
-            p = resample_at(w.path, np.array([w.s, min(w.s + 0.5, w.cum[-1])]))
+            p = resample_at(w.path, np.array([w.s, min(w.s + 0.5, w.cum[-1])]), w.cum)
             w.xy = p[0]
             log = self.logs[w.id]
             log.x.append(float(p[0, 0]))
@@ -687,7 +694,7 @@ class Traffic:
             return [False] * len(self.walkers)
         half = veh.length / 2
         here = np.array([w.xy for w in self.walkers])
-        nxt = np.array([resample_at(w.path, np.array([min(w.s + w.speed * DT, w.cum[-1])]))[0]
+        nxt = np.array([resample_at(w.path, np.array([min(w.s + w.speed * DT, w.cum[-1])]), w.cum)[0]
                         for w in self.walkers])
         # In a path: within the room its vehicle keeps (that vehicle stops for the walker). A
         # walker does not step nearer than WALKER_KERB_M to the path of one that could no longer
