@@ -186,16 +186,9 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route], driven: DrivenPaths |
     """The zones of every route pair, from their points 1 m apart that come near each other:
     centrelines closer than a clearance, or footprints that touch where the vehicles drive
     (``driven``; without it, on the centrelines)."""
-    n = len(routes)
-    shape = (n, n, MAX_CONTACTS)
-    close_zones = [np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(shape, dtype=bool)]
-    wide_zones = [np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(shape, dtype=bool)]
-    ids = sorted({lid for r in routes for lid in r.lanelets})
-    index = {lid: k for k, lid in enumerate(ids)}
-    starts = np.full((n, len(ids)), np.nan)
-    for i, r in enumerate(routes):
-        for lid, s0 in r.lanelet_start.items():
-            starts[i, index[lid]] = s0
+    none = no_conflicts(routes)
+    close_zones = [none.enter, none.leave, none.priority]
+    wide_zones = [none.wide_enter, none.wide_leave, none.wide_priority]
     points = _RoutePoints(routes, driven)
     for a, b, pa, pb, close, wide in points.near_pairs():
         ra, rb = routes[a], routes[b]
@@ -211,7 +204,23 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route], driven: DrivenPaths |
         for zones, near in ((close_zones, close & counted), (wide_zones, wide & counted)):
             for k, (sa, sb) in enumerate(_contacts(ra.s[pa[near]], rb.s[pb[near]])):
                 _set_zone(zones, a, b, k, sa, sb, _priority(lmap, ra, sa.min(), rb, sb.min()))
-    return Conflicts(*close_zones, *wide_zones, starts, index)
+    return Conflicts(*close_zones, *wide_zones, none.lanelet_start, none.lanelet_index)
+
+
+def no_conflicts(routes: list[Route]) -> Conflicts:
+    """The routes' lanelet starts with no zone at all: what lone vehicles need
+    (``Traffic.solo_drive``), which meet no one."""
+    n = len(routes)
+    shape = (n, n, MAX_CONTACTS)
+    ids = sorted({lid for r in routes for lid in r.lanelets})
+    index = {lid: k for k, lid in enumerate(ids)}
+    starts = np.full((n, len(ids)), np.nan)
+    for i, r in enumerate(routes):
+        for lid, s0 in r.lanelet_start.items():
+            starts[i, index[lid]] = s0
+    zones = [np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(shape, dtype=bool)]
+    wide = [np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(shape, dtype=bool)]
+    return Conflicts(*zones, *wide, starts, index)
 
 
 #: m between the route points compared for conflicts.

@@ -27,7 +27,16 @@ from pipeline.errors import InputError
 from pipeline.lanelet_map import LaneletMap
 from pipeline.osm import read_osm, utm_projector
 from pipeline.simulate.mapgen import GENERATED, GENERATED_ORIGIN_UTM, GENERATED_PX_TO_METER, write_generated
-from pipeline.simulate.routes import DS, LARGEST_CAR_M, Conflicts, DrivenPaths, Route, build_conflicts, build_routes
+from pipeline.simulate.routes import (
+    DS,
+    LARGEST_CAR_M,
+    Conflicts,
+    DrivenPaths,
+    Route,
+    build_conflicts,
+    build_routes,
+    no_conflicts,
+)
 from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, AgentLog, SoloDrive, Traffic, TrafficConfig
 
 FPS = 25.0
@@ -107,7 +116,8 @@ def plan_traffic(lmap: LaneletMap, cfg: TrafficConfig, warn: Callable[[str], Non
     routes = build_routes(lmap, cfg.speed_limit)
     if not routes:
         raise InputError(lmap.path, "no drivable route from an entry lanelet to an exit lanelet")
-    traffic = Traffic(lmap, routes, build_conflicts(lmap, routes), cfg, np.random.default_rng(0))
+    # Lone vehicles meet no one: the routes need no zones to be driven alone.
+    traffic = Traffic(lmap, routes, no_conflicts(routes), cfg, np.random.default_rng(0))
     car = traffic.solo_drive(LARGEST_CAR_M[0])
     for route, metres, s in zip(routes, car.excursion, car.where, strict=True):
         if metres > OFF_ROAD_TOLERANCE_M:
