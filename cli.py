@@ -248,6 +248,9 @@ _FIT_NEIGHBOURS = typer.Option(None, "--neighbours", help="StarNet reads the nea
 _FIT_STAR_EDGES = typer.Option(None, "--star-edges", help="StarNet's star graph edges: undirected "
                                "(centre <-> vectors; recipe paper) or directed (vectors -> centre, the "
                                "paper's; recipe cpu).")
+_FIT_SCENE_WTA = typer.Option(None, "--scene-wta", help="Not in the paper: joint models learn this share "
+                              "of their loss with one mode per scene (the index of least summed ADE over its "
+                              "agents, as minJointADE chooses) instead of each agent's own (0: the paper's).")
 _FIT_JOINT_RESIDUAL = typer.Option(None, "--joint-residual/--no-joint-residual",
                                    help="Not in the paper: joint-StarNet adds the Joint MHA's "
                                    "output to z^k_k, starting as the identity (for --init from StarNet).")
@@ -302,6 +305,7 @@ def fit(
                                      "whose name and shape match (joint-StarNet from a StarNet run gets all but "
                                      "the Joint MHA)."),
     joint_residual: bool | None = _FIT_JOINT_RESIDUAL,
+    scene_wta: float | None = _FIT_SCENE_WTA,
 ) -> None:
     """Train a model under a CPU (or wall) budget: Adam, validation every epoch, checkpoints.
 
@@ -312,6 +316,8 @@ def fit(
       starnet fit --data staged --model mlp --out runs/mlp --cpu-budget 10
 
       starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint --cpu-budget 60
+
+      starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint-scene --scene-wta 0.5
 
       starnet fit --data staged --out runs/paper --recipe paper --device cuda
 
@@ -333,7 +339,7 @@ FIT_MODEL_OPTIONS = {name: name for name in ("decoder_state", "map_chunks", "nei
                                              "gru_hidden", "decoder_head")}
 FIT_TRAIN_OPTIONS = {name: name for name in ("epochs", "batch_size", "lr", "schedule", "seed", "max_val_samples",
                                              "context_warmup", "context_warmup_epochs", "context_restart",
-                                             "neighbour_loss")}
+                                             "neighbour_loss", "scene_wta")}
 FIT_TRAIN_OPTIONS |= {"time_budget": "time_budget_min", "cpu_budget": "cpu_budget_min"}
 
 

@@ -108,6 +108,10 @@ class TrainConfig:
     #: co-candidates, so the data needs `sample --joint`) and adds their loss with this weight
     #: (model/neighbour_loss.py; 0: the target alone).
     neighbour_loss: float = 0.0
+    #: Not in the paper: joint models learn this share of their loss with one mode per scene (the
+    #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
+    #: each agent's own best (model/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
+    scene_wta: float = 0.0
 
     def __post_init__(self) -> None:
         if self.schedule not in SCHEDULES:
@@ -116,6 +120,8 @@ class TrainConfig:
             raise InputError("--context-warmup-epochs", f"must be 0 (no cap) or more, not {self.context_warmup_epochs}")
         if self.neighbour_loss < 0:
             raise InputError("--neighbour-loss", f"must be 0 (off) or more, not {self.neighbour_loss}")
+        if not 0 <= self.scene_wta <= 1:
+            raise InputError("--scene-wta", f"must be between 0 (the paper's loss) and 1, not {self.scene_wta}")
 
     def warming_up(self, progress: float, epochs_done: float) -> bool:
         """Whether a step at ``progress`` (0..1 of the run) after ``epochs_done`` epochs (fractional)

@@ -1,5 +1,10 @@
 """L = L_reg + beta * L_class: winner-takes-all displacement of the best mode plus the
-cross-entropy of the mode scores with the best mode as the label."""
+cross-entropy of the mode scores with the best mode as the label.
+
+The best mode is each row's own (the paper's loss, for every model) or, for joint scenes with
+``scene_weight`` (not in the paper), partly the scene's: the one mode index whose summed ADE
+over the scene's agents is least, which is the choice minJointADE makes.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +12,44 @@ import torch
 from torch.nn import functional as F
 
 
-def wta_loss(pred: torch.Tensor, logits: torch.Tensor, gt: torch.Tensor, beta: float = 1.0
-             ) -> tuple[torch.Tensor, dict[str, float]]:
-    err = torch.linalg.vector_norm(pred - gt[:, None], dim=-1)  # (B, m, F)
-    ade = err.mean(dim=-1)
-    best = ade.argmin(dim=1)
-    reg = ade.gather(1, best[:, None]).mean()
-    cls = F.cross_entropy(logits, best)
+def _ade(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """(B, m) mean displacement of each mode of ``pred`` (B, m, F, 2) from ``gt`` (B, F, 2)."""
+    return torch.linalg.vector_norm(pred - gt[:, None], dim=-1).mean(dim=-1)
+
+
+def _wta(ade: torch.Tensor, logits: torch.Tensor, best: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(regression, classification) of the modes ``best`` (B,)."""
+    return ade.gather(1, best[:, None]).mean(), F.cross_entropy(logits, best)
+
+
+def _report(reg: torch.Tensor, cls: torch.Tensor, beta: float) -> tuple[torch.Tensor, dict[str, float]]:
     loss = reg + beta * cls
     return loss, {"loss": float(loss.detach()), "reg": float(reg.detach()), "cls": float(cls.detach())}
+
+
+def wta_loss(pred: torch.Tensor, logits: torch.Tensor, gt: torch.Tensor, beta: float = 1.0
+             ) -> tuple[torch.Tensor, dict[str, float]]:
+    """The paper's loss: each row's best mode (least ADE) regressed and its scores' label."""
+    ade = _ade(pred, gt)
+    return _report(*_wta(ade, logits, ade.argmin(dim=1)), beta)
+
+
+def scene_modes(ade: torch.Tensor, scene: torch.Tensor) -> torch.Tensor:
+    """(R,) for each row, the mode of least ADE summed over the rows of its scene (``scene`` (R,))."""
+    summed = torch.zeros(int(scene.max()) + 1, ade.shape[1], dtype=ade.dtype, device=ade.device)
+    summed.index_add_(0, scene, ade.detach())
+    return summed.argmin(dim=1)[scene]
+
+
+def joint_wta_loss(pred: torch.Tensor, logits: torch.Tensor, gt: torch.Tensor, scene: torch.Tensor,
+                   beta: float = 1.0, scene_weight: float = 0.0) -> tuple[torch.Tensor, dict[str, float]]:
+    """(1 - scene_weight) x the rows' own winner-takes-all loss + scene_weight x the scene's: every
+    row of a scene regresses the scene's mode (``scene_modes``) and learns it as the label, so
+    the modes of one index become one joint future. 0: the paper's loss."""
+    ade = _ade(pred, gt)
+    reg, cls = _wta(ade, logits, ade.argmin(dim=1))
+    if scene_weight > 0:
+        scene_reg, scene_cls = _wta(ade, logits, scene_modes(ade, scene))
+        reg = (1 - scene_weight) * reg + scene_weight * scene_reg
+        cls = (1 - scene_weight) * cls + scene_weight * scene_cls
+    return _report(reg, cls, beta)

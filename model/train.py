@@ -24,7 +24,7 @@ from model.config import ModelConfig, TrainConfig
 from model.curve import draw_training_curve
 from model.data import JointStoreDataset, NeighbourTargets, identity_collate, without_context
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
-from model.losses import wta_loss
+from model.losses import joint_wta_loss, wta_loss
 from model.neighbour_loss import WithNeighbours
 from model.predict import open_split, validate
 from model.registry import JOINT, build_model
@@ -178,6 +178,8 @@ def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfi
         raise InputError(store_dir(data, "train"), f"only {len(train_ds)} samples, fewer than one batch")
     if train_cfg.context_warmup > 0 and model_name in JOINT:
         raise InputError("--context-warmup", "joint models need their context (candidates) from the first step")
+    if train_cfg.scene_wta > 0 and model_name not in JOINT:
+        raise InputError("--scene-wta", f"only joint models predict scenes, not {model_name}")
 
 
 def _check_neighbour_loss(model_name: str, model_cfg: ModelConfig) -> None:
@@ -295,6 +297,8 @@ def _batch_loss(run: _Run, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor
     if run.cfg.neighbour_loss:
         return run.net(batch)
     pred, logits, _ = run.net(batch)
+    if run.cfg.scene_wta:
+        return joint_wta_loss(pred, logits, batch["future"], batch["scene"], run.cfg.beta, run.cfg.scene_wta)
     return wta_loss(pred, logits, batch["future"], run.cfg.beta)
 
 

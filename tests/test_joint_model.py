@@ -21,7 +21,9 @@ from model.joint import JointStarNet, joint_attention_mask
 from model.metrics import joint_metrics
 from model.plot import plot_prediction
 from model.predict import predict
+from model.run import RunConfig
 from model.train import fit
+from pipeline.errors import InputError
 from pipeline.tensor_store import open_store
 from tests.fakes import CHEAP, SMALL
 
@@ -106,6 +108,18 @@ def test_the_mask_changes_what_a_candidate_sees(sim_data: Path) -> None:
     unmasked.load_state_dict(masked.state_dict())
     with torch.no_grad():
         assert not torch.allclose(masked(batch)[0], unmasked(batch)[0])
+
+
+def test_scene_wta_trains_joint_models_and_refuses_single_agent_ones(sim_data: Path, tmp_path: Path) -> None:
+    cfg = TrainConfig(epochs=1, batch_size=8, lr=1e-3, max_val_samples=40, scene_wta=0.5)
+    report = fit(sim_data, tmp_path / "scene", "joint-starnet", CHEAP, cfg)
+    assert report.epochs_run == 1 and np.isfinite(report.best_val["val_minADE"])
+    assert RunConfig.load(tmp_path / "scene").train_config.scene_wta == 0.5
+    with pytest.raises(InputError, match="scene-wta"):
+        fit(sim_data, tmp_path / "single", "starnet", CHEAP, cfg)
+    assert not (tmp_path / "single").exists()
+    with pytest.raises(InputError, match="scene-wta"):
+        TrainConfig(scene_wta=1.5)
 
 
 def test_fit_and_evaluate_joint_starnet(sim_data: Path, tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from model.joint import JointStarNet
-from model.losses import wta_loss
+from model.losses import joint_wta_loss, scene_modes, wta_loss
 from model.metrics import joint_metrics, joint_metrics_by_k, min_ade_fde, miss
 from tests.fakes import SMALL
 
@@ -65,6 +65,40 @@ def test_wta_loss_regresses_the_mode_of_least_ade_and_labels_it() -> None:
     loss.backward()
     assert pred.grad[0, 0].abs().max() == 0 and pred.grad[0, 1].abs().max() > 0  # only the winner is pulled
     assert logits.grad[0, 1] < 0 < logits.grad[0, 0]  # and its score raised
+
+
+def _two_agent_scene() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Agent 0 is best at mode 0 (ADE 0, 1, 5 m), agent 1 at mode 1 (3, 0, 5 m): their summed
+    ADE (3, 1, 10 m) makes mode 1 the scene's. A third row is a scene alone (best at mode 2)."""
+    gt = torch.tensor(_line((30.0, 0.0)), dtype=torch.float32)[None].repeat(3, 1, 1)
+    offsets = torch.tensor([[0.0, 1.0, 5.0], [3.0, 0.0, 5.0], [2.0, 4.0, 0.5]])  # (row, mode) lateral m
+    pred = gt[:, None] + torch.stack([torch.zeros_like(offsets), offsets], dim=-1)[:, :, None, :]
+    return pred.requires_grad_(True), gt, torch.tensor([0, 0, 1])
+
+
+def test_scene_modes_are_the_least_summed_ade_of_each_scene() -> None:
+    pred, gt, scene = _two_agent_scene()
+    ade = torch.linalg.vector_norm(pred - gt[:, None], dim=-1).mean(dim=-1)
+    assert ade.argmin(dim=1).tolist() == [0, 1, 2]  # each row's own
+    assert scene_modes(ade, scene).tolist() == [1, 1, 2]  # the scene's
+
+
+def test_joint_wta_loss_is_the_papers_at_0_and_the_scenes_at_1() -> None:
+    pred, gt, scene = _two_agent_scene()
+    logits = torch.zeros(3, 3, requires_grad=True)
+    paper, _ = wta_loss(pred, logits, gt)
+    torch.testing.assert_close(joint_wta_loss(pred, logits, gt, scene)[0], paper)
+    # Scenes of one row each: the scene's mode is the row's own, whatever the weight.
+    torch.testing.assert_close(joint_wta_loss(pred, logits, gt, torch.arange(3), scene_weight=0.7)[0], paper)
+    loss, info = joint_wta_loss(pred, logits, gt, scene, scene_weight=1.0)
+    assert info["reg"] == pytest.approx((1.0 + 0.0 + 0.5) / 3, abs=1e-6)  # agent 0 at mode 1, not its own 0
+    loss.backward()
+    assert pred.grad[0, 0].abs().max() == 0 and pred.grad[0, 1].abs().max() > 0  # agent 0 pulled to mode 1
+    assert logits.grad[0, 1] < 0 < logits.grad[0, 0]  # and mode 1 is its label
+    half, half_info = joint_wta_loss(pred.detach(), logits.detach(), gt, scene, scene_weight=0.5)
+    full = joint_wta_loss(pred.detach(), logits.detach(), gt, scene, scene_weight=1.0)[0]
+    torch.testing.assert_close(half, 0.5 * paper.detach() + 0.5 * full)
+    assert half_info["loss"] == pytest.approx(float(half), abs=1e-6)
 
 
 def test_joint_scores_are_at_least_the_per_agent_ones() -> None:
