@@ -50,18 +50,28 @@ class JointStarNet(StarNet):
         return self.decode(self.mix(z, batch), w, batch)
 
     def mix(self, z: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The Joint MHA: (R, K', D) local features -> (R, D) z^k_k in the implicit global frame."""
+        """The Joint MHA: (R, K', D) local features -> (R, D) z^k_k in the implicit global frame.
+
+        Only the rows z^k_k of its output are decoded, so only they are computed: each row's
+        query z^k_k attends to the keys its row of the paper's K^2 x K^2 mask
+        (``joint_attention_mask``) allows, agent k's tokens in every frame (or, without the
+        mask, every real token of the scene), as a key padding mask. The same attention as the
+        full masked one, a K-th (K^2-th without the mask) of its queries and no (S, K^2, K^2)
+        mask: the full form took ~12 % of a training step's forward at K = 8.
+        """
         context, scene, cand = batch["context"], batch["scene"], batch["cand"]
         k = context.shape[1]
         s = int(batch["joint_k"].shape[0])
-        tokens = z.new_zeros(s, k, k, z.shape[-1])
+        tokens = z.new_zeros(s, k, k, z.shape[-1])  # (scene, frame, agent, D)
         tokens[scene, cand] = z
         valid = torch.zeros(s, k, k, dtype=torch.bool, device=z.device)
         valid[scene, cand] = context >= 0
-        agent_of = torch.arange(k, device=z.device).expand(s, k, k)  # frame-independent agent order
-        allowed = joint_attention_mask(agent_of, valid, self.cfg.joint_mask)
-        flat = tokens.reshape(s, k * k, -1)
-        mask = (~allowed).repeat_interleave(self.cfg.heads, dim=0)  # True: not allowed
-        out, _ = self.joint(flat, flat, flat, attn_mask=mask, need_weights=False)
-        mixed = out.reshape(s, k, k, -1)[scene, cand, cand]
-        return z[torch.arange(len(cand), device=z.device), cand] + mixed if self.cfg.joint_residual else mixed
+        rows = torch.arange(len(cand), device=z.device)
+        query = z[rows, cand][:, None]  # (R, 1, D): z^k_k
+        if self.cfg.joint_mask:
+            keys, real = tokens[scene, :, cand], valid[scene, :, cand]  # (R, K, D): agent k in every frame
+        else:
+            keys, real = tokens[scene].flatten(1, 2), valid[scene].flatten(1, 2)  # (R, K^2, D)
+        out, _ = self.joint(query, keys, keys, key_padding_mask=~real, need_weights=False)
+        mixed = out[:, 0]
+        return query[:, 0] + mixed if self.cfg.joint_residual else mixed
