@@ -5,7 +5,9 @@ under 20 ms at K = 8), split into the single-agent part (track encoders, star gr
 K frames, linear in K) and the Joint MHA over K^2 tokens (quadratic), and the activation memory a
 training step keeps for backward (bytes of the tensors autograd saves), split the same way. Then
 training throughput per CPU-second of this process: joint-StarNet's agent rows against StarNet's
-samples, same recipe and threads (issue 15's target: joint at least StarNet's).
+samples, same recipe and threads (issue 15's target: joint at least StarNet's); and the same
+joint training with the paper's full K^2 x K^2 Joint MHA (``model.joint.full_mix``) against the
+decoded rows z^k_k only (``JointStarNet.mix``), interleaved in one process.
 
     python benchmarks/joint_cost.py --data STAGED [--threads 1] [--recipe cpu|paper]
 """
@@ -28,7 +30,8 @@ from benchmarks.model_speed import train_rate
 from model.config import RECIPES
 from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset
-from model.joint import JointStarNet
+from model.joint import JointStarNet, full_mix
+from model.losses import wta_loss
 from model.registry import recipe_for
 
 
@@ -85,6 +88,37 @@ def main() -> None:
                                      name, clock=time.process_time)
             print(f"train {name}, {per_step} per batch: {items:.0f} {'scenes' if name != 'starnet' else 'samples'} "
                   f"= {rows:.0f} agent rows per CPU-second")
+        full, fast = joint_mha_forms(ds, recipe_for(RECIPES[args.recipe], "joint-starnet").model, batch,
+                                     args.train_steps)
+        print(f"train joint-starnet, the paper's full K^2 x K^2 Joint MHA against the decoded rows z^k_k only "
+              f"(interleaved): {full:.0f} against {fast:.0f} agent rows per CPU-second")
+
+
+def joint_mha_forms(ds: JointStoreDataset, cfg, batch: int, steps: int) -> tuple[float, float]:
+    """Agent rows per CPU-second of joint-StarNet training steps with ``model.joint.full_mix`` (the
+    paper's K^2 queries) and with ``JointStarNet.mix`` (z^k_k only), alternating round by round on
+    the same batches and model, so that the machine's drift hits both alike (round 0: warm-up)."""
+    torch.manual_seed(0)
+    model = JointStarNet(cfg).train()
+    opt = torch.optim.Adam(model.parameters(), 1e-4)
+    rng = np.random.default_rng(0)
+    batches = [ds.__getitems__(rng.integers(0, len(ds), batch).tolist()) for _ in range(2)]
+    spent, rows = {True: 0.0, False: 0.0}, {True: 0, False: 0}
+    for round_ in range(max(steps // 4, 1) + 1):
+        for full in (True, False):
+            mix = (lambda z, b: full_mix(model, z, b)) if full else model.mix
+            t0 = time.process_time()
+            for b in batches:
+                z, w = model.encode(b, b["context"].clamp(min=0))
+                pred, logits, _ = model.decode(mix(z, b), w, b)
+                loss, _ = wta_loss(pred, logits, b["future"])
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            if round_:
+                spent[full] += time.process_time() - t0
+                rows[full] += sum(len(b["future"]) for b in batches)
+    return rows[True] / spent[True], rows[False] / spent[False]
 
 
 def measure(model: JointStarNet, b: dict[str, torch.Tensor], reps: int) -> tuple[float, ...]:

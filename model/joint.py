@@ -75,3 +75,21 @@ class JointStarNet(StarNet):
         out, _ = self.joint(query, keys, keys, key_padding_mask=~real, need_weights=False)
         mixed = out[:, 0]
         return query[:, 0] + mixed if self.cfg.joint_residual else mixed
+
+
+def full_mix(model: JointStarNet, z: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The Joint MHA as the paper draws it (Figure 4): all K^2 tokens of each scene as queries
+    under the (S, K^2, K^2) mask of ``joint_attention_mask``, then the rows z^k_k selected. The
+    reference that ``JointStarNet.mix`` is tested and timed against (benchmarks/joint_cost.py)."""
+    context, scene, cand = batch["context"], batch["scene"], batch["cand"]
+    k, s = context.shape[1], int(batch["joint_k"].shape[0])
+    tokens = z.new_zeros(s, k, k, z.shape[-1])
+    tokens[scene, cand] = z
+    valid = torch.zeros(s, k, k, dtype=torch.bool, device=z.device)
+    valid[scene, cand] = context >= 0
+    allowed = joint_attention_mask(torch.arange(k, device=z.device).expand(s, k, k), valid, model.cfg.joint_mask)
+    flat = tokens.reshape(s, k * k, -1)
+    mask = (~allowed).repeat_interleave(model.cfg.heads, dim=0)  # True: not allowed
+    out, _ = model.joint(flat, flat, flat, attn_mask=mask, need_weights=False)
+    mixed = out.reshape(s, k, k, -1)[scene, cand, cand]
+    return z[torch.arange(len(cand), device=z.device), cand] + mixed if model.cfg.joint_residual else mixed

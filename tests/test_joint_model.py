@@ -17,7 +17,7 @@ import torch
 from model.config import TrainConfig
 from model.data import JointStoreDataset, StoreDataset
 from model.evaluate import evaluate_joint_run, evaluate_run, evaluate_table
-from model.joint import JointStarNet, joint_attention_mask
+from model.joint import JointStarNet, full_mix, joint_attention_mask
 from model.metrics import joint_metrics
 from model.plot import plot_prediction
 from model.predict import predict
@@ -55,23 +55,6 @@ def test_padding_tokens_attend_only_to_themselves() -> None:
     assert torch.equal(allowed[~real][:, ~real], torch.eye(int((~real).sum()), dtype=torch.bool))
 
 
-def _full_mix(model: JointStarNet, z: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-    """The paper's Joint MHA as first written: all K^2 tokens of each scene as queries under the
-    (S, K^2, K^2) mask of ``joint_attention_mask``, then the rows z^k_k selected."""
-    context, scene, cand = batch["context"], batch["scene"], batch["cand"]
-    k, s = context.shape[1], int(batch["joint_k"].shape[0])
-    tokens = z.new_zeros(s, k, k, z.shape[-1])
-    tokens[scene, cand] = z
-    valid = torch.zeros(s, k, k, dtype=torch.bool)
-    valid[scene, cand] = context >= 0
-    allowed = joint_attention_mask(torch.arange(k).expand(s, k, k), valid, model.cfg.joint_mask)
-    flat = tokens.reshape(s, k * k, -1)
-    mask = (~allowed).repeat_interleave(model.cfg.heads, dim=0)
-    out, _ = model.joint(flat, flat, flat, attn_mask=mask, need_weights=False)
-    mixed = out.reshape(s, k, k, -1)[scene, cand, cand]
-    return z[torch.arange(len(cand)), cand] + mixed if model.cfg.joint_residual else mixed
-
-
 @pytest.mark.parametrize(("masked", "residual"), [(True, False), (False, False), (True, True)])
 def test_mix_computes_the_full_masked_attentions_rows_z_kk(sim_data: Path, masked: bool, residual: bool) -> None:
     """mix computes only the queries z^k_k: exactly the rows the full K^2 x K^2 form decodes, on
@@ -83,7 +66,7 @@ def test_mix_computes_the_full_masked_attentions_rows_z_kk(sim_data: Path, maske
     torch.nn.init.normal_(model.joint.out_proj.weight, std=0.1)  # the residual form's zeros would hide it
     with torch.no_grad():
         z, _ = model.encode(batch, batch["context"].clamp(min=0))
-        torch.testing.assert_close(model.mix(z, batch), _full_mix(model, z, batch), atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(model.mix(z, batch), full_mix(model, z, batch), atol=1e-5, rtol=1e-5)
 
 
 def _scenes(ds: JointStoreDataset, ks: list[int]) -> list[int]:
