@@ -35,6 +35,18 @@ def joint_attention_mask(agent_of: torch.Tensor, valid: torch.Tensor, masked: bo
     return allowed | (eye & ~real[:, :, None])
 
 
+def scene_tokens(z: torch.Tensor, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The rows' local features (R, K', D) as each scene's tokens (S, K, K, D), indexed (scene,
+    frame, agent), and which are real (S, K, K)."""
+    context, scene, cand = batch["context"], batch["scene"], batch["cand"]
+    k, s = context.shape[1], int(batch["joint_k"].shape[0])
+    tokens = z.new_zeros(s, k, k, z.shape[-1])
+    tokens[scene, cand] = z
+    valid = torch.zeros(s, k, k, dtype=torch.bool, device=z.device)
+    valid[scene, cand] = context >= 0
+    return tokens, valid
+
+
 class JointStarNet(StarNet):
     """Per-row outputs like StarNet: each candidate's modes in its own frame."""
 
@@ -59,13 +71,8 @@ class JointStarNet(StarNet):
         full masked one, a K-th (K^2-th without the mask) of its queries and no (S, K^2, K^2)
         mask: the full form took ~12 % of a training step's forward at K = 8.
         """
-        context, scene, cand = batch["context"], batch["scene"], batch["cand"]
-        k = context.shape[1]
-        s = int(batch["joint_k"].shape[0])
-        tokens = z.new_zeros(s, k, k, z.shape[-1])  # (scene, frame, agent, D)
-        tokens[scene, cand] = z
-        valid = torch.zeros(s, k, k, dtype=torch.bool, device=z.device)
-        valid[scene, cand] = context >= 0
+        scene, cand = batch["scene"], batch["cand"]
+        tokens, valid = scene_tokens(z, batch)
         rows = torch.arange(len(cand), device=z.device)
         query = z[rows, cand][:, None]  # (R, 1, D): z^k_k
         if self.cfg.joint_mask:
@@ -81,12 +88,9 @@ def full_mix(model: JointStarNet, z: torch.Tensor, batch: dict[str, torch.Tensor
     """The Joint MHA as the paper draws it (Figure 4): all K^2 tokens of each scene as queries
     under the (S, K^2, K^2) mask of ``joint_attention_mask``, then the rows z^k_k selected. The
     reference that ``JointStarNet.mix`` is tested and timed against (benchmarks/joint_cost.py)."""
-    context, scene, cand = batch["context"], batch["scene"], batch["cand"]
-    k, s = context.shape[1], int(batch["joint_k"].shape[0])
-    tokens = z.new_zeros(s, k, k, z.shape[-1])
-    tokens[scene, cand] = z
-    valid = torch.zeros(s, k, k, dtype=torch.bool, device=z.device)
-    valid[scene, cand] = context >= 0
+    scene, cand = batch["scene"], batch["cand"]
+    tokens, valid = scene_tokens(z, batch)
+    s, k = valid.shape[:2]
     allowed = joint_attention_mask(torch.arange(k, device=z.device).expand(s, k, k), valid, model.cfg.joint_mask)
     flat = tokens.reshape(s, k * k, -1)
     mask = (~allowed).repeat_interleave(model.cfg.heads, dim=0)  # True: not allowed

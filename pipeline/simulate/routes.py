@@ -189,7 +189,7 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route], driven: DrivenPaths |
     none = no_conflicts(routes)
     close_zones = [none.enter, none.leave, none.priority]
     wide_zones = [none.wide_enter, none.wide_leave, none.wide_priority]
-    points = _RoutePoints(routes, driven)
+    points = _RoutePoints(routes, driven, none.lanelet_index)
     for a, b, pa, pb, close, wide in points.near_pairs():
         ra, rb = routes[a], routes[b]
         shared = set(ra.lanelets) & set(rb.lanelets)
@@ -234,7 +234,7 @@ class _RoutePoints:
     """Every route's points ``CONFLICT_STEP_M`` apart in one array, with the largest car's and
     truck's poses at each, and the pairs of them on different routes within ``CONFLICT_REACH_M``."""
 
-    def __init__(self, routes: list[Route], driven: DrivenPaths | None) -> None:
+    def __init__(self, routes: list[Route], driven: DrivenPaths | None, column: dict[int, int]) -> None:
         self.step = max(1, round(CONFLICT_STEP_M / DS))
         picked = [np.arange(0, len(r.s), self.step) for r in routes]
         self.route = np.concatenate([np.full(len(k), r) for r, k in enumerate(picked)])
@@ -250,11 +250,9 @@ class _RoutePoints:
 
         self.car = at_points(driven.car if driven else None)  # (P, 3)
         self.truck = at_points(driven.truck if driven else None)
-        # Which lanelet each point lies on, and which lanelets each route uses (to tell the
-        # points two routes share from the free ones, see near_pairs).
-        ids = sorted({lid for r in routes for lid in r.lanelets})
-        column = {lid: k for k, lid in enumerate(ids)}
-        self.uses = np.zeros((len(routes), len(ids)), dtype=bool)
+        # Which lanelet each point lies on (``column``: the Conflicts' lanelet index), and which
+        # lanelets each route uses (to tell the points two routes share from the free ones).
+        self.uses = np.zeros((len(routes), len(column)), dtype=bool)
         lane = []
         for r, (route, k) in enumerate(zip(routes, picked, strict=True)):
             cols = np.array([column[lid] for lid in route.lanelets])
