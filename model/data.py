@@ -142,6 +142,26 @@ def without_context(batch: Batch) -> Batch:
                     "map": batch["map"][:, :1], "map_mask": torch.zeros_like(map_mask)}
 
 
+class TargetOnlyDataset(Dataset):
+    """A single-agent dataset whose batches are cut to the target's own past (:func:`without_context`).
+
+    Why: while a context warm-up lasts, a StarNet with ``context_residual`` adds exactly 0 for
+    its context (the MHA's output projection is still zero), so its BatchNorm statistics and
+    validation must come from target-only batches, as its training steps do, at the same
+    fraction of the cost.
+    """
+
+    def __init__(self, ds: StoreDataset) -> None:
+        self.ds = ds
+        self.meta, self.arrays = ds.meta, ds.arrays
+
+    def __len__(self) -> int:
+        return len(self.ds)
+
+    def __getitems__(self, indices: list[int]) -> Batch:
+        return without_context(self.ds.__getitems__(indices))
+
+
 def identity_collate(batch: Batch) -> Batch:
     """DataLoader collate for batches that ``__getitems__`` already assembled."""
     return batch

@@ -22,13 +22,14 @@ from torch.utils.data import DataLoader, Dataset
 
 from model.config import ModelConfig, TrainConfig
 from model.curve import draw_training_curve
-from model.data import JointStoreDataset, NeighbourTargets, identity_collate, without_context
+from model.data import JointStoreDataset, NeighbourTargets, TargetOnlyDataset, identity_collate, without_context
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
 from model.losses import joint_wta_loss, wta_loss
 from model.neighbour_loss import WithNeighbours
 from model.predict import open_split, validate
 from model.registry import JOINT, build_model
 from model.run import RunConfig, load_checkpoint, save_checkpoint, warm_start
+from model.starnet import StarNet
 from pipeline.errors import InputError
 from pipeline.lock import folder_lock
 from pipeline.progress import console, labelled, progress_bar
@@ -361,7 +362,8 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
                best: _Best, clock: _Clock, board) -> None:
     """Fresh BatchNorm statistics, validation, the plateau rule, best.pt and last.pt, the log row."""
     cfg = run.cfg
-    refresh_batchnorm(run.model, run.train_ds, max(cfg.batch_size, 32), seed=cfg.seed * 1000 + epoch)
+    train_ds, val_ds = _end_of_epoch_sets(run, val_ds)
+    refresh_batchnorm(run.model, train_ds, max(cfg.batch_size, 32), seed=cfg.seed * 1000 + epoch)
     # Every rank validates the same subset with the same weights, so plateau decisions agree.
     improved = val_ds is None
     if val_ds is not None:
@@ -381,6 +383,20 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
                          "best_epoch": best.epoch, "rng": torch.get_rng_state(), "spent_s": clock.wall_s(),
                          "cpu_s": clock.cpu_s(), "context_start": run.context_start}, out / "last.pt")
         _log_epoch(out, row, board)
+
+
+def _end_of_epoch_sets(run: _Run, val_ds: Dataset | None) -> tuple[Dataset, Dataset | None]:
+    """The train and val datasets that refresh BatchNorm and validate at an epoch's end.
+
+    While the context warm-up of a StarNet with ``context_residual`` lasts (no step with context
+    yet), its context adds exactly 0, so target-only batches give the same predictions at a
+    fraction of the cost, with the BatchNorm statistics of the batches it trained on: the shared
+    track encoder's would otherwise be estimated over the neighbours' tracks too.
+    """
+    warming = run.context_start is None and run.cfg.context_warmup > 0
+    if not (warming and run.model_cfg.context_residual and isinstance(run.model, StarNet)):
+        return run.train_ds, val_ds
+    return TargetOnlyDataset(run.train_ds), None if val_ds is None else TargetOnlyDataset(val_ds)
 
 
 def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,

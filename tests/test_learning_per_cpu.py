@@ -209,6 +209,49 @@ def test_context_warmup_ends_at_its_share_or_its_epoch_cap(sim_data: Path, tmp_p
     assert len(steps) == 3 and len(masked_steps) == steps[0]
 
 
+def test_warmup_epochs_refresh_and_validate_on_the_targets_own_past(sim_data: Path, tmp_path: Path,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    import copy
+
+    import model.train as train
+
+    seen: list[tuple[str, str]] = []
+    warm_models: list[torch.nn.Module] = []
+    refresh, validate = train.refresh_batchnorm, train.validate
+
+    def spy_refresh(model, ds, *args, **kwargs):
+        seen.append(("bn", type(ds).__name__))
+        if isinstance(ds, train.TargetOnlyDataset):
+            warm_models.append(copy.deepcopy(model))
+        refresh(model, ds, *args, **kwargs)
+
+    monkeypatch.setattr(train, "refresh_batchnorm", spy_refresh)
+    monkeypatch.setattr(train, "validate",
+                        lambda model, ds, *a: seen.append(("val", type(ds).__name__)) or validate(model, ds, *a))
+    cfg = TrainConfig(epochs=2, batch_size=16, lr=1e-3, schedule="cosine", context_warmup=1.0,
+                      context_warmup_epochs=1)
+    residual = replace(CHEAP, context_residual=True)
+    fit(sim_data, tmp_path / "residual", "starnet", residual, cfg)
+    assert seen == [("bn", "TargetOnlyDataset"), ("val", "TargetOnlyDataset"),
+                    ("bn", "StoreDataset"), ("val", "StoreDataset")]
+    # The shortcut changes the cost only: after the warm-up epoch, the whole batches give the same
+    # BatchNorm statistics and the same validation as the target-only ones.
+    train_ds, val_ds = StoreDataset(sim_data / "store" / "train"), StoreDataset(sim_data / "store" / "val")
+    idx = np.arange(len(val_ds))
+    answers = []
+    for ds_train, ds_val in ((train_ds, val_ds), (train.TargetOnlyDataset(train_ds), train.TargetOnlyDataset(val_ds))):
+        model = copy.deepcopy(warm_models[0])
+        refresh(model, ds_train, 32, seed=5)
+        answers.append((validate(model, ds_val, idx, "cpu"), model.state_dict()))
+    assert answers[0][0] == pytest.approx(answers[1][0], abs=1e-6)
+    for k, v in answers[0][1].items():
+        torch.testing.assert_close(v, answers[1][1][k], rtol=0, atol=1e-6)
+    # Without the residual the context is read from the first step: the whole batches throughout.
+    seen.clear()
+    fit(sim_data, tmp_path / "plain", "starnet", CHEAP, cfg)
+    assert {ds for _, ds in seen} == {"StoreDataset"}
+
+
 def test_context_restart_gives_the_context_modules_a_fresh_cosine(sim_data: Path, tmp_path: Path,
                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     import model.train as train
