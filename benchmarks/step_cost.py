@@ -7,6 +7,7 @@ context warm-up's cut batch, the map-less `mlp` baseline, and the decoder's shar
 
     python benchmarks/step_cost.py --data STAGED                 # the shared INTERACTION store
     python benchmarks/step_cost.py --data STAGED --only decoder  # the decoder variants alone
+    python benchmarks/step_cost.py --data STAGED --epoch-end     # a warm-up epoch's end, both ways
 """
 
 from __future__ import annotations
@@ -23,10 +24,11 @@ import numpy as np
 import torch
 
 from model.config import RECIPES, SIZES
-from model.data import StoreDataset, without_context
+from model.data import StoreDataset, TargetOnlyDataset, without_context
 from model.losses import wta_loss
+from model.predict import validate
 from model.registry import build_model
-from model.train import make_optimizer
+from model.train import make_optimizer, refresh_batchnorm, val_indices
 
 BASE = replace(SIZES["fast"], decoder_state=True)
 #: label -> (model name, config, batch transform)
@@ -84,14 +86,42 @@ def step_ms(name: str, cfg, cut, batches: list[dict]) -> float:
     return 1000 * (time.process_time() - t) / (len(batches) - 1)
 
 
+def epoch_end_s(data: Path, repeats: int) -> None:
+    """CPU seconds of what ends a warm-up epoch of the cpu recipe (the BatchNorm refresh over 100
+    batches of 64 and validation on the 3,000-sample subset) on whole and on target-only batches,
+    interleaved; the residual StarNet's context adds 0 until its first step with context, so the
+    two give the same answers."""
+    recipe = RECIPES["cpu"]
+    train_ds, val_ds = StoreDataset(data / "store" / "train"), StoreDataset(data / "store" / "val")
+    idx = val_indices(len(val_ds), recipe.train.max_val_samples, 0)
+    torch.manual_seed(0)
+    model = build_model("starnet", recipe.model)
+    print("| end of a warm-up epoch | BatchNorm refresh (CPU s) | validation (CPU s) | minFDE3 |")
+    print("|---|---|---|---|")
+    for r in range(repeats):
+        for label, wrap in (("whole batches (before)", lambda ds: ds), ("target-only batches", TargetOnlyDataset)):
+            t = time.process_time()
+            refresh_batchnorm(model, wrap(train_ds), recipe.train.batch_size, seed=r)
+            t_bn = time.process_time() - t
+            t = time.process_time()
+            val = validate(model, wrap(val_ds), idx, "cpu")
+            print(f"| {label} | {t_bn:.2f} | {time.process_time() - t:.2f} | {val['minFDE']:.4f} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, required=True, help="staged data with a train tensor store")
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--steps", type=int, default=6, help="timed steps per variant (after one warm-up step)")
     ap.add_argument("--only", default="", help="run the variants whose label contains this text (default: all)")
+    ap.add_argument("--epoch-end", action="store_true",
+                    help="time a warm-up epoch's BatchNorm refresh and validation instead of the steps")
+    ap.add_argument("--repeats", type=int, default=2, help="with --epoch-end: rounds of both forms")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.epoch_end:
+        epoch_end_s(args.data, args.repeats)
+        return
     ds = StoreDataset(args.data / "store" / "train")
     rng = np.random.default_rng(0)
     batches = [ds.__getitems__(sorted(rng.integers(0, len(ds), args.batch_size).tolist()))

@@ -75,7 +75,8 @@ def refresh_batchnorm(model: torch.nn.Module, ds: Dataset, batch_size: int, batc
     model.eval()
 
 
-def _val_indices(n: int, cap: int, seed: int) -> np.ndarray:
+def val_indices(n: int, cap: int, seed: int) -> np.ndarray:
+    """The validation subset of a split of ``n`` samples: ``cap`` of them drawn with ``seed``, sorted (0: all)."""
     if cap <= 0 or cap >= n:
         return np.arange(n)
     return np.sort(np.random.default_rng(seed).choice(n, cap, replace=False))
@@ -412,7 +413,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
     clock.budget, clock.cpu_budget = train_cfg.time_budget_min * 60.0, train_cfg.cpu_budget_min * 60.0
     run.done_steps = start_epoch * run.steps_per_epoch
     _write_config(run, out, data, model_name, _initialise(run, out, init, fresh=start_epoch == 0))
-    val_idx = _val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
+    val_idx = val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
     board = _tensorboard(out) if world.main else None
     # A run resumed after its budget was spent has nothing left to do (and must not train a step).
     spent_already = start_epoch > 0 and clock.used() >= 1.0
