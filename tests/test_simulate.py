@@ -29,6 +29,7 @@ from pipeline.simulate.run import (
     build_traffic,
     default_config,
     place_map,
+    plan_traffic,
     recording_logs,
     simulate,
     simulate_logs,
@@ -385,3 +386,28 @@ def test_walkers_and_vehicles_keep_apart_on_a_real_map(ind_maps: Path, tmp_path:
     assert len(walkers) > 40
     assert r.min_walker_gap > 0.25
     assert any(0.0 in g.v for g in walkers)  # some walker did wait
+
+
+def test_a_walker_appears_only_where_no_vehicle_blocks_its_start(ind_maps: Path, tmp_path: Path) -> None:
+    """On Frankenburg (recording 0 of seed 4, default demand) a pedestrian appeared at the start of
+    its walk 0.02 m from a car's front corner, in the path of a car that could no longer stop: the
+    car stood and the walker walked through it (0.00 m). An arrival now waits until its start is
+    clear, in the order drawn."""
+    osm = str(ind_maps / "02_frankenburg" / "location2.osm")
+    lmap = place_map(osm, tmp_path).load()
+    traffic = plan_traffic(lmap, default_config(osm), lambda m: None).traffic(4)
+    while len(traffic.veh) < 3:
+        traffic.step()
+    veh = traffic.veh
+    normal = np.array([-np.sin(veh.psi[0]), np.cos(veh.psi[0])])
+    beside = np.array([veh.x[0], veh.y[0]]) + (veh.width[0] / 2 + 0.5) * normal
+    far = beside + 1000.0
+    assert traffic._start_blocked(np.stack([beside, far])).tolist() == [True, False]
+    walkers, drawn = len(traffic.walkers), len(traffic.arriving)
+    traffic.arriving.append(("pedestrian", np.stack([beside, beside + 5 * normal]), 1.2))
+    traffic._spawn_walkers(-1.0)  # before any scheduled arrival: only the waiting ones
+    assert len(traffic.walkers) == walkers and len(traffic.arriving) == drawn + 1
+    veh.x = veh.x + 1000.0  # every vehicle gone from the start
+    traffic._spawn_walkers(-1.0)
+    assert len(traffic.walkers) == walkers + drawn + 1 and not traffic.arriving
+    assert np.allclose(traffic.walkers[-1].xy, beside)

@@ -245,6 +245,8 @@ class Traffic:
         self.order = np.zeros((0, 0), dtype=np.int8)
         self.logs: dict[int, AgentLog] = {}
         self.walkers: list[Walker] = []
+        #: Walkers drawn but not yet out: (kind, path, speed), waiting for their start to clear.
+        self.arriving: list[tuple[str, np.ndarray, float]] = []
         self.step_index = 0
         self._next_id = 0
 
@@ -655,6 +657,9 @@ class Traffic:
 
     # ---------------------------------------------------------------- pedestrians and bicycles
     def _spawn_walkers(self, t: float) -> None:
+        """Walkers arrive at the rates of the config; one whose start a vehicle blocks (its
+        footprint beside the start, or its path there and too fast to stop) arrives once it is
+        clear, in the order drawn."""
         for kind, attr, rate, speed in (("pedestrian", "next_walker", self.cfg.pedestrians_per_minute, (1.0, 1.6)),
                                         ("bicycle", "next_bike", self.cfg.bicycles_per_minute, (3.0, 5.0))):
             if t < getattr(self, attr):
@@ -663,9 +668,44 @@ class Traffic:
             path = self.walks[int(self.rng.integers(len(self.walks)))]
             if self.rng.random() < 0.5:
                 path = path[::-1]
+            self.arriving.append((kind, path, self.rng.uniform(*speed)))
+        if not self.arriving:
+            return
+        blocked = self._start_blocked(np.array([path[0] for _, path, _ in self.arriving]))
+        waiting = []
+        for (kind, path, speed), block in zip(self.arriving, blocked, strict=True):
+            if block:
+                waiting.append((kind, path, speed))
+                continue
             length, width = (0.5, 0.5) if kind == "pedestrian" else (1.8, 0.6)
             vid = self._new_agent(kind, length, width)
-            self.walkers.append(Walker(vid, path, cumulative_length(path), self.rng.uniform(*speed), xy=path[0]))
+            self.walkers.append(Walker(vid, path, cumulative_length(path), speed, xy=path[0]))
+        self.arriving = waiting
+
+    def _start_blocked(self, starts: np.ndarray) -> np.ndarray:
+        """(M,) whether a walker may not appear at each start point (M, 2) now: a vehicle's side
+        is within WALKER_KERB_M of it, or its path comes that near and it could no longer stop."""
+        veh = self.veh
+        if not len(veh):
+            return np.zeros(len(starts), dtype=bool)
+        in_path = self._walker_distances(veh.length / 2, starts, WALKER_KERB_M) < self._stopping_m()[:, None]
+        return (in_path | self._beside(starts)).any(axis=0)
+
+    def _stopping_m(self) -> np.ndarray:
+        """(N,) how far ahead of its front a vehicle needs a walker's path clear: its comfortable
+        stopping distance, the room it keeps, and 1 m."""
+        return self.veh.v**2 / (2 * COMFORT_DECEL) + WALKER_STOP_M + 1.0
+
+    def _beside(self, points: np.ndarray) -> np.ndarray:
+        """(N, M) whether each point (M, 2) is within WALKER_KERB_M of a vehicle's side: its
+        distance to the vehicle's centre line, rear to front."""
+        veh = self.veh
+        half = veh.length / 2
+        ux, uy = np.cos(veh.psi), np.sin(veh.psi)
+        dx, dy = points[None, :, 0] - veh.x[:, None], points[None, :, 1] - veh.y[:, None]  # (N, M)
+        along = _clip(dx * ux[:, None] + dy * uy[:, None], -half[:, None], half[:, None])
+        side = np.hypot(dx - along * ux[:, None], dy - along * uy[:, None])
+        return side < (veh.width / 2 + WALKER_KERB_M)[:, None]
 
     def _move_walkers(self) -> None:
         """Advance each walker along its path, except one whose next step would put it in the path
@@ -701,16 +741,11 @@ class Traffic:
         # stop, and one already in the path of such a vehicle walks on out of it, whatever else
         # passes: standing there would be the collision.
         now_in, next_in = self._walker_distances(half, here), self._walker_distances(half, nxt, WALKER_KERB_M)
-        stopping = (veh.v**2 / (2 * COMFORT_DECEL) + WALKER_STOP_M + 1.0)[:, None]
+        stopping = self._stopping_m()[:, None]
         cannot_stop = next_in < stopping
         clearing = (now_in < stopping).any(axis=0)
-        # ... nor into the side of a vehicle passing by: distance to its centre line, rear to front.
-        ux, uy = np.cos(veh.psi), np.sin(veh.psi)
-        dx, dy = nxt[None, :, 0] - veh.x[:, None], nxt[None, :, 1] - veh.y[:, None]  # (N, M)
-        along = _clip(dx * ux[:, None] + dy * uy[:, None], -half[:, None], half[:, None])
-        side = np.hypot(dx - along * ux[:, None], dy - along * uy[:, None])
-        beside = side < (veh.width / 2 + WALKER_KERB_M)[:, None]
-        return (((cannot_stop & np.isinf(now_in)) | beside).any(axis=0) & ~clearing).tolist()
+        # ... nor into the side of a vehicle passing by.
+        return (((cannot_stop & np.isinf(now_in)) | self._beside(nxt)).any(axis=0) & ~clearing).tolist()
 
 
 def junction_boxes(enter: np.ndarray, leave: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
