@@ -146,9 +146,9 @@ class TargetOnlyDataset(Dataset):
     """A single-agent dataset whose batches are cut to the target's own past (:func:`without_context`).
 
     Why: while a context warm-up lasts, a StarNet with ``context_residual`` adds exactly 0 for
-    its context (the MHA's output projection is still zero), so its BatchNorm statistics and
-    validation must come from target-only batches, as its training steps do, at the same
-    fraction of the cost.
+    its context (the MHA's output projection is still zero), so its BatchNorm refresh and its
+    validation give the same answers on target-only batches, as its training steps use, at the
+    same fraction of the cost.
     """
 
     def __init__(self, ds: StoreDataset) -> None:

@@ -390,9 +390,8 @@ def _end_of_epoch_sets(run: _Run, val_ds: Dataset | None) -> tuple[Dataset, Data
     """The train and val datasets that refresh BatchNorm and validate at an epoch's end.
 
     While the context warm-up of a StarNet with ``context_residual`` lasts (no step with context
-    yet), its context adds exactly 0, so target-only batches give the same predictions at a
-    fraction of the cost, with the BatchNorm statistics of the batches it trained on: the shared
-    track encoder's would otherwise be estimated over the neighbours' tracks too.
+    yet), its context adds exactly 0, so target-only batches give the same statistics and the
+    same predictions at a fraction of the cost (benchmarks/step_cost.py --epoch-end).
     """
     warming = run.context_start is None and run.cfg.context_warmup > 0
     if not (warming and run.model_cfg.context_residual and isinstance(run.model, StarNet)):
