@@ -671,7 +671,7 @@ class Traffic:
             self.arriving.append((kind, path, self.rng.uniform(*speed)))
         if not self.arriving:
             return
-        blocked = self._start_blocked(np.array([path[0] for _, path, _ in self.arriving]))
+        blocked = self._start_blocked(np.array([walk[0] for _, walk, _ in self.arriving]))
         waiting = []
         for (kind, path, speed), block in zip(self.arriving, blocked, strict=True):
             if block:
