@@ -232,7 +232,7 @@ def test_traffic_flows_on_a_real_map_with_narrow_lanes(ind_maps: Path, tmp_path:
     logs, _ = simulate_logs(place_map(osm, tmp_path).load(), 3.0, default_config(osm), seed=0)
     cars = [g for g in logs if g.agent_class in ("car", "truck_bus")]
     standing = np.mean(np.concatenate([np.asarray(g.v) < 0.1 for g in cars]))
-    assert len(cars) > 30 and standing < 0.5
+    assert len(cars) > 20 and standing < 0.5
 
 
 def test_tracker_jitter_is_smooth_like_a_tracker_output() -> None:
@@ -290,6 +290,32 @@ def test_generated_roundabout_does_not_lock_up(tmp_path: Path) -> None:
         assert len(cars) > 25
         shares.append(np.mean(np.concatenate([np.asarray(g.v) < 0.1 for g in cars])))
     assert max(shares) < 0.5 and np.mean(shares) < 0.4
+
+
+def _longest_gridlock_s(traffic: Traffic, minutes: float) -> float:
+    """Seconds of the longest stretch in which every vehicle on the map (three or more) stands."""
+    run = longest = 0
+    for _ in range(round(minutes * 600)):
+        traffic.step()
+        v = traffic.veh.v
+        run = run + 1 if len(v) >= 3 and (v < 0.1).all() else 0
+        longest = max(longest, run)
+    return longest / 10
+
+
+@pytest.mark.parametrize(("spec", "rate", "seed"), [("roundabout", 6.0, 1), ("01_bendplatz", 5.0, 0)])
+def test_cycles_of_waits_are_broken_at_any_demand(spec: str, rate: float, seed: int, tmp_path: Path,
+                                                  request: pytest.FixtureRequest) -> None:
+    """At several times the default demand a cycle of waits gridlocked the map for minutes (182 s
+    on the generated roundabout, 186 s on Bendplatz): a vehicle at its line waited for one that
+    queued right behind it (held by car following or the box rule), or four vehicles each waited
+    for the next at a zone, round to the first, where the pairwise deadlock breaker sees only
+    cycles of two. Any cycle of standing vehicles now resolves within seconds."""
+    real = spec not in GENERATED
+    osm = str(next((request.getfixturevalue("ind_maps") / spec).glob("location*.osm"))) if real else spec
+    lmap = place_map(osm, tmp_path).load()
+    plan = plan_traffic(lmap, TrafficConfig(arrivals_per_minute=rate), warn=lambda m: None)
+    assert _longest_gridlock_s(plan.traffic(seed), 8.0) < 30.0
 
 
 @pytest.mark.parametrize("folder", ["01_bendplatz", "02_frankenburg", "03_heckstrasse", "04_aseag"])

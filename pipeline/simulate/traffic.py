@@ -205,6 +205,23 @@ class _Pairs:
     inside: np.ndarray  # (N,) i is past its first zone (inside the junction)
 
 
+@dataclass(frozen=True)
+class _Following:
+    """(N, N) car following among the active vehicles, from :meth:`Traffic._accelerations`."""
+
+    behind: np.ndarray  # i is behind j on i's lanelets (j's centre ahead of i's)
+    follows: np.ndarray  # j is i's leader by its body on i's lanelets (not only about to merge)
+    rear: np.ndarray  # along i's route from i's centre to j's rear, j's body on i's lanelets (else NaN)
+
+
+def _chains(links: np.ndarray) -> np.ndarray:
+    """(N, N) bool: a chain of ``links`` (N, N) leads from i to j (of one link or more)."""
+    reach = links.astype(np.float32)
+    for _ in range(max(1, int(np.ceil(np.log2(max(len(reach), 2)))))):
+        reach = np.minimum(reach + reach @ reach, 1.0)
+    return reach > 0
+
+
 class Traffic:
     def __init__(self, lmap: LaneletMap, routes: list[Route], conflicts: Conflicts, cfg: TrafficConfig,
                  rng: np.random.Generator, truck_drive: SoloDrive | None = None) -> None:
@@ -307,7 +324,7 @@ class Traffic:
     def _entry_gap(self, r: int) -> float:
         if not len(self.veh):
             return np.inf
-        gaps = self._rear_distances(np.array([r]), np.array([0.0]))[0]
+        gaps = np.fmin(*self._rear_distances(np.array([r]), np.array([0.0])))[0]
         return float(np.nanmin(np.where(gaps > 0, gaps, np.nan), initial=np.inf))
 
     def _new_agent(self, cls: str, length: float, width: float) -> int:
@@ -323,40 +340,50 @@ class Traffic:
         last = self.offset[route + 1] - self.offset[route] - 1
         return self.offset[route] + _clip((s / DS).astype(np.int64), 0, last)
 
-    def _rear_distances(self, routes: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """(len(routes), N): distance along each given route from ``s`` to the rear of every
-        active vehicle that occupies one of its lanelets (NaN where none does).
+    def _rear_distances(self, routes: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(len(routes), N) twice: distance along each given route from ``s`` to the rear of
+        every active vehicle whose body occupies one of its lanelets, and of every vehicle about
+        to merge onto one of them (NaN where none does; the leader is the nearer of the two).
 
-        A vehicle occupies the lanelets under its front and under its rear (plus a margin), so
-        one that has just turned off a shared lane still holds back the vehicle behind it.
+        A vehicle's body occupies the lanelets under its front and under its rear (plus a
+        margin), so one that has just turned off a shared lane still holds back the vehicle
+        behind it; the lanelet 8 m ahead of its front makes a merging vehicle a leader before
+        it arrives.
         """
         veh = self.veh
         st = self.c.lanelet_start
-        out = np.full((len(routes), len(veh.s)), np.nan)
         half = veh.length / 2
-        # (probe arc length on the vehicle's own route, offset from the probe to its rear); the
-        # probe 8 m ahead of the front makes a merging vehicle a leader before it arrives.
-        probes = ((veh.s, -half), (veh.s - half - 2.0, half + 2.0 - half),
-                  (veh.s + half, -veh.length), (veh.s + half + 8.0, -veh.length - 8.0))
-        for probe, to_rear in probes:
+
+        def rear_from(probe: np.ndarray, to_rear: np.ndarray) -> np.ndarray:
+            """The rears as seen from the lanelet under ``probe`` (arc length on each vehicle's
+            own route; ``to_rear``: from the probe to its rear)."""
             lane = self.rlane[self._index(probe, veh.route)]
-            here = st[routes[:, None], lane[None, :]] + (probe - st[veh.route, lane] + to_rear)[None, :]
-            out = np.fmin(out, here - s[:, None])
-        return out
+            return st[routes[:, None], lane[None, :]] + (probe - st[veh.route, lane] + to_rear)[None, :] - s[:, None]
+
+        body = np.fmin(np.fmin(rear_from(veh.s, -half), rear_from(veh.s - half - 2.0, half + 2.0 - half)),
+                       rear_from(veh.s + half, -veh.length))
+        return body, rear_from(veh.s + half + 8.0, -veh.length - 8.0)
 
     def _accelerations(self) -> np.ndarray:
         veh = self.veh
         n = len(veh.s)
         half = veh.length / 2
-        along = self._rear_distances(veh.route, veh.s)
+        body, merging = self._rear_distances(veh.route, veh.s)
+        along = np.fmin(body, merging)
         np.fill_diagonal(along, np.nan)
         ahead = along + half[None, :] > 0.0  # the other's centre is ahead of mine
         gap_lead = np.where(ahead, along - half[:, None], np.inf)
         lead = np.argmin(gap_lead, axis=1)
         g = gap_lead[np.arange(n), lead]
         v_lead = np.where(np.isfinite(g), veh.v[lead], 0.0)
+        # i follows j: j is i's leader by its body on i's lanelets (not only about to merge).
+        rows = np.arange(n)
+        follows = np.zeros((n, n), dtype=bool)
+        follows[rows, lead] = np.isfinite(g) & (body[rows, lead] == along[rows, lead])
+        np.fill_diagonal(body, np.nan)
+        following = _Following(ahead & np.isfinite(along), follows, body)
 
-        stop = np.fmin(self._yield_stop_gaps(half, queued=g < 10.0, behind=ahead & np.isfinite(along)),
+        stop = np.fmin(self._yield_stop_gaps(half, g < 10.0, following),
                        self._box_stop_gaps(half, g, v_lead))
         if self.walkers:  # yield to a walker in my path (on a crosswalk: walkways are off my path)
             here = np.array([w.xy for w in self.walkers])
@@ -399,7 +426,7 @@ class Traffic:
         hit = np.einsum("nkmd,nkmd->nkm", diff, diff) < reach**2
         return np.where(hit, ahead[None, :, None], np.inf).min(axis=1)
 
-    def _yield_stop_gaps(self, half: np.ndarray, queued: np.ndarray, behind: np.ndarray) -> np.ndarray:
+    def _yield_stop_gaps(self, half: np.ndarray, queued: np.ndarray, following: _Following) -> np.ndarray:
         """Distance to the stop line of every conflict zone where another vehicle goes first.
 
         Who goes first is decided once per pair of vehicles, when both come within
@@ -411,7 +438,7 @@ class Traffic:
         n = len(self.veh.s)
         pairs = self._pairs(half, queued)
         self._decide(pairs)
-        self._turn_round(pairs, behind)
+        self._turn_round(pairs, following)
         front = (self.veh.s + half)[:, None]
         # ... except where it has priority (and lets a minor one clear first): it drives on.
         at_zone = pairs.inside[:, None] | (pairs.prio & ~pairs.prio.T)
@@ -469,7 +496,7 @@ class Traffic:
         done |= done.T
         self.order[done] = 0
 
-    def _turn_round(self, p: _Pairs, behind: np.ndarray) -> None:
+    def _turn_round(self, p: _Pairs, following: _Following) -> None:
         """Turn round the decisions that would make a vehicle wait for nothing. Each flips a pair
         only where the one that must now wait still can (it stands outside the zone, or can stop
         comfortably before its line), so no two vehicles drive in together.
@@ -483,11 +510,9 @@ class Traffic:
         - Deadlock breaker: between two standing vehicles, the one that has waited longer goes
           first. Waiting times order vehicles strictly, so no cycle of waits survives. Final
           until the pair is released: the two rules above never turn it back.
-        - Whatever was decided before, a vehicle inside the junction does not wait for one
-          outside it that stands before their zone (the decision was taken before it entered).
-        - Inside a junction, a vehicle never waits for one that drives behind it on its own
-          lanelets (``behind`` (N, N): i behind j), which could only pass it by driving through
-          it. (Outside, the one ahead may itself wait at its line: car following keeps order.)
+
+        Then :meth:`_break_cycles` breaks longer cycles, and :meth:`_settle` applies the rules
+        that car following and the junction make final.
         """
         veh = self.veh
         n = len(veh.s)
@@ -513,12 +538,70 @@ class Traffic:
         stuck &= ~stuck.T
         self.order[stuck] = 2
         self.order[stuck.T] = -2
+        self._break_cycles(p, may_flip, following.follows, key)
+        self._settle(p, following, standing)
+
+    def _settle(self, p: _Pairs, following: _Following, standing: np.ndarray) -> None:
+        """The last word on each pair, after :meth:`_turn_round`'s rules:
+
+        - A vehicle does not wait for one that queues (a chain of leaders, ``following.follows``)
+          behind a standing vehicle that waits for it, where their zone lies beyond that
+          vehicle's rear: it cannot arrive before the one it waits for does, which waits in turn.
+        - Whatever was decided before, a vehicle inside the junction does not wait for one
+          outside it that stands before their zone (the decision was taken before it entered).
+        - Inside a junction, a vehicle never waits for one that drives behind it on its own
+          lanelets (``following.behind``: i behind j), which could only pass it by driving
+          through it. (Outside, the one ahead may itself wait at its line: car following keeps
+          order.)
+        - Anywhere, a vehicle never waits for the one that follows it (i's leader is j by its
+          body on i's lanelets): car following, or the box rule, holds that one behind it, a
+          cycle of waits that no rule above sees.
+        """
+        half = self.veh.length / 2
+        waits_for = (self.order < 0) & (p.d_in > 0) & standing[:, None]  # (K, I): k stands, waits for i
+        if waits_for.any():
+            queues = _chains(following.follows)  # (J, K): j queues behind k
+            beyond = p.d_in[:, :, None] > (following.rear - half[:, None])[:, None, :]  # (J, I, K)
+            blocked = (queues[:, None, :] & waits_for.T[None, :, :] & beyond).any(axis=2)  # (J, I)
+            release = (self.order < 0) & blocked.T & p.can_stop.T
+            self.order[release] = 1
+            self.order[release.T] = -1
+        d_in_t = p.d_in.T
         entered = (self.order < 0) & p.inside[:, None] & ~p.inside[None, :] & standing[None, :] & (d_in_t > 0)
         self.order[entered] = 2
         self.order[entered.T] = -2
+        behind = following.behind
         tail = behind & ~behind.T & p.valid & p.inside[None, :]
         self.order[tail] = -2
         self.order[tail.T] = 2
+        ahead_waits = following.follows.T & (self.order < 0)
+        self.order[ahead_waits] = 2
+        self.order[ahead_waits.T] = -2
+
+    def _break_cycles(self, p: _Pairs, may_flip: np.ndarray, follows: np.ndarray, key: np.ndarray) -> None:
+        """Deadlock breaker for cycles of any length: standing vehicles that wait, each for the
+        next, at a zone or behind their leader (``follows``), round to the first. In each such
+        cycle the vehicle that has waited longest of those that may go first (they wait at a
+        zone for one that stands outside it, past PATIENCE_S) goes first, final until released.
+        The pairwise rule of :meth:`_turn_round` sees only cycles of two, and its final
+        decisions, kept while the vehicles move up, can close longer ones."""
+        veh = self.veh
+        standing = veh.v < STANDING
+        if not (standing & (veh.waited > PATIENCE_S)).any():
+            return
+        at_zone = (self.order < 0) & (p.d_in > 0)
+        waits = (at_zone | follows) & standing[:, None] & standing[None, :]
+        reach = _chains(waits)
+        flippable = at_zone & waits & reach.T & may_flip & (veh.waited > PATIENCE_S)[:, None]
+        can = flippable.any(axis=1)
+        if not can.any():
+            return
+        cycle_mates = reach & reach.T  # i and j lie on one cycle
+        best = np.where(cycle_mates & can[None, :], key[None, :], -np.inf).max(axis=1)
+        chosen = can & (key >= best)
+        flip = flippable & chosen[:, None]
+        self.order[flip] = 2
+        self.order[flip.T] = -2
 
     def _pair_zones(self, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(N, N) zone entry, exit and priority of every vehicle pair at the first contact of
