@@ -292,17 +292,6 @@ def test_generated_roundabout_does_not_lock_up(tmp_path: Path) -> None:
     assert max(shares) < 0.5 and np.mean(shares) < 0.4
 
 
-def _longest_gridlock_s(traffic: Traffic, minutes: float) -> float:
-    """Seconds of the longest stretch in which every vehicle on the map (three or more) stands."""
-    run = longest = 0
-    for _ in range(round(minutes * 600)):
-        traffic.step()
-        v = traffic.veh.v
-        run = run + 1 if len(v) >= 3 and (v < 0.1).all() else 0
-        longest = max(longest, run)
-    return longest / 10
-
-
 @pytest.mark.parametrize(("spec", "rate", "seed"), [("roundabout", 6.0, 1), ("01_bendplatz", 5.0, 0)])
 def test_cycles_of_waits_are_broken_at_any_demand(spec: str, rate: float, seed: int, tmp_path: Path,
                                                   request: pytest.FixtureRequest) -> None:
@@ -314,8 +303,8 @@ def test_cycles_of_waits_are_broken_at_any_demand(spec: str, rate: float, seed: 
     real = spec not in GENERATED
     osm = str(next((request.getfixturevalue("ind_maps") / spec).glob("location*.osm"))) if real else spec
     lmap = place_map(osm, tmp_path).load()
-    plan = plan_traffic(lmap, TrafficConfig(arrivals_per_minute=rate), warn=lambda m: None)
-    assert _longest_gridlock_s(plan.traffic(seed), 8.0) < 30.0
+    logs, _ = simulate_logs(lmap, 7.0, TrafficConfig(arrivals_per_minute=rate), seed, warn=lambda m: None)
+    assert measure(logs, lmap).longest_gridlock_s < 30.0
 
 
 @pytest.mark.parametrize("folder", ["01_bendplatz", "02_frankenburg", "03_heckstrasse", "04_aseag"])

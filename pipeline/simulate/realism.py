@@ -31,6 +31,8 @@ class Realism:
     cv_fde_straight: float
     #: m, the least distance between a pedestrian or cyclist and a vehicle footprint (inf: no walkers)
     min_walker_gap: float = float("inf")
+    #: s, the longest stretch in which every vehicle on the map (three or more) stands: a gridlock
+    longest_gridlock_s: float = 0.0
 
 
 def _corners(x, y, psi, length, width) -> np.ndarray:
@@ -94,8 +96,19 @@ def measure(logs: list[AgentLog], lmap: LaneletMap) -> Realism:
         max_abs_lateral_acc=lat, max_speed=vmax, turning_share=turning / max(1, len(cars)), stop_and_go=stop_go,
         cv_fde_turning=float(np.mean(fde_turn)) if fde_turn else float("nan"),
         cv_fde_straight=float(np.mean(fde_straight)) if fde_straight else float("nan"),
-        min_walker_gap=walker_gap,
+        min_walker_gap=walker_gap, longest_gridlock_s=_longest_gridlock_s(cars, steps),
     )
+
+
+def _longest_gridlock_s(cars: list[AgentLog], steps: np.ndarray) -> float:
+    """Seconds of the longest run of 10 Hz steps at which three or more vehicles are on the map
+    and all of them stand (``steps``: the step of every vehicle state, as ``cars`` concatenated)."""
+    standing = np.concatenate([np.asarray(g.v) < 0.1 for g in cars])
+    present = np.bincount(steps)
+    still = np.bincount(steps, weights=standing, minlength=len(present))
+    locked = np.concatenate([[False], (present >= 3) & (still == present), [False]])
+    edges = np.flatnonzero(np.diff(locked.astype(np.int8)))
+    return float((edges[1::2] - edges[::2]).max(initial=0)) / 10.0
 
 
 #: m between the copies of the map that each step's states are moved to, so that one spatial
