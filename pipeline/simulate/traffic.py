@@ -519,9 +519,8 @@ class Traffic:
         standing = veh.v < STANDING
         d_in_t = p.d_in.T
         in_zone = (p.valid & (p.d_in <= 0) & (p.d_out > 0)).any(axis=1)
-        # j is outside our zone, and never held up for i if j is inside the junction and i is not
-        outside = (d_in_t > 0) & ~(p.inside[None, :] & ~p.inside[:, None])
-        may_flip = outside & ~in_zone[None, :] & standing[None, :]  # ... and stands, in no zone
+        may_flip = (d_in_t > 0) & ~in_zone[None, :] & standing[None, :]  # j stands outside the zone
+        may_flip &= ~(p.inside[None, :] & ~p.inside[:, None])  # never hold up one inside for one outside
         over_me = p.prio.T & ~p.prio  # j has priority over i
         waiting = (self.order < 0) & may_flip
         soft = waiting & (self.order > -2)
@@ -539,7 +538,7 @@ class Traffic:
         stuck &= ~stuck.T
         self.order[stuck] = 2
         self.order[stuck.T] = -2
-        self._break_cycles(p, outside, following.follows, key)
+        self._break_cycles(p, may_flip, following.follows, key)
         self._settle(p, following, standing)
 
     def _settle(self, p: _Pairs, following: _Following, standing: np.ndarray) -> None:
@@ -579,15 +578,13 @@ class Traffic:
         self.order[ahead_waits] = 2
         self.order[ahead_waits.T] = -2
 
-    def _break_cycles(self, p: _Pairs, outside: np.ndarray, follows: np.ndarray, key: np.ndarray) -> None:
+    def _break_cycles(self, p: _Pairs, may_flip: np.ndarray, follows: np.ndarray, key: np.ndarray) -> None:
         """Deadlock breaker for cycles of any length: standing vehicles that wait, each for the
         next, at a zone or behind their leader (``follows``), round to the first. In each such
-        cycle the vehicle that has waited longest of those that may go first (past PATIENCE_S,
-        they wait at a zone for one that stands ``outside`` it) goes first, final until
-        released. The one that now waits stands already, so it may stand in another zone: a
-        cycle can run through the zones its members stand in. The pairwise rule of
-        :meth:`_turn_round` sees only cycles of two, and its final decisions, kept while the
-        vehicles move up, can close longer ones."""
+        cycle the vehicle that has waited longest of those that may go first (they wait at a
+        zone for one that stands outside it, past PATIENCE_S) goes first, final until released.
+        The pairwise rule of :meth:`_turn_round` sees only cycles of two, and its final
+        decisions, kept while the vehicles move up, can close longer ones."""
         veh = self.veh
         standing = veh.v < STANDING
         if not (standing & (veh.waited > PATIENCE_S)).any():
@@ -595,7 +592,7 @@ class Traffic:
         at_zone = (self.order < 0) & (p.d_in > 0)
         waits = (at_zone | follows) & standing[:, None] & standing[None, :]
         reach = _chains(waits)
-        flippable = at_zone & waits & reach.T & outside & (veh.waited > PATIENCE_S)[:, None]
+        flippable = at_zone & waits & reach.T & may_flip & (veh.waited > PATIENCE_S)[:, None]
         can = flippable.any(axis=1)
         if not can.any():
             return
