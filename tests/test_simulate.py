@@ -19,7 +19,7 @@ from pipeline.prepare import prepare
 from pipeline.query import connect
 from pipeline.simulate import routes
 from pipeline.simulate.mapgen import GENERATED
-from pipeline.simulate.realism import measure
+from pipeline.simulate.realism import _longest_gridlock_s, measure
 from pipeline.simulate.routes import Conflicts, DrivenPaths, build_conflicts, build_routes
 from pipeline.simulate.run import (
     FPS,
@@ -35,7 +35,7 @@ from pipeline.simulate.run import (
     simulate_logs,
     to_ind_tracks,
 )
-from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, STOP_MARGIN, Traffic, TrafficConfig, Vehicles
+from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, STOP_MARGIN, AgentLog, Traffic, TrafficConfig, Vehicles
 
 REPO = Path(__file__).resolve().parents[1]
 LIMIT = default_config("intersection").speed_limit
@@ -290,6 +290,21 @@ def test_generated_roundabout_does_not_lock_up(tmp_path: Path) -> None:
         assert len(cars) > 25
         shares.append(np.mean(np.concatenate([np.asarray(g.v) < 0.1 for g in cars])))
     assert max(shares) < 0.5 and np.mean(shares) < 0.4
+
+
+def test_longest_gridlock_counts_only_steps_where_every_vehicle_stands() -> None:
+    """Three vehicles all stand at steps 10-29 (2 s); later they stand again while a fourth drives
+    by (no gridlock); two standing vehicles alone are never one."""
+    def log(first: int, v: list[float]) -> AgentLog:
+        return AgentLog("car", 4.5, 1.8, first, [0.0] * len(v), [0.0] * len(v), [0.0] * len(v), v)
+
+    a = log(0, [1.0] * 10 + [0.0] * 80)
+    c = log(0, [1.0] * 10 + [0.0] * 20 + [1.0] * 10 + [0.0] * 50)
+    passing = log(40, [2.0] * 50)
+    cars = [a, a, c, passing]
+    steps = np.concatenate([g.first_step + np.arange(len(g.v)) for g in cars])
+    assert _longest_gridlock_s(cars, steps) == 2.0
+    assert _longest_gridlock_s(cars[:2], steps[:180]) == 0.0
 
 
 @pytest.mark.parametrize(("spec", "rate", "seed"), [("roundabout", 6.0, 1), ("01_bendplatz", 5.0, 0)])
