@@ -538,7 +538,7 @@ class Traffic:
         stuck &= ~stuck.T
         self.order[stuck] = 2
         self.order[stuck.T] = -2
-        self._break_cycles(p, may_flip, following.follows, key)
+        self._break_cycles(p, may_flip, following.follows, key, standing)
         self._settle(p, following, standing)
 
     def _settle(self, p: _Pairs, following: _Following, standing: np.ndarray) -> None:
@@ -578,7 +578,8 @@ class Traffic:
         self.order[ahead_waits] = 2
         self.order[ahead_waits.T] = -2
 
-    def _break_cycles(self, p: _Pairs, may_flip: np.ndarray, follows: np.ndarray, key: np.ndarray) -> None:
+    def _break_cycles(self, p: _Pairs, may_flip: np.ndarray, follows: np.ndarray, key: np.ndarray,
+                      standing: np.ndarray) -> None:
         """Deadlock breaker for cycles of any length: standing vehicles that wait, each for the
         next, at a zone or behind their leader (``follows``), round to the first. In each such
         cycle the vehicle that has waited longest of those that may go first (they wait at a
@@ -586,7 +587,6 @@ class Traffic:
         The pairwise rule of :meth:`_turn_round` sees only cycles of two, and its final
         decisions, kept while the vehicles move up, can close longer ones."""
         veh = self.veh
-        standing = veh.v < STANDING
         if not (standing & (veh.waited > PATIENCE_S)).any():
             return
         at_zone = (self.order < 0) & (p.d_in > 0)
