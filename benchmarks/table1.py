@@ -14,9 +14,10 @@ run is left as it is). Then `starnet evaluate --table` writes RUNS/table1.md and
     # the shared INTERACTION data (staged and sampled with --joint), two models at a time:
     python benchmarks/table1.py --data STAGED --runs runs/interaction --cpu-minutes 30 --jobs 2 --threads 1
 
-    # on a GPU: a wall-clock budget instead
-    python benchmarks/table1.py --data STAGED --runs runs/gpu --minutes 60 --device cuda --recipe paper \
-        --batch-size 32
+    # on a GPU: a wall-clock budget instead; the paper's sizes and schedule (10 epochs, batch 8,
+    # lr 1e-4, plateau) for StarNet and the joint-StarNet warm-started from it, 8 minutes in all:
+    python benchmarks/table1.py --data STAGED --runs runs/gpu --minutes 8 --device cuda --recipe paper \
+        --threads 0 --models joint-starnet
 
     # simulated inD recordings over the four real inD maps, staged here first:
     python benchmarks/table1.py --simulate-ind ../shared/data/inD-maps/lanelets --data staged-ind \\
@@ -46,7 +47,10 @@ def command(*args: str) -> list[str]:
 
 
 def run(*args: str) -> None:
-    subprocess.run(command(*args), check=True, cwd=REPO)
+    """One `starnet` command; its own error line is the report when it fails (no traceback here)."""
+    code = subprocess.run(command(*args), cwd=REPO).returncode
+    if code:
+        raise SystemExit(f"failed ({code}): starnet {' '.join(args)}")
 
 
 @dataclass(frozen=True)
@@ -85,8 +89,8 @@ def table_jobs(args: argparse.Namespace) -> list[Job]:
             ["--cpu-budget", str(args.cpu_minutes * share)]
 
     chosen = [(flag, value) for flag, value in (("--batch-size", args.batch_size), ("--lr", args.lr),
-                                                 ("--size", args.size)) if value is not None]
-    common = ["--data", str(args.data), "--recipe", args.recipe, "--epochs", "1000", "--threads", str(args.threads),
+                                                 ("--size", args.size), ("--epochs", args.epochs)) if value is not None]
+    common = ["--data", str(args.data), "--recipe", args.recipe, "--threads", str(args.threads),
               "--seed", str(args.seed), "--device", args.device, "--resume", *[str(x) for pair in chosen for x in pair]]
 
     def fit(name: str, model: str, share: float, *more: str) -> list[str]:
@@ -124,6 +128,8 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=None, help="default: the recipe's")
     ap.add_argument("--lr", type=float, default=None, help="default: the recipe's")
     ap.add_argument("--size", default=None, help="default: the recipe's (cpu: fast)")
+    ap.add_argument("--epochs", type=int, default=None,
+                    help="default: the recipe's (cpu: until the budget ends; paper: 10, the paper's schedule)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--models", nargs="+", default=list(MODELS))

@@ -242,7 +242,7 @@ def test_table1_protocol_warm_starts_the_joint_rows(tmp_path: Path, monkeypatch:
 
     args = argparse.Namespace(data=tmp_path / "staged", runs=tmp_path / "runs", cpu_minutes=30.0, minutes=0.0,
                               recipe="cpu", threads=1, seed=0, device="cpu", batch_size=None, lr=None, size=None,
-                              models=list(table1.MODELS), no_warm_start=False)
+                              epochs=None, models=list(table1.MODELS), no_warm_start=False)
     jobs = {j.name: j for j in table1.table_jobs(args)}
     assert next(iter(jobs)) == table1.HALF and len(jobs) == 7 and "mlp" in jobs
 
@@ -255,6 +255,11 @@ def test_table1_protocol_warm_starts_the_joint_rows(tmp_path: Path, monkeypatch:
         assert budget(jobs[name]) + (budget(jobs[table1.HALF]) if warm else 0.0) == 30.0
         assert ("--init" in jobs[name].args) == warm
     assert str(args.runs / table1.HALF) in jobs["joint-starnet"].args
+    # No epoch cap unless asked: the recipe's own (the paper's schedule is 10 epochs).
+    assert all("--epochs" not in j.args for j in jobs.values())
+    paper = table1.table_jobs(argparse.Namespace(**{**vars(args), "recipe": "paper", "epochs": 10,
+                                                    "models": ["joint-starnet"]}))
+    assert [j.args[j.args.index("--epochs") + 1] for j in paper] == ["10", "10"]
     cold = table1.table_jobs(argparse.Namespace(**{**vars(args), "no_warm_start": True}))
     assert [j.name for j in cold] == list(table1.MODELS) and all(budget(j) == 30.0 for j in cold)
 
