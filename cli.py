@@ -251,6 +251,10 @@ _FIT_STAR_EDGES = typer.Option(None, "--star-edges", help="StarNet's star graph 
 _FIT_SCENE_WTA = typer.Option(None, "--scene-wta", help="Not in the paper: joint models learn this share "
                               "of their loss with one mode per scene (the index of least summed ADE over its "
                               "agents, as minJointADE chooses) instead of each agent's own (0: the paper's).")
+_FIT_FROZEN_EPOCHS = typer.Option(None, "--frozen-epochs", help="Not in the paper: with --init, a joint model "
+                                  "first trains only its Joint MHA and decoder for this many epochs, on the "
+                                  "init run's local features computed once (a fifth of a step's CPU), then "
+                                  "the whole model (0: end to end from the start).")
 _FIT_JOINT_RESIDUAL = typer.Option(None, "--joint-residual/--no-joint-residual",
                                    help="Not in the paper: joint-StarNet adds the Joint MHA's "
                                    "output to z^k_k, starting as the identity (for --init from StarNet).")
@@ -306,6 +310,7 @@ def fit(
                                      "the Joint MHA)."),
     joint_residual: bool | None = _FIT_JOINT_RESIDUAL,
     scene_wta: float | None = _FIT_SCENE_WTA,
+    frozen_epochs: int | None = _FIT_FROZEN_EPOCHS,
 ) -> None:
     """Train a model under a CPU (or wall) budget: Adam, validation every epoch, checkpoints.
 
@@ -318,6 +323,8 @@ def fit(
       starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint --cpu-budget 60
 
       starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint-scene --scene-wta 0.5
+
+      starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint-frozen --frozen-epochs 8
 
       starnet fit --data staged --out runs/paper --recipe paper --device cuda
 
@@ -339,7 +346,7 @@ FIT_MODEL_OPTIONS = {name: name for name in ("decoder_state", "map_chunks", "nei
                                              "gru_hidden", "decoder_head")}
 FIT_TRAIN_OPTIONS = {name: name for name in ("epochs", "batch_size", "lr", "schedule", "seed", "max_val_samples",
                                              "context_warmup", "context_warmup_epochs", "context_restart",
-                                             "neighbour_loss", "scene_wta")}
+                                             "neighbour_loss", "scene_wta", "frozen_epochs")}
 FIT_TRAIN_OPTIONS |= {"time_budget": "time_budget_min", "cpu_budget": "cpu_budget_min"}
 
 

@@ -112,6 +112,10 @@ class TrainConfig:
     #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
     #: each agent's own best (model/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
     scene_wta: float = 0.0
+    #: Not in the paper: a joint model ``--init`` from a StarNet first trains only its Joint MHA
+    #: and decoder for this many epochs, on local features computed once (model/frozen.py), then
+    #: the whole model (0: end to end from the first step).
+    frozen_epochs: int = 0
 
     def __post_init__(self) -> None:
         if self.schedule not in SCHEDULES:
@@ -120,6 +124,8 @@ class TrainConfig:
             raise InputError("--context-warmup-epochs", f"must be 0 (no cap) or more, not {self.context_warmup_epochs}")
         if self.neighbour_loss < 0:
             raise InputError("--neighbour-loss", f"must be 0 (off) or more, not {self.neighbour_loss}")
+        if self.frozen_epochs < 0:
+            raise InputError("--frozen-epochs", f"must be 0 (off) or more, not {self.frozen_epochs}")
         if not 0 <= self.scene_wta <= 1:
             raise InputError("--scene-wta", f"must be between 0 (the paper's loss) and 1, not {self.scene_wta}")
 

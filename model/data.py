@@ -18,7 +18,7 @@ from pipeline.tensor_store import LAYOUT, open_joint, open_store
 Batch = dict[str, torch.Tensor]
 
 
-def _scale(name: str) -> np.float32:
+def store_scale(name: str) -> np.float32:
     """The store's factor from stored values of array ``name`` to metres, as float32 (the batch dtype)."""
     return np.float32(LAYOUT[name].scale)
 
@@ -62,20 +62,20 @@ class StoreDataset(Dataset):
         a = {k: v[idx] for k, v in self.arrays.items()}
         b, n, h, _ = a["tracks_xy"].shape
         tracks = np.empty((b, n, 3, h), dtype=np.float32)
-        np.multiply(a["tracks_xy"].transpose(0, 1, 3, 2), _scale("tracks_xy"), out=tracks[:, :, :2])
+        np.multiply(a["tracks_xy"].transpose(0, 1, 3, 2), store_scale("tracks_xy"), out=tracks[:, :, :2])
         tracks[:, :, 2] = a["tracks_mask"]
         if not self.joint_rows:
             tracks[np.arange(n)[None, :] >= a["context_rows"][:, None].astype(np.int64)] = 0.0
         q_len, kind = a["map_len"], a["map_kind"]
         vec_valid = np.arange(a["map_xy"].shape[2])[None, None, :] < q_len[..., None]  # (B, Q, L)
         map_t = np.empty((*a["map_xy"].shape[:3], 4 + self.kinds), dtype=np.float32)
-        np.multiply(a["map_xy"], _scale("map_xy"), out=map_t[..., :4])  # padding is stored as zeros
+        np.multiply(a["map_xy"], store_scale("map_xy"), out=map_t[..., :4])  # padding is stored as zeros
         for k in range(self.kinds):
             map_t[..., 4 + k] = vec_valid & (kind == k)[..., None]
         return {
             "tracks": torch.from_numpy(tracks),
             "actions": torch.from_numpy(a["actions"].astype(np.float32)),
-            "future": torch.from_numpy(a["future"].astype(np.float32) * _scale("future")),
+            "future": torch.from_numpy(a["future"].astype(np.float32) * store_scale("future")),
             "map": torch.from_numpy(map_t),
             "map_mask": torch.from_numpy(vec_valid),
             "agent_mask": torch.from_numpy(tracks[:, :, 2].any(axis=-1)),
@@ -119,7 +119,7 @@ class NeighbourTargets(StoreDataset):
         rows, slots, usable = (np.take_along_axis(a, order, axis=1)[:, :m] for a in (rows, slots, usable))
         take = np.where(usable, rows, idx[:, None])  # padding: the sample's own row, masked out
         flat = take.ravel()
-        scale = _scale("future")
+        scale = store_scale("future")
         return batch | {
             "nb_row": torch.from_numpy(np.where(usable, rows, -1)),  # the neighbour's own sample row
             "nb_slot": torch.from_numpy(np.where(usable, slots, 0)),

@@ -24,6 +24,7 @@ from model.config import ModelConfig, TrainConfig
 from model.curve import draw_training_curve
 from model.data import JointStoreDataset, NeighbourTargets, TargetOnlyDataset, identity_collate, without_context
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
+from model.frozen import FrozenJoint, FrozenScenes
 from model.losses import joint_wta_loss, wta_loss
 from model.neighbour_loss import WithNeighbours
 from model.predict import open_split, validate
@@ -173,6 +174,12 @@ class _Run:
     done_steps: int = 0
     seen: int = 0
     context_start: float | None = None  # the run's progress (0..1) at its first step with context
+    frozen: FrozenScenes | None = None  # while the frozen stage lasts (TrainConfig.frozen_epochs)
+
+    def epoch_data(self) -> tuple[Dataset, torch.nn.Module]:
+        """What an epoch trains on, and the module that reads it: the frozen stage's cached
+        features through the Joint MHA and decoder, or the store through the whole model."""
+        return (self.frozen, FrozenJoint(self.model)) if self.frozen is not None else (self.train_ds, self.net)
 
 
 def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfig) -> None:
@@ -182,6 +189,27 @@ def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfi
         raise InputError("--context-warmup", "joint models need their context (candidates) from the first step")
     if train_cfg.scene_wta > 0 and model_name not in JOINT:
         raise InputError("--scene-wta", f"only joint models predict scenes, not {model_name}")
+    if train_cfg.frozen_epochs and model_name not in JOINT:
+        raise InputError("--frozen-epochs", f"only joint models have a Joint MHA to train alone, not {model_name}")
+
+
+def _check_frozen(train_cfg: TrainConfig, world: World, warm: bool) -> None:
+    """``TrainConfig.frozen_epochs``'s needs; ``warm``: the run starts from --init (or resumes one)."""
+    if not train_cfg.frozen_epochs:
+        return
+    if not warm:
+        raise InputError("--frozen-epochs", "needs --init: the local features of a trained StarNet run")
+    if world.distributed:
+        raise InputError("--frozen-epochs", "runs in one process (its features are not split across ranks)")
+
+
+def _enter_stage(run: _Run, epoch: int) -> None:
+    """Start the frozen stage (its features computed with the weights as they are) at its first
+    epoch, or a resumed run inside it; end it after ``TrainConfig.frozen_epochs``."""
+    if epoch >= run.cfg.frozen_epochs:
+        run.frozen = None
+    elif run.frozen is None:
+        run.frozen = FrozenScenes(run.train_ds, run.model, run.device, show_progress=run.world.main)
 
 
 def _check_neighbour_loss(model_name: str, model_cfg: ModelConfig) -> None:
@@ -261,14 +289,16 @@ def _set_learning_rates(run: _Run, progress: float) -> None:
 def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, float], bool]:
     """One epoch (or until the budget ends): (steps, summed losses, stopped by the budget)."""
     cfg = run.cfg
-    sampler = epoch_batches(run.train_ds, cfg.batch_size, cfg.seed, epoch, run.world)
-    loader = DataLoader(run.train_ds, batch_sampler=sampler, collate_fn=identity_collate)
+    train_ds, net = run.epoch_data()
+    sampler = epoch_batches(train_ds, cfg.batch_size, cfg.seed, epoch, run.world)
+    loader = DataLoader(train_ds, batch_sampler=sampler, collate_fn=identity_collate)
     run.model.train()
     sums = {"loss": 0.0, "reg": 0.0, "cls": 0.0}
     steps = 0
     t_epoch = time.perf_counter()
     with progress_bar(disable=not run.world.main) as bar:
-        task = bar.add_task(f"epoch {epoch + 1}/{cfg.epochs}", total=len(sampler), rate="")
+        stage = " (frozen stage)" if run.frozen is not None else ""
+        task = bar.add_task(f"epoch {epoch + 1}/{cfg.epochs}{stage}", total=len(sampler), rate="")
         for batch in loader:
             batch = {k: v.to(run.device) for k, v in batch.items()}
             progress = max(run.done_steps / run.total_steps, clock.used())
@@ -277,7 +307,7 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
             elif run.context_start is None:
                 run.context_start = progress
             _set_learning_rates(run, progress)
-            loss, info = _batch_loss(run, batch)
+            loss, info = _batch_loss(run, net, batch)
             run.opt.zero_grad()
             loss.backward()
             run.opt.step()
@@ -293,12 +323,13 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
     return steps, sums, False
 
 
-def _batch_loss(run: _Run, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
-    """The training loss of a batch: the target's, plus its neighbours' with ``neighbour_loss``
-    (then ``run.net`` is the objective module, model/neighbour_loss.py)."""
+def _batch_loss(run: _Run, net: torch.nn.Module, batch: dict[str, torch.Tensor]
+                ) -> tuple[torch.Tensor, dict[str, float]]:
+    """The training loss of a batch through ``net``: the target's, plus its neighbours' with
+    ``neighbour_loss`` (then ``net`` is the objective module, model/neighbour_loss.py)."""
     if run.cfg.neighbour_loss:
-        return run.net(batch)
-    pred, logits, _ = run.net(batch)
+        return net(batch)
+    pred, logits, _ = net(batch)
     if run.cfg.scene_wta:
         return joint_wta_loss(pred, logits, batch["future"], batch["scene"], run.cfg.beta, run.cfg.scene_wta)
     return wta_loss(pred, logits, batch["future"], run.cfg.beta)
@@ -364,7 +395,9 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
     """Fresh BatchNorm statistics, validation, the plateau rule, best.pt and last.pt, the log row."""
     cfg = run.cfg
     train_ds, val_ds = _end_of_epoch_sets(run, val_ds)
-    refresh_batchnorm(run.model, train_ds, max(cfg.batch_size, 32), seed=cfg.seed * 1000 + epoch)
+    # In the frozen stage its cached features give the decoder's BatchNorm the same inputs.
+    refresh_batchnorm(FrozenJoint(run.model) if run.frozen is not None else run.model, train_ds,
+                      max(cfg.batch_size, 32), seed=cfg.seed * 1000 + epoch)
     # Every rank validates the same subset with the same weights, so plateau decisions agree.
     improved = val_ds is None
     if val_ds is not None:
@@ -393,6 +426,8 @@ def _end_of_epoch_sets(run: _Run, val_ds: Dataset | None) -> tuple[Dataset, Data
     yet), its context adds exactly 0, so target-only batches give the same statistics and the
     same predictions at a fraction of the cost (benchmarks/step_cost.py --epoch-end).
     """
+    if run.frozen is not None:
+        return run.frozen, val_ds
     warming = run.context_start is None and run.cfg.context_warmup > 0
     if not (warming and run.model_cfg.context_residual and isinstance(run.model, StarNet)):
         return run.train_ds, val_ds
@@ -403,6 +438,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
          resume: bool, world: World, init: Path | None) -> FitReport:
     """Build, start or resume, then one epoch after another until the epochs or the budget end."""
     run, val_ds = _build(data, model_name, model_cfg, train_cfg, device, world)
+    _check_frozen(train_cfg, world, init is not None or (resume and (out / "last.pt").is_file()))
     if val_ds is None and world.main:
         console.print(labelled("warning:", "yellow", f"{store_dir(data, 'val')}: no val split in this data (no "
                                "recording fell into it); training without validation, best.pt is the last epoch"))
@@ -418,6 +454,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
     spent_already = start_epoch > 0 and clock.used() >= 1.0
     train_time, by_budget, epoch = 0.0, spent_already, start_epoch - 1
     for epoch in range(start_epoch, start_epoch if spent_already else train_cfg.epochs):
+        _enter_stage(run, epoch)
         t_epoch = time.perf_counter()
         steps, sums, by_budget = _train_epoch(run, epoch, clock)
         train_time += time.perf_counter() - t_epoch
