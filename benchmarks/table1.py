@@ -106,12 +106,13 @@ def table_jobs(args: argparse.Namespace) -> list[Job]:
     return jobs
 
 
-def simulate_ind(maps: Path, data: Path, minutes: float, seed: int) -> None:
-    """Simulated recordings over every real inD map, as one inD release, staged and sampled."""
+def simulate_ind(maps: Path, data: Path, minutes: float, seed: int, recordings: int = 2) -> None:
+    """Simulated recordings over every real inD map (``recordings`` each), as one inD release,
+    staged and sampled."""
     raw = data.with_name(data.name + "-raw")
     for i, osm in enumerate(sorted(maps.glob("*/location*.osm"))):
-        run("simulate", "--out", str(raw), "--map", str(osm), "--minutes", str(minutes), "--recordings", "2",
-            "--first-recording", str(2 * i), "--seed", str(seed + i))
+        run("simulate", "--out", str(raw), "--map", str(osm), "--minutes", str(minutes), "--recordings",
+            str(recordings), "--first-recording", str(recordings * i), "--seed", str(seed + i))
     run("prepare", "inD", "--raw", str(raw), "--out", str(data))
     run("sample", "--data", str(data), "--joint")
 
@@ -135,10 +136,11 @@ def main() -> None:
     ap.add_argument("--models", nargs="+", default=list(MODELS))
     ap.add_argument("--simulate-ind", type=Path, default=None, help="inD maps folder: simulate, stage, sample first")
     ap.add_argument("--sim-minutes", type=float, default=10.0, help="simulated minutes per recording")
+    ap.add_argument("--sim-recordings", type=int, default=2, help="simulated recordings per inD map")
     ap.add_argument("--no-warm-start", action="store_true", help="joint models from scratch for the whole budget")
     args = ap.parse_args()
     if args.simulate_ind is not None:
-        simulate_ind(args.simulate_ind, args.data, args.sim_minutes, args.seed)
+        simulate_ind(args.simulate_ind, args.data, args.sim_minutes, args.seed, args.sim_recordings)
     jobs = table_jobs(args)
     run_parallel(jobs, args.jobs)
     run("evaluate", "--table", *[str(args.runs / j.name) for j in jobs], "--markdown",
