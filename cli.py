@@ -250,7 +250,8 @@ _FIT_STAR_EDGES = typer.Option(None, "--star-edges", help="StarNet's star graph 
                                "paper's; recipe cpu).")
 _FIT_SCENE_WTA = typer.Option(None, "--scene-wta", help="Not in the paper: joint models learn this share "
                               "of their loss with one mode per scene (the index of least summed ADE over its "
-                              "agents, as minJointADE chooses) instead of each agent's own (0: the paper's).")
+                              "agents, as minJointADE chooses) instead of each agent's own (0: the paper's; "
+                              "recipe cpu: 0.5, paper: 0).")
 _FIT_FROZEN_EPOCHS = typer.Option(None, "--frozen-epochs", help="Not in the paper: with --init, a joint model "
                                   "first trains only its Joint MHA and decoder for this many epochs, on the "
                                   "init run's local features computed once (a fifth of a step's CPU), then "
@@ -322,7 +323,7 @@ def fit(
 
       starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint --cpu-budget 60
 
-      starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint-scene --scene-wta 0.5
+      starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint-agent-loss --scene-wta 0
 
       starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint-frozen --frozen-epochs 8
 

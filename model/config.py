@@ -154,6 +154,8 @@ class Recipe:
     model: ModelConfig
     train: TrainConfig
     threads: int  # torch intra-op threads (0: torch's default, one per core)
+    #: ``TrainConfig.scene_wta`` for the joint models (single-agent models have no scene loss).
+    joint_scene_wta: float = 0.0
 
 
 #: ``starnet fit --recipe``: ``cpu`` (the default) is the best CPU-budget recipe measured
@@ -164,7 +166,7 @@ RECIPES = {
                           joint_residual=True, context_residual=True, star_edges="directed"),
                   TrainConfig(epochs=20, batch_size=64, lr=7e-4, schedule="cosine", max_val_samples=3000,
                               context_warmup=0.5, context_warmup_epochs=20, context_restart=True),
-                  threads=1),
+                  threads=1, joint_scene_wta=0.5),
     "paper": Recipe(SIZES["paper"], TrainConfig(), threads=0),
 }
 

@@ -33,10 +33,13 @@ def build_model(name: str, cfg: ModelConfig) -> nn.Module:
 def recipe_for(recipe: Recipe, name: str) -> Recipe:
     """``recipe`` as it applies to model ``name``. Its StarNet levers were measured on StarNet:
     other models keep the paper's ActorNet track encoder, and only single-agent StarNet trains its
-    first share on the target's own past (joint models need their candidates from the start)."""
+    first share on the target's own past (joint models need their candidates from the start); joint
+    models train with the recipe's share of the scene loss (``Recipe.joint_scene_wta``)."""
     model, train = recipe.model, recipe.train
     if name not in JOINT | {"starnet"}:
         model = replace(model, track_encoder="actornet")
     if name != "starnet":
         train = replace(train, context_warmup=0.0)
+    if name in JOINT:
+        train = replace(train, scene_wta=recipe.joint_scene_wta)
     return replace(recipe, model=model, train=train)

@@ -65,6 +65,10 @@ def test_paper_recipe_is_the_paper_and_options_replace_single_settings() -> None
     assert recipe_for(RECIPES["cpu"], "starnet") == RECIPES["cpu"]
     joint, vectornet = recipe_for(RECIPES["cpu"], "joint-starnet"), recipe_for(RECIPES["cpu"], "vectornet")
     assert joint.model.track_encoder == "mlp" and joint.train.context_warmup == 0.0
+    # Joint models learn half their loss per scene in the cpu recipe (benchmarks/README.md), the
+    # paper's per-agent loss in the paper's; single-agent models have no scene loss.
+    assert joint.train.scene_wta == 0.5 and vectornet.train.scene_wta == 0.0
+    assert recipe_for(RECIPES["paper"], "joint-starnet").train.scene_wta == 0.0
     assert vectornet.model.track_encoder == "actornet" and vectornet.train.context_warmup == 0.0
 
 
