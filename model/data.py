@@ -7,6 +7,7 @@ batches), so shuffled batches cost one pass over the pages they touch.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -167,6 +168,24 @@ def identity_collate(batch: Batch) -> Batch:
     return batch
 
 
+@dataclass(frozen=True)
+class SceneRows:
+    """The flat candidate rows of some scenes: each scene's K, and per row (R = sum K) its scene
+    in the batch, its candidate index, its own store row and its context (R, max K): the row of
+    candidate j in this frame's track list (-1: not in it)."""
+
+    k: np.ndarray  # (S,)
+    scene: np.ndarray  # (R,)
+    cand: np.ndarray  # (R,)
+    rows: np.ndarray  # (R,)
+    context: np.ndarray  # (R, max K)
+
+    def tensors(self) -> Batch:
+        """The scene structure a joint batch carries (model/joint.py)."""
+        return {"scene": torch.from_numpy(self.scene), "cand": torch.from_numpy(self.cand),
+                "context": torch.from_numpy(self.context), "joint_k": torch.from_numpy(self.k)}
+
+
 class JointStoreDataset(Dataset):
     """Joint scenes of one split's store: an item is a scene, a batch the flat list of its
     candidates' rows (see :mod:`model.joint`) with ``scene``, ``cand``, ``context``, ``joint_k``."""
@@ -200,16 +219,16 @@ class JointStoreDataset(Dataset):
     def __getitem__(self, i: int) -> Batch:
         return self.__getitems__([i])
 
-    def __getitems__(self, indices: list[int]) -> Batch:
+    def scene_rows(self, indices: list[int]) -> SceneRows:
+        """The candidate rows of scenes ``indices``, in scene and then candidate order."""
         idx = np.asarray(indices, dtype=np.int64)
-        k = self.k[idx]
-        kb = int(k.max())
+        k = self.k[idx].astype(np.int64)
         scene = np.repeat(np.arange(len(idx)), k)
         cand = np.concatenate([np.arange(n) for n in k])
-        rows = self.rows[idx[scene], cand]
-        context = self.context[idx[scene], cand, :kb].astype(np.int64)
-        batch = self.rows_ds.__getitems__(rows.tolist())
-        batch |= {"scene": torch.from_numpy(scene), "cand": torch.from_numpy(cand),
-                  "context": torch.from_numpy(context), "joint_k": torch.from_numpy(k.astype(np.int64)),
-                  "row": torch.from_numpy(rows.astype(np.int64))}
-        return batch
+        return SceneRows(k, scene, cand, self.rows[idx[scene], cand].astype(np.int64),
+                         self.context[idx[scene], cand, :int(k.max())].astype(np.int64))
+
+    def __getitems__(self, indices: list[int]) -> Batch:
+        layout = self.scene_rows(indices)
+        batch = self.rows_ds.__getitems__(layout.rows.tolist())
+        return batch | layout.tensors() | {"row": torch.from_numpy(layout.rows)}

@@ -80,25 +80,18 @@ class FrozenScenes(Dataset):
         return len(self.scenes)
 
     def __getitems__(self, indices: list[int]) -> Batch:
-        idx = np.asarray(indices, dtype=np.int64)
-        k = self.scenes.k[idx].astype(np.int64)
-        kb = int(k.max())
-        scene = np.repeat(np.arange(len(idx)), k)
-        cand = np.concatenate([np.arange(n) for n in k])
-        global_row = self.row_start[idx][scene] + cand  # rows in this dataset's order
-        keep = np.arange(kb)[None, :] < k[scene][:, None]  # (R, K')
-        z = torch.zeros(len(scene), kb, self.z.shape[1])
+        layout = self.scenes.scene_rows(indices)
+        kb = layout.context.shape[1]
+        global_row = self.row_start[np.asarray(indices, dtype=np.int64)][layout.scene] + layout.cand
+        keep = np.arange(kb)[None, :] < layout.k[layout.scene][:, None]  # (R, K')
+        z = torch.zeros(len(global_row), kb, self.z.shape[1])
         z[torch.from_numpy(keep)] = self.z[torch.from_numpy((self.feat_start[global_row][:, None]
                                                               + np.arange(kb)[None, :])[keep])]
-        store_rows = self.scenes.rows[idx[scene], cand]
-        order = np.argsort(store_rows, kind="stable")  # one sorted read of each memmap
+        order = np.argsort(layout.rows, kind="stable")  # one sorted read of each memmap
         arrays = self.scenes.rows_ds.arrays
-        future = np.empty((len(scene), *arrays["future"].shape[1:]), dtype=np.float32)
-        future[order] = arrays["future"][store_rows[order]] * store_scale("future")
-        scalars = np.empty((len(scene), *arrays["scalars"].shape[1:]), dtype=arrays["scalars"].dtype)
-        scalars[order] = arrays["scalars"][store_rows[order]]
+        future = np.empty((len(order), *arrays["future"].shape[1:]), dtype=np.float32)
+        future[order] = arrays["future"][layout.rows[order]] * store_scale("future")
+        scalars = np.empty((len(order), *arrays["scalars"].shape[1:]), dtype=arrays["scalars"].dtype)
+        scalars[order] = arrays["scalars"][layout.rows[order]]
         return {"z": z, "w": self.w[torch.from_numpy(global_row)], "future": torch.from_numpy(future),
-                "scalars": torch.from_numpy(scalars), "scene": torch.from_numpy(scene),
-                "cand": torch.from_numpy(cand),
-                "context": torch.from_numpy(self.scenes.context[idx[scene], cand, :kb].astype(np.int64)),
-                "joint_k": torch.from_numpy(k)}
+                "scalars": torch.from_numpy(scalars)} | layout.tensors()

@@ -394,10 +394,8 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
                best: _Best, clock: _Clock, board) -> None:
     """Fresh BatchNorm statistics, validation, the plateau rule, best.pt and last.pt, the log row."""
     cfg = run.cfg
-    train_ds, val_ds = _end_of_epoch_sets(run, val_ds)
-    # In the frozen stage its cached features give the decoder's BatchNorm the same inputs.
-    refresh_batchnorm(FrozenJoint(run.model) if run.frozen is not None else run.model, train_ds,
-                      max(cfg.batch_size, 32), seed=cfg.seed * 1000 + epoch)
+    module, train_ds, val_ds = _end_of_epoch_sets(run, val_ds)
+    refresh_batchnorm(module, train_ds, max(cfg.batch_size, 32), seed=cfg.seed * 1000 + epoch)
     # Every rank validates the same subset with the same weights, so plateau decisions agree.
     improved = val_ds is None
     if val_ds is not None:
@@ -419,19 +417,21 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
         _log_epoch(out, row, board)
 
 
-def _end_of_epoch_sets(run: _Run, val_ds: Dataset | None) -> tuple[Dataset, Dataset | None]:
-    """The train and val datasets that refresh BatchNorm and validate at an epoch's end.
+def _end_of_epoch_sets(run: _Run, val_ds: Dataset | None) -> tuple[torch.nn.Module, Dataset, Dataset | None]:
+    """The module whose BatchNorm is refreshed, on which train dataset, and the val dataset, at an
+    epoch's end. In the frozen stage its cached features give the decoder's BatchNorm the same
+    inputs as a whole forward.
 
     While the context warm-up of a StarNet with ``context_residual`` lasts (no step with context
     yet), its context adds exactly 0, so target-only batches give the same statistics and the
     same predictions at a fraction of the cost (benchmarks/step_cost.py --epoch-end).
     """
     if run.frozen is not None:
-        return run.frozen, val_ds
+        return FrozenJoint(run.model), run.frozen, val_ds
     warming = run.context_start is None and run.cfg.context_warmup > 0
     if not (warming and run.model_cfg.context_residual and isinstance(run.model, StarNet)):
-        return run.train_ds, val_ds
-    return TargetOnlyDataset(run.train_ds), None if val_ds is None else TargetOnlyDataset(val_ds)
+        return run.model, run.train_ds, val_ds
+    return run.model, TargetOnlyDataset(run.train_ds), None if val_ds is None else TargetOnlyDataset(val_ds)
 
 
 def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,
