@@ -195,4 +195,4 @@ def apply_recipe(recipe: Recipe, size: str | None = None, threads: int | None = 
     if tc.schedule == "cosine" and (tc.cpu_budget_min or tc.time_budget_min) and (train or {}).get("epochs") is None:
         # A budget given and no --epochs: the budget alone ends the run (and the cosine anneals over it).
         tc = replace(tc, epochs=BUDGET_EPOCHS)
-    return Recipe(mc, tc, recipe.threads if threads is None else threads)
+    return replace(recipe, model=mc, train=tc, threads=recipe.threads if threads is None else threads)
