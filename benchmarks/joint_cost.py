@@ -5,7 +5,7 @@ under 20 ms at K = 8), split into the single-agent part (track encoders, star gr
 K frames, linear in K) and the Joint MHA over K^2 tokens (quadratic), and the activation memory a
 training step keeps for backward (bytes of the tensors autograd saves), split the same way. Then
 training throughput per CPU-second of this process: joint-StarNet's agent rows against StarNet's
-samples, same recipe and threads (issue 15's target: joint at least StarNet's); and the same
+samples, same recipe and threads, interleaved (issue 15's target: joint at least StarNet's); and the same
 joint training with the paper's full K^2 x K^2 Joint MHA (``model.joint.full_mix``) against the
 decoded rows z^k_k only (``JointStarNet.mix``), interleaved in one process; and the frozen stage
 (``--frozen-epochs``, model/frozen.py): the CPU per row of computing the local features once, and
@@ -28,14 +28,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import torch
 
-from benchmarks.model_speed import train_rate
 from model.config import RECIPES
 from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset
 from model.frozen import FrozenJoint, FrozenScenes
 from model.joint import JointStarNet, full_mix
 from model.losses import wta_loss
-from model.registry import recipe_for
+from model.registry import build_model, recipe_for
 
 
 @contextmanager
@@ -86,11 +85,10 @@ def main() -> None:
     if args.train_steps:
         single = StoreDataset(args.data / "store" / args.split)
         batch = RECIPES[args.recipe].train.batch_size  # as `starnet fit` trains both: samples or scenes
-        for name, data, per_step in (("starnet", single, batch), ("joint-starnet", ds, batch)):
-            items, rows = train_rate(data, recipe_for(RECIPES[args.recipe], name).model, per_step, args.train_steps,
-                                     name, clock=time.process_time)
-            print(f"train {name}, {per_step} per batch: {items:.0f} {'scenes' if name != 'starnet' else 'samples'} "
-                  f"= {rows:.0f} agent rows per CPU-second")
+        rates = starnet_against_joint(single, ds, args.recipe, batch, args.train_steps)
+        for name, (items, rows) in rates.items():
+            print(f"train {name}, {batch} per batch (interleaved): {items:.0f} "
+                  f"{'scenes' if name != 'starnet' else 'samples'} = {rows:.0f} agent rows per CPU-second")
         full, fast = joint_mha_forms(ds, recipe_for(RECIPES[args.recipe], "joint-starnet").model, batch,
                                      args.train_steps)
         print(f"train joint-starnet, the paper's full K^2 x K^2 Joint MHA against the decoded rows z^k_k only "
@@ -100,6 +98,35 @@ def main() -> None:
         print(f"frozen stage: local features of the {args.split} split's {int(ds.k.sum())} rows once, "
               f"{encode * 1e3:.3f} CPU ms per row; training steps, whole model against the frozen stage "
               f"(interleaved): {whole:.0f} against {frozen:.0f} agent rows per CPU-second")
+
+
+def starnet_against_joint(single: StoreDataset, joint: JointStoreDataset, recipe: str, batch: int,
+                          steps: int) -> dict[str, tuple[float, float]]:
+    """(items, agent rows) per CPU-second of StarNet's training steps (``batch`` samples) and
+    joint-StarNet's (``batch`` scenes), each with its recipe's model, alternating round by round
+    (two steps of each) so that the machine's drift hits both alike (round 0: warm-up)."""
+    models, opts, spent, items, rows = {}, {}, {}, {}, {}
+    for name in ("starnet", "joint-starnet"):
+        torch.manual_seed(0)
+        models[name] = build_model(name, recipe_for(RECIPES[recipe], name).model).train()
+        opts[name] = torch.optim.Adam(models[name].parameters(), 1e-4)
+        spent[name], items[name], rows[name] = 0.0, 0, 0
+    rng = np.random.default_rng(0)
+    for round_ in range(max(steps // 2, 1) + 1):
+        for name, data in (("starnet", single), ("joint-starnet", joint)):
+            batches = [data.__getitems__(rng.integers(0, len(data), batch).tolist()) for _ in range(2)]
+            t0 = time.process_time()
+            for b in batches:
+                pred, logits, _ = models[name](b)
+                loss, _ = wta_loss(pred, logits, b["future"])
+                opts[name].zero_grad()
+                loss.backward()
+                opts[name].step()
+            if round_:
+                spent[name] += time.process_time() - t0
+                items[name] += batch * len(batches)
+                rows[name] += sum(len(b["future"]) for b in batches)
+    return {name: (items[name] / spent[name], rows[name] / spent[name]) for name in spent}
 
 
 def joint_mha_forms(ds: JointStoreDataset, cfg, batch: int, steps: int) -> tuple[float, float]:
