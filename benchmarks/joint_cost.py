@@ -114,8 +114,8 @@ def starnet_against_joint(single: StoreDataset, joint: JointStoreDataset, recipe
     rng = np.random.default_rng(0)
     for round_ in range(max(steps // 2, 1) + 1):
         for name, data in (("starnet", single), ("joint-starnet", joint)):
+            t0 = time.process_time()  # reading the batches counts: `starnet fit` pays it too
             batches = [data.__getitems__(rng.integers(0, len(data), batch).tolist()) for _ in range(2)]
-            t0 = time.process_time()
             for b in batches:
                 pred, logits, _ = models[name](b)
                 loss, _ = wta_loss(pred, logits, b["future"])
