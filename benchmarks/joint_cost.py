@@ -21,6 +21,7 @@ import platform
 import sys
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -100,33 +101,44 @@ def main() -> None:
               f"(interleaved): {whole:.0f} against {frozen:.0f} agent rows per CPU-second")
 
 
+@dataclass
+class _Timed:
+    """One model trained for ``starnet_against_joint``, and the CPU it has spent on its rows."""
+
+    model: torch.nn.Module
+    data: StoreDataset
+    opt: torch.optim.Optimizer
+    spent: float = 0.0
+    items: int = 0
+    rows: int = 0
+
+
 def starnet_against_joint(single: StoreDataset, joint: JointStoreDataset, recipe: str, batch: int,
                           steps: int) -> dict[str, tuple[float, float]]:
     """(items, agent rows) per CPU-second of StarNet's training steps (``batch`` samples) and
     joint-StarNet's (``batch`` scenes), each with its recipe's model, alternating round by round
     (two steps of each) so that the machine's drift hits both alike (round 0: warm-up)."""
-    models, opts, spent, items, rows = {}, {}, {}, {}, {}
-    for name in ("starnet", "joint-starnet"):
+    timed = {}
+    for name, data in (("starnet", single), ("joint-starnet", joint)):
         torch.manual_seed(0)
-        models[name] = build_model(name, recipe_for(RECIPES[recipe], name).model).train()
-        opts[name] = torch.optim.Adam(models[name].parameters(), 1e-4)
-        spent[name], items[name], rows[name] = 0.0, 0, 0
+        model = build_model(name, recipe_for(RECIPES[recipe], name).model).train()
+        timed[name] = _Timed(model, data, torch.optim.Adam(model.parameters(), 1e-4))
     rng = np.random.default_rng(0)
     for round_ in range(max(steps // 2, 1) + 1):
-        for name, data in (("starnet", single), ("joint-starnet", joint)):
+        for t in timed.values():
             t0 = time.process_time()  # reading the batches counts: `starnet fit` pays it too
-            batches = [data.__getitems__(rng.integers(0, len(data), batch).tolist()) for _ in range(2)]
+            batches = [t.data.__getitems__(rng.integers(0, len(t.data), batch).tolist()) for _ in range(2)]
             for b in batches:
-                pred, logits, _ = models[name](b)
+                pred, logits, _ = t.model(b)
                 loss, _ = wta_loss(pred, logits, b["future"])
-                opts[name].zero_grad()
+                t.opt.zero_grad()
                 loss.backward()
-                opts[name].step()
+                t.opt.step()
             if round_:
-                spent[name] += time.process_time() - t0
-                items[name] += batch * len(batches)
-                rows[name] += sum(len(b["future"]) for b in batches)
-    return {name: (items[name] / spent[name], rows[name] / spent[name]) for name in spent}
+                t.spent += time.process_time() - t0
+                t.items += batch * len(batches)
+                t.rows += sum(len(b["future"]) for b in batches)
+    return {name: (t.items / t.spent, t.rows / t.spent) for name, t in timed.items()}
 
 
 def joint_mha_forms(ds: JointStoreDataset, cfg, batch: int, steps: int) -> tuple[float, float]:
