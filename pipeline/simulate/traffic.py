@@ -411,18 +411,18 @@ class Traffic:
         return _clip(acc, -8.0, a)
 
     def _walker_distances(self, half: np.ndarray, points: np.ndarray,
-                          clearance: float = WALKER_CLEARANCE_M) -> np.ndarray:
+                          clearance: float | np.ndarray = WALKER_CLEARANCE_M) -> np.ndarray:
         """(N, M): distance from each vehicle's front along its path (up to WALKER_LOOKAHEAD_M)
-        to where the path comes within ``clearance`` of its side of each point (M, 2); inf
-        where it does not."""
+        to where the path comes within ``clearance`` (a float, or (M,): one per point) of its
+        side of each point (M, 2); inf where it does not."""
         veh = self.veh
         ahead = np.arange(0.0, WALKER_LOOKAHEAD_M, 1.0)
         probe = self._index((veh.s + half)[:, None] + ahead[None, :], veh.route[:, None])  # (N, K)
         diff = self.rxy[probe][:, :, None, :] - points[None, None, :, :]  # (N, K, M, 2)
         # On a curve the body's corners swing out of the path's band by about half-length^2 *
         # curvature / 2 (0.6 m for a car on a 5 m radius).
-        reach = (veh.width / 2 + clearance)[:, None, None] + 0.5 * (half**2)[:, None, None] * np.abs(
-            self.rcurv[probe])[:, :, None]
+        reach = ((veh.width / 2)[:, None, None] + np.broadcast_to(clearance, len(points))[None, None, :]) + 0.5 * (
+            half**2)[:, None, None] * np.abs(self.rcurv[probe])[:, :, None]
         hit = np.einsum("nkmd,nkmd->nkm", diff, diff) < reach**2
         return np.where(hit, ahead[None, :, None], np.inf).min(axis=1)
 
@@ -794,14 +794,16 @@ class Traffic:
         """Advance each walker along its path, except one whose next step would put it in the path
         of a vehicle that could no longer stop for it (it waits at the kerb; once in a path,
         it goes on and the vehicle waits)."""
-        waits = self._walkers_waiting()
+        steps = self._walker_steps()
+        waits = self._walkers_waiting(steps)
         alive = []
-        for w, wait in zip(self.walkers, waits, strict=True):
+        for w, wait, step in zip(self.walkers, waits, steps, strict=True):
             if not wait:
                 w.s += w.speed * DT
             if w.s >= w.cum[-1]:
                 continue
-            p = resample_at(w.path, np.array([w.s, min(w.s + 0.5, w.cum[-1])]), w.cum)
+            # Walking on, it is where _walker_steps put it (the same arc length, w.s < its end).
+            p = resample_at(w.path, np.array([w.s, min(w.s + 0.5, w.cum[-1])]), w.cum) if wait else step
             w.xy = p[0]
             log = self.logs[w.id]
             log.x.append(float(p[0, 0]))
@@ -811,19 +813,31 @@ class Traffic:
             alive.append(w)
         self.walkers = alive
 
-    def _walkers_waiting(self) -> list[bool]:
+    def _walker_steps(self) -> list[np.ndarray]:
+        """Per walker (2, 2): where this step's walk would take it, and 0.5 m further on (its
+        heading), along its path."""
+        steps = []
+        for w in self.walkers:
+            s1 = min(w.s + w.speed * DT, w.cum[-1])
+            steps.append(resample_at(w.path, np.array([s1, min(s1 + 0.5, w.cum[-1])]), w.cum))
+        return steps
+
+    def _walkers_waiting(self, steps: list[np.ndarray]) -> list[bool]:
+        """Per walker, whether it waits this step (``steps``: from :meth:`_walker_steps`)."""
         veh = self.veh
         if not self.walkers or not len(veh):
             return [False] * len(self.walkers)
         half = veh.length / 2
         here = np.array([w.xy for w in self.walkers])
-        nxt = np.array([resample_at(w.path, np.array([min(w.s + w.speed * DT, w.cum[-1])]), w.cum)[0]
-                        for w in self.walkers])
+        nxt = np.array([step[0] for step in steps])
         # In a path: within the room its vehicle keeps (that vehicle stops for the walker). A
         # walker does not step nearer than WALKER_KERB_M to the path of one that could no longer
         # stop, and one already in the path of such a vehicle walks on out of it, whatever else
         # passes: standing there would be the collision.
-        now_in, next_in = self._walker_distances(half, here), self._walker_distances(half, nxt, WALKER_KERB_M)
+        m = len(here)
+        both = self._walker_distances(half, np.concatenate([here, nxt]),
+                                      np.repeat([WALKER_CLEARANCE_M, WALKER_KERB_M], m))
+        now_in, next_in = both[:, :m], both[:, m:]
         stopping = self._stopping_m()[:, None]
         cannot_stop = next_in < stopping
         clearing = (now_in < stopping).any(axis=0)
