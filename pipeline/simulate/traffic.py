@@ -24,6 +24,16 @@ from pipeline.simulate.routes import DS, LARGEST_CAR_M, LARGEST_TRUCK_M, Conflic
 MAX_STEER = 0.7  # rad (40 degrees)
 STOP_MARGIN = 4.5  # m between a yielding vehicle's front and the conflict zone
 HORIZON = 50.0  # m: two vehicles decide who goes first when both are this close to their zones
+#: Gap acceptance (``Traffic._gap_waits``) instead of decisions kept from HORIZON on.
+YIELD_BY_GAPS = True
+#: s of travel (plus the stopping distance, at least DECIDE_MIN_M) within which a vehicle looks
+#: at another's arrival at their zone.
+DECIDE_S = 4.0
+DECIDE_MIN_M = 15.0
+#: m/s^2: a vehicle that would need more than this to stop before its zone goes on.
+HARD_DECEL = 6.0
+#: s by which a vehicle without the right of way must have cleared a zone before the other arrives.
+GAP_MARGIN_S = 1.0
 #: Vehicles longer than this sweep the wide conflict zones (trucks and buses swing out in turns).
 LONG_VEHICLE_M = 5.5
 #: s of travel ahead at which a driver already keeps to the speed profile (slows before a curve).
@@ -241,6 +251,7 @@ class Traffic:
         r = len(routes)
         self.box_in, self.box_out = junction_boxes(conflicts.wide_enter.reshape(r, -1),
                                                    conflicts.wide_leave.reshape(r, -1))
+
         entries = sorted({r.lanelets[0] for r in routes})
         self.entry_routes = {e: [i for i, r in enumerate(routes) if r.lanelets[0] == e] for e in entries}
         self.next_arrival = {e: self._arrival_gap() for e in entries}
@@ -260,6 +271,7 @@ class Traffic:
         #: of :meth:`_turn_round` (deadlock breaker, inside over outside, car following; kept until
         #: released), +-1: any other decision.
         self.order = np.zeros((0, 0), dtype=np.int8)
+        self.gap_order = np.zeros((0, 0), dtype=np.int8)
         self.logs: dict[int, AgentLog] = {}
         self.walkers: list[Walker] = []
         #: Walkers drawn but not yet out: (kind, path, speed), waiting for their start to clear.
@@ -294,6 +306,7 @@ class Traffic:
             veh.append(x=self.rxy[k, 0], y=self.rxy[k, 1], psi=self.rhead[k], v=v0, s=0.0, route=r, length=length,
                        width=width, waited=0.0, ids=self._new_agent(cls, length, width), **driver)
             self.order = np.pad(self.order, ((0, 1), (0, 1)))
+            self.gap_order = np.pad(self.gap_order, ((0, 1), (0, 1)))
 
     def _zone_taken_at_entry(self, r: int, v0: float) -> bool:
         """Whether an arrival on route ``r`` at ``v0`` would be in, or unable to stop before, a
@@ -437,13 +450,23 @@ class Traffic:
         """
         n = len(self.veh.s)
         pairs = self._pairs(half, queued)
-        self._decide(pairs)
-        self._turn_round(pairs, following)
         front = (self.veh.s + half)[:, None]
+        if YIELD_BY_GAPS:
+            must = self._gap_waits(pairs, following)
+            length = self.veh.length
+            long_pair = (length[:, None] > LONG_VEHICLE_M) | (length[None, :] > LONG_VEHICLE_M)
+            if long_pair.any():  # a long vehicle's wide zones run along whole approaches: kept decisions
+                self._decide(pairs)
+                self._turn_round(pairs, following)
+                must = np.where(long_pair, (self.order < 0) & (pairs.d_in > 0), must)
+            must = self._break_mixed_cycles(pairs, must, following.follows, long_pair)
+        else:
+            self._decide(pairs)
+            self._turn_round(pairs, following)
+            must = (self.order < 0) & (pairs.d_in > 0)
         # ... except where it has priority (and lets a minor one clear first): it drives on.
         at_zone = pairs.inside[:, None] | (pairs.prio & ~pairs.prio.T)
         stop_at = np.where(at_zone, pairs.zone, np.fmin(pairs.zone, pairs.first_zone[:, None])) - front
-        must = (self.order < 0) & (pairs.d_in > 0)
         gap = np.where(must, stop_at - STOP_MARGIN, np.inf)
         return gap.min(axis=1) if n else np.zeros(0)
 
@@ -466,6 +489,68 @@ class Traffic:
                       t_go=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_in, 0.0)) - v_i) / a,
                       can_stop=d_in > v_i**2 / (2 * COMFORT_DECEL) + 1.0,
                       first_zone=first_zone, inside=veh.s + half > first_zone)
+
+    def _gap_waits(self, p: _Pairs, following: _Following) -> np.ndarray:
+        """(N, N) bool: i waits for j at their zone, decided afresh every step (gap acceptance).
+
+        A vehicle that was let go last step and can no longer stop comfortably before the zone
+        (or can no longer stop at all, or is in it) is committed: the other waits for it while
+        it would still be in the zone on arrival. Otherwise the one without the right of way
+        (outside the junction against one inside it, else by the map's priority) waits while
+        the other would arrive before it has cleared the zone with ``GAP_MARGIN_S`` to spare;
+        between equals the first to arrive goes first. A vehicle looks ``DECIDE_S`` of travel
+        plus its stopping distance ahead (at least ``DECIDE_MIN_M``), and does not count one
+        queued behind a leader (that one arrives after its leader)."""
+        veh = self.veh
+        n = len(veh.s)
+        standing = veh.v < STANDING
+        live = p.valid & (p.d_out > 0) & (p.d_out.T > 0)
+        hard_stop = p.d_in > veh.v[:, None] ** 2 / (2 * HARD_DECEL) + 0.5
+        committed = live & ((p.d_in <= 0) | ((self.gap_order > 0) & ~p.can_stop) | ~hard_stop)
+        inside = p.inside
+        over = np.where(inside[:, None] != inside[None, :], inside[:, None], p.prio & ~p.prio.T)  # i over j
+        t_arr = np.where(standing[:, None], p.t_start, p.t_arrive)
+        horizon = _clip(DECIDE_S * veh.v + veh.v**2 / (2 * COMFORT_DECEL), DECIDE_MIN_M, HORIZON)
+        near = live & (p.d_in < horizon[:, None])
+        idx = np.arange(n)
+        theirs = t_arr.T  # j's arrival at our zone
+        first = (theirs < t_arr) | ((theirs == t_arr) & (idx[None, :] < idx[:, None]))  # j arrives first
+        wait = near & ~p.parked[None, :] & np.where(over.T, theirs < p.t_clear + GAP_MARGIN_S, ~over & first)
+        wait |= committed.T & near & (p.t_go < p.t_clear.T + GAP_MARGIN_S)
+        wait &= ~committed & (p.d_in > 0)  # a committed one goes on
+        # Turned by the cycle breaker, until the pair is released or one of the two is committed
+        # all the same (the one told to wait went on: it may not wait for the other any longer).
+        forced = (np.abs(self.gap_order) == 2) & ~committed & ~committed.T
+        wait = np.where(forced, self.gap_order < 0, wait) & live
+        wait &= ~following.follows.T  # never wait for one's own follower
+        wait &= ~(following.behind.T & inside[:, None])  # inside: nor for one behind on my lanelets
+        self.gap_order = np.where(live, np.where(forced, self.gap_order, np.where(wait, -1, 1)), 0).astype(np.int8)
+        return wait
+
+    def _break_mixed_cycles(self, p: _Pairs, must: np.ndarray, follows: np.ndarray,
+                            long_pair: np.ndarray) -> np.ndarray:
+        """``must`` (N, N: i waits for j at their zone) with cycles of waits broken: among
+        standing vehicles that wait, each for the next (at a zone or behind a leader), round to
+        the first, the one that has waited longest past PATIENCE_S and waits at a zone for one
+        that could stop before it goes first, until the pair is released (in ``gap_order``, or
+        in ``order`` for a pair with a long vehicle)."""
+        veh = self.veh
+        standing = veh.v < STANDING
+        if not (standing & (veh.waited > PATIENCE_S)).any():
+            return must
+        both = standing[:, None] & standing[None, :]
+        reach = _chains((must | follows) & both)
+        flippable = must & both & reach.T & p.can_stop.T & (veh.waited > PATIENCE_S)[:, None]
+        can = flippable.any(axis=1)
+        if not can.any():
+            return must
+        key = veh.waited + 1e-6 * np.arange(len(veh.s))
+        best = np.where(reach & reach.T & can[None, :], key[None, :], -np.inf).max(axis=1)
+        flip = flippable & (can & (key >= best))[:, None]
+        for order, mine in ((self.gap_order, flip & ~long_pair), (self.order, flip & long_pair)):
+            order[mine] = 2
+            order[mine.T] = -2
+        return (must & ~flip) | flip.T
 
     def _decide(self, p: _Pairs) -> None:
         """New decisions for pairs that come within HORIZON, and release of settled ones.
@@ -604,7 +689,7 @@ class Traffic:
         self.order[flip.T] = -2
 
     def _pair_zones(self, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(N, N) zone entry, exit and priority of every vehicle pair at the first contact of
+        """(N, N) zone entry, exit and priority of every vehicle pair at the next contact of
         their routes that neither has cleared yet (wide zones for pairs with a long vehicle;
         NaN / False where none is left)."""
         veh = self.veh
@@ -617,7 +702,11 @@ class Traffic:
         with np.errstate(invalid="ignore"):
             d_out = leave - (veh.s - half)[:, None, None]
             live = np.isfinite(enter) & (d_out > 0) & (d_out.transpose(1, 0, 2) > 0)
-        k = np.argmax(live, axis=2)
+            d_in = enter - (veh.s + half)[:, None, None]
+            # Of the contacts both still have to clear, the one the later of the two reaches
+            # first: where two routes meet twice, the order along one route is not the other's.
+            later = np.where(live, np.fmax(d_in, d_in.transpose(1, 0, 2)), np.inf)
+        k = np.argmin(later, axis=2)
         some = live.any(axis=2)
         rows = np.arange(len(k))[:, None]
         cols = rows.T
@@ -735,6 +824,7 @@ class Traffic:
             if done.any():
                 veh.keep(~done)
                 self.order = self.order[np.ix_(~done, ~done)]
+                self.gap_order = self.gap_order[np.ix_(~done, ~done)]
         self._move_walkers()
         self.step_index += 1
 
