@@ -4,8 +4,8 @@ Vehicles (10 Hz, the grid of the pipeline) are driven by :mod:`pipeline.kinemati
 controller (curvature feed-forward through the bicycle model's slip angle, plus lateral and
 heading feedback, bounded steering) tracks the route centreline; IDM keeps distance to the
 vehicle ahead (found through shared lanelets, so merges are handled) and to virtual stop lines
-where a vehicle must yield at a conflict zone. Every per-step operation works on arrays of all
-active vehicles at once.
+where a vehicle must yield at a conflict zone: between cars by gap acceptance, re-decided every
+step. Every per-step operation works on arrays of all active vehicles at once.
 """
 
 from __future__ import annotations
@@ -24,8 +24,6 @@ from pipeline.simulate.routes import DS, LARGEST_CAR_M, LARGEST_TRUCK_M, Conflic
 MAX_STEER = 0.7  # rad (40 degrees)
 STOP_MARGIN = 4.5  # m between a yielding vehicle's front and the conflict zone
 HORIZON = 50.0  # m: two vehicles decide who goes first when both are this close to their zones
-#: Gap acceptance (``Traffic._gap_waits``) instead of decisions kept from HORIZON on.
-YIELD_BY_GAPS = True
 #: s of travel (plus the stopping distance, at least DECIDE_MIN_M) within which a vehicle looks
 #: at another's arrival at their zone.
 DECIDE_S = 4.0
@@ -207,6 +205,7 @@ class _Pairs:
     valid: np.ndarray  # the pair has a zone left (i != j)
     t_arrive: np.ndarray  # s until i reaches the zone at its speed
     t_clear: np.ndarray  # s until i has cleared the zone, accelerating from its speed
+    t_ahead: np.ndarray  # ... or, where i merges onto j's lanelets, until its front has left it
     t_start: np.ndarray  # s until i would reach the zone accelerating from a standstill
     t_go: np.ndarray  # s until i would reach the zone accelerating from its speed
     can_stop: np.ndarray  # i can still stop comfortably before the zone
@@ -249,6 +248,7 @@ class Traffic:
         self.first_conflict_wide = np.where(np.isfinite(conflicts.wide_enter), conflicts.wide_enter,
                                             np.inf).min(axis=(1, 2))
         r = len(routes)
+        self.merge, self.wide_merge = self._merges(conflicts.leave), self._merges(conflicts.wide_leave)
         self.box_in, self.box_out = junction_boxes(conflicts.wide_enter.reshape(r, -1),
                                                    conflicts.wide_leave.reshape(r, -1))
 
@@ -278,6 +278,15 @@ class Traffic:
         self.arriving: list[tuple[str, np.ndarray, float]] = []
         self.step_index = 0
         self._next_id = 0
+
+    def _merges(self, leave: np.ndarray) -> np.ndarray:
+        """(R, R, Z) whether route a, just past its zone with route b (``leave``: its exits),
+        drives on a lanelet of b: a merge, after which the two follow each other."""
+        r = len(self.routes)
+        a = np.broadcast_to(np.arange(r)[:, None, None], leave.shape)
+        b = np.broadcast_to(np.arange(r)[None, :, None], leave.shape)
+        past = self._index(np.nan_to_num(leave, nan=0.0) + 1.0, a)
+        return np.isfinite(leave) & np.isfinite(self.c.lanelet_start[b, self.rlane[past]])
 
     # ---------------------------------------------------------------- spawning
     def _spawn_vehicles(self, t: float) -> None:
@@ -442,28 +451,25 @@ class Traffic:
     def _yield_stop_gaps(self, half: np.ndarray, queued: np.ndarray, following: _Following) -> np.ndarray:
         """Distance to the stop line of every conflict zone where another vehicle goes first.
 
-        Who goes first is decided once per pair of vehicles, when both come within
-        ``HORIZON`` of their zones, and kept until the first has cleared its zone (see
-        :meth:`_decide`). Then the decisions that would make vehicles wait for nothing are
-        turned round (:meth:`_turn_round`). Outside a junction a vehicle gives way at its
-        entry, never half-way through it.
+        Between two cars, gap acceptance decides afresh every step (:meth:`_gap_waits`). A pair
+        with a long vehicle, whose wide zones can run along whole approaches (a truck beside
+        oncoming lanes), keeps decisions taken once, when both come within ``HORIZON`` of their
+        zones, until the first has cleared its zone (:meth:`_decide`, turned round where they
+        would make vehicles wait for nothing: :meth:`_turn_round`). One breaker then breaks
+        the cycles of waits of both kinds (:meth:`_break_mixed_cycles`). Outside a junction a
+        vehicle gives way at its entry, never half-way through it.
         """
         n = len(self.veh.s)
         pairs = self._pairs(half, queued)
         front = (self.veh.s + half)[:, None]
-        if YIELD_BY_GAPS:
-            must = self._gap_waits(pairs, following)
-            length = self.veh.length
-            long_pair = (length[:, None] > LONG_VEHICLE_M) | (length[None, :] > LONG_VEHICLE_M)
-            if long_pair.any():  # a long vehicle's wide zones run along whole approaches: kept decisions
-                self._decide(pairs)
-                self._turn_round(pairs, following)
-                must = np.where(long_pair, (self.order < 0) & (pairs.d_in > 0), must)
-            must = self._break_mixed_cycles(pairs, must, following.follows, long_pair)
-        else:
+        must = self._gap_waits(pairs, following)
+        length = self.veh.length
+        long_pair = (length[:, None] > LONG_VEHICLE_M) | (length[None, :] > LONG_VEHICLE_M)
+        if long_pair.any():  # a long vehicle's wide zones run along whole approaches: kept decisions
             self._decide(pairs)
             self._turn_round(pairs, following)
-            must = (self.order < 0) & (pairs.d_in > 0)
+            must = np.where(long_pair, (self.order < 0) & (pairs.d_in > 0), must)
+        must = self._break_mixed_cycles(pairs, must, following.follows, long_pair)
         # ... except where it has priority (and lets a minor one clear first): it drives on.
         at_zone = pairs.inside[:, None] | (pairs.prio & ~pairs.prio.T)
         stop_at = np.where(at_zone, pairs.zone, np.fmin(pairs.zone, pairs.first_zone[:, None])) - front
@@ -474,9 +480,11 @@ class Traffic:
         veh = self.veh
         n = len(veh.s)
         s_i, h_i, v_i = veh.s[:, None], half[:, None], veh.v[:, None]
-        zone, leave, prio = self._pair_zones(half)
+        zone, leave, prio, merge = self._pair_zones(half)
         d_in = zone - (s_i + h_i)
         d_out = leave - (s_i - h_i)
+        # Merging, i is ahead of j once its front has passed the exit (j then follows it).
+        d_ahead = np.where(merge, leave - (s_i + h_i), d_out)
         a = veh.accel[:, None]
         first_zone = np.where(veh.length > LONG_VEHICLE_M, self.first_conflict_wide[veh.route],
                               self.first_conflict[veh.route])
@@ -485,6 +493,7 @@ class Traffic:
                       parked=queued & (veh.v < STANDING),
                       t_arrive=np.maximum(d_in, 0.0) / np.maximum(v_i, 1.0),
                       t_clear=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_out, 0.0)) - v_i) / a,
+                      t_ahead=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_ahead, 0.0)) - v_i) / a,
                       t_start=np.sqrt(2 * np.maximum(d_in, 0.0) / a),
                       t_go=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_in, 0.0)) - v_i) / a,
                       can_stop=d_in > v_i**2 / (2 * COMFORT_DECEL) + 1.0,
@@ -515,12 +524,13 @@ class Traffic:
         idx = np.arange(n)
         theirs = t_arr.T  # j's arrival at our zone
         first = (theirs < t_arr) | ((theirs == t_arr) & (idx[None, :] < idx[:, None]))  # j arrives first
-        wait = near & ~p.parked[None, :] & np.where(over.T, theirs < p.t_clear + GAP_MARGIN_S, ~over & first)
-        wait |= committed.T & near & (p.t_go < p.t_clear.T + GAP_MARGIN_S)
+        wait = near & ~p.parked[None, :] & np.where(over.T, theirs < p.t_ahead + GAP_MARGIN_S, ~over & first)
+        wait |= committed.T & near & (p.t_go < p.t_ahead.T + GAP_MARGIN_S)
         wait &= ~committed & (p.d_in > 0)  # a committed one goes on
         # Turned by the cycle breaker, until the pair is released or one of the two is committed
         # all the same (the one told to wait went on: it may not wait for the other any longer).
-        forced = (np.abs(self.gap_order) == 2) & ~committed & ~committed.T
+        # (3: let past one that stands in the zone, clear of its body: kept until released.)
+        forced = ((np.abs(self.gap_order) == 2) & ~committed & ~committed.T) | (np.abs(self.gap_order) == 3)
         wait = np.where(forced, self.gap_order < 0, wait) & live
         wait &= ~following.follows.T  # never wait for one's own follower
         wait &= ~(following.behind.T & inside[:, None])  # inside: nor for one behind on my lanelets
@@ -540,17 +550,39 @@ class Traffic:
             return must
         both = standing[:, None] & standing[None, :]
         reach = _chains((must | follows) & both)
-        flippable = must & both & reach.T & p.can_stop.T & (veh.waited > PATIENCE_S)[:, None]
-        can = flippable.any(axis=1)
+        on_cycle = must & both & reach.T & (veh.waited > PATIENCE_S)[:, None]
+        flippable = on_cycle & p.can_stop.T
+        # Vehicles that each stand in the zone of the next, round a cycle: one may drive on where
+        # its path keeps clear of the body of the car it waits for (the zones are wider than that).
+        past = on_cycle & ~p.can_stop.T
+        for i, j in zip(*np.nonzero(past), strict=True):
+            past[i, j] = self._passes_clear(int(i), int(j), p)
+        can = (flippable | past).any(axis=1)
         if not can.any():
             return must
         key = veh.waited + 1e-6 * np.arange(len(veh.s))
         best = np.where(reach & reach.T & can[None, :], key[None, :], -np.inf).max(axis=1)
-        flip = flippable & (can & (key >= best))[:, None]
-        for order, mine in ((self.gap_order, flip & ~long_pair), (self.order, flip & long_pair)):
-            order[mine] = 2
-            order[mine.T] = -2
+        chosen = (can & (key >= best))[:, None]
+        flip, past = flippable & chosen, past & chosen & ~flippable
+        for order, mine, value in ((self.gap_order, flip & ~long_pair, 2), (self.order, flip & long_pair, 2),
+                                   (self.gap_order, past & ~long_pair, 3), (self.order, past & long_pair, 3)):
+            order[mine] = value
+            order[mine.T] = -value
+        flip |= past
         return (must & ~flip) | flip.T
+
+    def _passes_clear(self, i: int, j: int, p: _Pairs) -> bool:
+        """Whether vehicle i, driving on until its rear has left its zone with j, keeps its side
+        WALKER_CLEARANCE_M clear of j's body where j stands now (along i's path, every metre)."""
+        veh = self.veh
+        front = veh.s[i] + veh.length[i] / 2
+        at = np.arange(front - veh.length[i], min(front + p.d_out[i, j], front + 60.0) + 1.0, 1.0)
+        path = self.rxy[self._index(at, np.full(len(at), veh.route[i]))]  # (K, 2) where i's centre line runs
+        ux, uy = np.cos(veh.psi[j]), np.sin(veh.psi[j])
+        dx, dy = path[:, 0] - veh.x[j], path[:, 1] - veh.y[j]
+        along = _clip(dx * ux + dy * uy, -veh.length[j] / 2, veh.length[j] / 2)
+        side = np.hypot(dx - along * ux, dy - along * uy)
+        return bool(side.min() > (veh.width[i] + veh.width[j]) / 2 + WALKER_CLEARANCE_M)
 
     def _decide(self, p: _Pairs) -> None:
         """New decisions for pairs that come within HORIZON, and release of settled ones.
@@ -688,10 +720,10 @@ class Traffic:
         self.order[flip] = 2
         self.order[flip.T] = -2
 
-    def _pair_zones(self, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _pair_zones(self, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(N, N) zone entry, exit and priority of every vehicle pair at the next contact of
-        their routes that neither has cleared yet (wide zones for pairs with a long vehicle;
-        NaN / False where none is left)."""
+        their routes that neither has cleared yet, and whether i merges onto j's lanelets past
+        it (wide zones for pairs with a long vehicle; NaN / False where none is left)."""
         veh = self.veh
         ri, rj = veh.route[:, None], veh.route[None, :]
         long_pair = ((veh.length[:, None] > LONG_VEHICLE_M) | (veh.length[None, :] > LONG_VEHICLE_M))[..., None]
@@ -699,6 +731,7 @@ class Traffic:
         enter = np.where(long_pair, c.wide_enter[ri, rj], c.enter[ri, rj])  # (N, N, Z)
         leave = np.where(long_pair, c.wide_leave[ri, rj], c.leave[ri, rj])
         prio = np.where(long_pair, c.wide_priority[ri, rj], c.priority[ri, rj])
+        merge = np.where(long_pair, self.wide_merge[ri, rj], self.merge[ri, rj])
         with np.errstate(invalid="ignore"):
             d_out = leave - (veh.s - half)[:, None, None]
             live = np.isfinite(enter) & (d_out > 0) & (d_out.transpose(1, 0, 2) > 0)
@@ -710,8 +743,8 @@ class Traffic:
         some = live.any(axis=2)
         rows = np.arange(len(k))[:, None]
         cols = rows.T
-        pick = [a[rows, cols, k] for a in (enter, leave, prio)]
-        return np.where(some, pick[0], np.nan), np.where(some, pick[1], np.nan), some & pick[2]
+        pick = [a[rows, cols, k] for a in (enter, leave, prio, merge)]
+        return np.where(some, pick[0], np.nan), np.where(some, pick[1], np.nan), some & pick[2], some & pick[3]
 
     def _box_stop_gaps(self, half: np.ndarray, gap: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
         """Distance to the entry of the next junction box of every vehicle whose leader (at
