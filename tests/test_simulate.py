@@ -281,15 +281,17 @@ def test_arrivals_keep_their_rate_and_come_in_platoons() -> None:
 def test_generated_roundabout_does_not_lock_up(tmp_path: Path) -> None:
     """Seed 1 gridlocked the ring (99 % of the targets standing): a vehicle in the ring waited for
     one queued behind it on the same lanelets, and entering vehicles with priority waited at
-    the entry for minor ones that had stopped at their own give-way lines."""
+    the entry for minor ones that had stopped at their own give-way lines. With decisions taken
+    50 m ahead and kept, 17-42 % of the states stood; gap acceptance re-decided every step
+    takes the entries' gaps in the ring (9-25 %)."""
     lmap = place_map("roundabout", tmp_path).load()
     shares = []
-    for seed in (0, 1, 2):  # one seed's share swings with its arrival bursts (0.17-0.42)
+    for seed in (0, 1, 2):  # one seed's share swings with its arrival bursts
         logs, _ = simulate_logs(lmap, 5.0, default_config("roundabout"), seed=seed)
         cars = [g for g in logs if g.agent_class in ("car", "truck_bus")]
         assert len(cars) > 25
         shares.append(np.mean(np.concatenate([np.asarray(g.v) < 0.1 for g in cars])))
-    assert max(shares) < 0.5 and np.mean(shares) < 0.4
+    assert max(shares) < 0.35 and np.mean(shares) < 0.2
 
 
 def test_longest_gridlock_counts_only_steps_where_every_vehicle_stands() -> None:
@@ -307,6 +309,52 @@ def test_longest_gridlock_counts_only_steps_where_every_vehicle_stands() -> None
     assert _longest_gridlock_s(cars[:2], steps[:180]) == 0.0
 
 
+def _two_vehicles(traffic: Traffic, placed: list[tuple[int, float, float]], went: bool = False) -> None:
+    """Put cars (route, front's arc length, speed) on ``traffic``'s map, nothing else; ``went``:
+    the first was let go before the second last step (gap acceptance's memory)."""
+    traffic.veh = Vehicles()
+    for route, front, v in placed:
+        s = front - 2.25
+        k = traffic.offset[route] + int(s / 0.5)
+        traffic.veh.append(x=traffic.rxy[k, 0], y=traffic.rxy[k, 1], psi=traffic.rhead[k], v=v, s=s, route=route,
+                           length=4.5, width=1.8, waited=0.0, ids=0, speed_factor=1.0, headway=1.5, accel=1.5,
+                           give_way_speed=2.0)
+    traffic.order = np.zeros((2, 2), dtype=np.int8)
+    traffic.gap_order = np.array([[0, 1], [-1, 0]], dtype=np.int8) if went else np.zeros((2, 2), dtype=np.int8)
+
+
+def test_a_minor_car_takes_a_gap_and_a_committed_one_is_let_through(tmp_path: Path) -> None:
+    """Gap acceptance, decided afresh each step: a car standing at its give-way line goes when
+    the car with priority would arrive after it has crossed (10 s away), waits when that one is
+    2.5 s away; once it has gone and can no longer stop comfortably, the other waits for it."""
+    lmap = place_map("merge", tmp_path).load()
+    traffic = build_traffic(lmap, default_config("merge"), 0, warn=lambda m: None)
+    c = traffic.c
+    first = traffic.first_conflict  # where each route enters its junction
+    # A crossing (not a merge) 5-10 m into the junction for both, the major route's first zone
+    # more than 80 m from its start: both cars can be placed outside the junction.
+    minor, major, k = next((a, b, k) for a, b, k in zip(*np.nonzero(c.priority.transpose(1, 0, 2)), strict=True)
+                           if not traffic.merge[a, b, k] and 5.0 <= c.enter[a, b, k] - first[a] <= 10.0
+                           and c.enter[b, a, k] - first[b] <= 10.0 and c.enter[b, a, k] > 82.0)
+    zone_minor, zone_major = c.enter[minor, major, k], c.enter[major, minor, k]
+    entry = first[minor]
+
+    def minor_waits(major_front: float, v: float, minor_front: float, minor_v: float = 0.0,
+                    went: bool = False) -> tuple[bool, bool]:
+        _two_vehicles(traffic, [(minor, minor_front, minor_v), (major, major_front, v)], went)
+        traffic._accelerations()
+        return bool(traffic.gap_order[0, 1] < 0), bool(traffic.gap_order[1, 0] < 0)
+
+    at_line = entry - STOP_MARGIN - 1.0  # outside a junction one waits at its entry
+    assert minor_waits(zone_major - 80.0, 8.0, at_line) == (False, False)  # 10 s away: it goes
+    assert minor_waits(zone_major - 20.0, 8.0, at_line) == (True, False)  # 2.5 s away: it waits
+    # Gone, 2 m short of the junction at 7 m/s (9.2 m from the zone it needs 9.2 m to stop
+    # comfortably): the major car, 20 m away, waits for it.
+    assert minor_waits(zone_major - 20.0, 8.0, entry - 2.0, 7.0, went=True) == (False, True)
+    # The same place and speed without having been let go: it can still brake hard, and does.
+    assert minor_waits(zone_major - 20.0, 8.0, entry - 2.0, 7.0) == (True, False)
+
+
 @pytest.mark.parametrize(("spec", "rate", "seed"), [("roundabout", 6.0, 1), ("01_bendplatz", 5.0, 0)])
 def test_cycles_of_waits_are_broken_at_any_demand(spec: str, rate: float, seed: int, tmp_path: Path,
                                                   request: pytest.FixtureRequest) -> None:
@@ -314,13 +362,25 @@ def test_cycles_of_waits_are_broken_at_any_demand(spec: str, rate: float, seed: 
     on the generated roundabout, 186 s on Bendplatz): a vehicle at its line waited for one that
     queued right behind it (held by car following or the box rule), or four vehicles each waited
     for the next at a zone, round to the first, where the pairwise deadlock breaker sees only
-    cycles of two. Those cycles now resolve within seconds (a cycle through a zone one of its
-    members stands in still can hold: benchmarks/README.md, "Cycles of waits of any length")."""
+    cycles of two. Those cycles now resolve within seconds."""
     real = spec not in GENERATED
     osm = str(next((request.getfixturevalue("ind_maps") / spec).glob("location*.osm"))) if real else spec
     lmap = place_map(osm, tmp_path).load()
     logs, _ = simulate_logs(lmap, 7.0, TrafficConfig(arrivals_per_minute=rate), seed, warn=lambda m: None)
     assert measure(logs, lmap).longest_gridlock_s < 30.0
+
+
+def test_a_car_drives_past_one_standing_in_its_zone_where_its_path_is_clear(ind_maps: Path, tmp_path: Path) -> None:
+    """On Frankenburg three cars stood, each in the zone of the next (its near-parallel lanes make
+    long zones), round a cycle: every vehicle on the map stood for 41 s (seed 3, 10 minutes).
+    The cycle breaker now lets one of them drive on where its path keeps clear of the body of
+    the car it waits for, which stays where it stands until the other has passed."""
+    osm = str(ind_maps / "02_frankenburg" / "location2.osm")
+    lmap = place_map(osm, tmp_path).load()
+    logs, _ = simulate_logs(lmap, 10.0, default_config(osm), seed=3, warn=lambda m: None)
+    r = measure(logs, lmap)
+    assert r.overlapping_pairs == 0
+    assert r.longest_gridlock_s < 10.0
 
 
 @pytest.mark.parametrize("folder", ["01_bendplatz", "02_frankenburg", "03_heckstrasse", "04_aseag"])
