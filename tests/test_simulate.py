@@ -336,7 +336,7 @@ def test_a_minor_car_takes_a_gap_and_a_committed_one_is_let_through(tmp_path: Pa
     minor, major, k = next((a, b, k) for a, b, k in zip(*np.nonzero(c.priority.transpose(1, 0, 2)), strict=True)
                            if not traffic.merge[a, b, k] and 5.0 <= c.enter[a, b, k] - first[a] <= 10.0
                            and c.enter[b, a, k] - first[b] <= 10.0 and c.enter[b, a, k] > 82.0)
-    zone_minor, zone_major = c.enter[minor, major, k], c.enter[major, minor, k]
+    zone_major = c.enter[major, minor, k]
     entry = first[minor]
 
     def minor_waits(major_front: float, v: float, minor_front: float, minor_v: float = 0.0,
