@@ -80,6 +80,34 @@ def table(columns: list[tuple[str, TrafficStats, Realism | None]]) -> str:
     return "\n".join(lines)
 
 
+#: Issue 19's goal: every figure within this share of the real one of its map type.
+GOAL_SHARE = 0.25
+
+
+def against_goal(columns: list[tuple[str, TrafficStats, Realism | None]]) -> str:
+    """Per simulated column (one with simulator figures), against the first recorded column of
+    its map type: constant velocity's FDE, and which medians and 90th percentiles lie within
+    GOAL_SHARE of the real ones."""
+    real: dict[str, TrafficStats] = {}
+    for name, stats, safety in columns:
+        if safety is None:
+            real.setdefault(name.split(": ")[-1], stats)
+    lines = []
+    for name, stats, safety in columns:
+        ref = real.get(name.split(": ")[-1])
+        if safety is None or ref is None:
+            continue
+        fde = stats.cv_fde / ref.cv_fde - 1
+        missed = [f"{label} {q}" for label, field in DISTRIBUTIONS for k, q in enumerate(("p50", "p90"))
+                  if abs(getattr(stats, field)[k] - getattr(ref, field)[k]) > GOAL_SHARE * abs(getattr(ref, field)[k])]
+        n, share = 2 * len(DISTRIBUTIONS), f"{100 * GOAL_SHARE:.0f} %"
+        verdict = "within" if abs(fde) <= GOAL_SHARE else "outside"
+        lines.append(f"- {name}: cv FDE {100 * fde:+.0f} % of the real one ({verdict} {share}); medians and 90th "
+                     f"percentiles within {share}: {n - len(missed)} of {n}"
+                     + (f" (not: {', '.join(missed)})" if missed else ""))
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", nargs="*", default=[], help="LABEL=STAGED folders to measure (real or simulated)")
@@ -100,6 +128,9 @@ def main() -> None:
             columns += [(f"{label}: {kind}", s, safety) for kind, s in stats.items()
                         if kind != "all" or len(stats) > 2]
     print(table(columns))
+    goal = against_goal(columns)
+    if goal:
+        print("\n" + goal)
 
 
 if __name__ == "__main__":
