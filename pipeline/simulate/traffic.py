@@ -23,7 +23,9 @@ from pipeline.simulate.routes import DS, LARGEST_CAR_M, LARGEST_TRUCK_M, Conflic
 
 MAX_STEER = 0.7  # rad (40 degrees)
 STOP_MARGIN = 4.5  # m between a yielding vehicle's front and the conflict zone
-HORIZON = 50.0  # m: two vehicles decide who goes first when both are this close to their zones
+#: m: a pair with a long vehicle decides who goes first when both are this close to their zones
+#: (and keeps it); the farthest a car looks ahead for gap acceptance.
+HORIZON = 50.0
 #: s of travel (plus the stopping distance, at least DECIDE_MIN_M) within which a vehicle looks
 #: at another's arrival at their zone.
 DECIDE_S = 4.0
@@ -251,7 +253,6 @@ class Traffic:
         self.merge, self.wide_merge = self._merges(conflicts.leave), self._merges(conflicts.wide_leave)
         self.box_in, self.box_out = junction_boxes(conflicts.wide_enter.reshape(r, -1),
                                                    conflicts.wide_leave.reshape(r, -1))
-
         entries = sorted({r.lanelets[0] for r in routes})
         self.entry_routes = {e: [i for i, r in enumerate(routes) if r.lanelets[0] == e] for e in entries}
         self.next_arrival = {e: self._arrival_gap() for e in entries}
@@ -271,6 +272,9 @@ class Traffic:
         #: of :meth:`_turn_round` (deadlock breaker, inside over outside, car following; kept until
         #: released), +-1: any other decision.
         self.order = np.zeros((0, 0), dtype=np.int8)
+        #: Gap acceptance's memory between cars (:meth:`_gap_waits`): gap_order[i, j] 1: i was let
+        #: go before j last step, -1: i waited for j; +-2: the cycle breaker's turn (lapses once
+        #: either is committed), +-3: i let past j, which stands in their zone (until released).
         self.gap_order = np.zeros((0, 0), dtype=np.int8)
         self.logs: dict[int, AgentLog] = {}
         self.walkers: list[Walker] = []
@@ -541,9 +545,10 @@ class Traffic:
                             long_pair: np.ndarray) -> np.ndarray:
         """``must`` (N, N: i waits for j at their zone) with cycles of waits broken: among
         standing vehicles that wait, each for the next (at a zone or behind a leader), round to
-        the first, the one that has waited longest past PATIENCE_S and waits at a zone for one
-        that could stop before it goes first, until the pair is released (in ``gap_order``, or
-        in ``order`` for a pair with a long vehicle)."""
+        the first, the one that has waited longest past PATIENCE_S goes first where the one it
+        waits for could stop before their zone, or stands in it already and i's path keeps clear
+        of its body (:meth:`_passes_clear`; it then stays where it stands). Kept until the pair
+        is released, in ``gap_order`` (``order`` for a pair with a long vehicle)."""
         veh = self.veh
         standing = veh.v < STANDING
         if not (standing & (veh.waited > PATIENCE_S)).any():
