@@ -309,16 +309,20 @@ def test_longest_gridlock_counts_only_steps_where_every_vehicle_stands() -> None
     assert _longest_gridlock_s(cars[:2], steps[:180]) == 0.0
 
 
+def _place_car(traffic: Traffic, route: int, s: float, v: float) -> None:
+    """Add a 4.5 m car with its centre at arc length ``s`` of ``route``, at ``v``, on its path."""
+    k = traffic.offset[route] + int(s / 0.5)
+    traffic.veh.append(x=traffic.rxy[k, 0], y=traffic.rxy[k, 1], psi=traffic.rhead[k], v=v, s=s, route=route,
+                       length=4.5, width=1.8, waited=0.0, ids=0, speed_factor=1.0, headway=1.5, accel=1.5,
+                       give_way_speed=2.0)
+
+
 def _two_vehicles(traffic: Traffic, placed: list[tuple[int, float, float]], went: bool = False) -> None:
     """Put cars (route, front's arc length, speed) on ``traffic``'s map, nothing else; ``went``:
     the first was let go before the second last step (gap acceptance's memory)."""
     traffic.veh = Vehicles()
     for route, front, v in placed:
-        s = front - 2.25
-        k = traffic.offset[route] + int(s / 0.5)
-        traffic.veh.append(x=traffic.rxy[k, 0], y=traffic.rxy[k, 1], psi=traffic.rhead[k], v=v, s=s, route=route,
-                           length=4.5, width=1.8, waited=0.0, ids=0, speed_factor=1.0, headway=1.5, accel=1.5,
-                           give_way_speed=2.0)
+        _place_car(traffic, route, front - 2.25, v)
     traffic.order = np.zeros((2, 2), dtype=np.int8)
     traffic.gap_order = np.array([[0, 1], [-1, 0]], dtype=np.int8) if went else np.zeros((2, 2), dtype=np.int8)
 
@@ -411,10 +415,7 @@ def test_no_arrival_appears_in_a_zone_a_coming_vehicle_cannot_stop_for(ind_maps:
 
     def taken_with_one_at(s: float, v: float) -> bool:
         traffic.veh = Vehicles()
-        k = traffic.offset[passing] + int(s / 0.5)
-        traffic.veh.append(x=traffic.rxy[k, 0], y=traffic.rxy[k, 1], psi=traffic.rhead[k], v=v, s=s, route=passing,
-                           length=4.5, width=1.8, waited=0.0, ids=0, speed_factor=1.0, headway=1.5, accel=1.5,
-                           give_way_speed=2.0)
+        _place_car(traffic, passing, s, v)
         return traffic._zone_taken_at_entry(entering, 2.0)
 
     assert taken_with_one_at(enter - 10.0, 8.0)  # 10 m short at 8 m/s: it needs 12.7 m to stop

@@ -205,6 +205,7 @@ class _Pairs:
     d_in: np.ndarray  # i's front to its zone entry
     d_out: np.ndarray  # i's rear to its zone exit
     valid: np.ndarray  # the pair has a zone left (i != j)
+    long: np.ndarray  # one of the two is a long vehicle (wide zones, kept decisions)
     t_arrive: np.ndarray  # s until i reaches the zone at its speed
     t_clear: np.ndarray  # s until i has cleared the zone, accelerating from its speed
     t_ahead: np.ndarray  # ... or, where i merges onto j's lanelets, until its front has left it
@@ -467,13 +468,11 @@ class Traffic:
         pairs = self._pairs(half, queued)
         front = (self.veh.s + half)[:, None]
         must = self._gap_waits(pairs, following)
-        length = self.veh.length
-        long_pair = (length[:, None] > LONG_VEHICLE_M) | (length[None, :] > LONG_VEHICLE_M)
-        if long_pair.any():  # a long vehicle's wide zones run along whole approaches: kept decisions
+        if pairs.long.any():  # a long vehicle's wide zones run along whole approaches: kept decisions
             self._decide(pairs)
             self._turn_round(pairs, following)
-            must = np.where(long_pair, (self.order < 0) & (pairs.d_in > 0), must)
-        must = self._break_mixed_cycles(pairs, must, following.follows, long_pair)
+            must = np.where(pairs.long, (self.order < 0) & (pairs.d_in > 0), must)
+        must = self._break_mixed_cycles(pairs, must, following.follows)
         # ... except where it has priority (and lets a minor one clear first): it drives on.
         at_zone = pairs.inside[:, None] | (pairs.prio & ~pairs.prio.T)
         stop_at = np.where(at_zone, pairs.zone, np.fmin(pairs.zone, pairs.first_zone[:, None])) - front
@@ -484,7 +483,8 @@ class Traffic:
         veh = self.veh
         n = len(veh.s)
         s_i, h_i, v_i = veh.s[:, None], half[:, None], veh.v[:, None]
-        zone, leave, prio, merge = self._pair_zones(half)
+        long = (veh.length[:, None] > LONG_VEHICLE_M) | (veh.length[None, :] > LONG_VEHICLE_M)
+        zone, leave, prio, merge = self._pair_zones(half, long)
         d_in = zone - (s_i + h_i)
         d_out = leave - (s_i - h_i)
         # Merging, i is ahead of j once its front has passed the exit (j then follows it).
@@ -493,7 +493,7 @@ class Traffic:
         first_zone = np.where(veh.length > LONG_VEHICLE_M, self.first_conflict_wide[veh.route],
                               self.first_conflict[veh.route])
         return _Pairs(zone=zone, prio=prio, d_in=d_in, d_out=d_out,
-                      valid=np.isfinite(zone) & ~np.eye(n, dtype=bool),
+                      valid=np.isfinite(zone) & ~np.eye(n, dtype=bool), long=long,
                       parked=queued & (veh.v < STANDING),
                       t_arrive=np.maximum(d_in, 0.0) / np.maximum(v_i, 1.0),
                       t_clear=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_out, 0.0)) - v_i) / a,
@@ -541,8 +541,7 @@ class Traffic:
         self.gap_order = np.where(live, np.where(forced, self.gap_order, np.where(wait, -1, 1)), 0).astype(np.int8)
         return wait
 
-    def _break_mixed_cycles(self, p: _Pairs, must: np.ndarray, follows: np.ndarray,
-                            long_pair: np.ndarray) -> np.ndarray:
+    def _break_mixed_cycles(self, p: _Pairs, must: np.ndarray, follows: np.ndarray) -> np.ndarray:
         """``must`` (N, N: i waits for j at their zone) with cycles of waits broken: among
         standing vehicles that wait, each for the next (at a zone or behind a leader), round to
         the first, the one that has waited longest past PATIENCE_S goes first where the one it
@@ -569,8 +568,8 @@ class Traffic:
         best = np.where(reach & reach.T & can[None, :], key[None, :], -np.inf).max(axis=1)
         chosen = (can & (key >= best))[:, None]
         flip, past = flippable & chosen, past & chosen & ~flippable
-        for order, mine, value in ((self.gap_order, flip & ~long_pair, 2), (self.order, flip & long_pair, 2),
-                                   (self.gap_order, past & ~long_pair, 3), (self.order, past & long_pair, 3)):
+        for order, mine, value in ((self.gap_order, flip & ~p.long, 2), (self.order, flip & p.long, 2),
+                                   (self.gap_order, past & ~p.long, 3), (self.order, past & p.long, 3)):
             order[mine] = value
             order[mine.T] = -value
         flip |= past
@@ -583,10 +582,7 @@ class Traffic:
         front = veh.s[i] + veh.length[i] / 2
         at = np.arange(front - veh.length[i], min(front + p.d_out[i, j], front + 60.0) + 1.0, 1.0)
         path = self.rxy[self._index(at, np.full(len(at), veh.route[i]))]  # (K, 2) where i's centre line runs
-        ux, uy = np.cos(veh.psi[j]), np.sin(veh.psi[j])
-        dx, dy = path[:, 0] - veh.x[j], path[:, 1] - veh.y[j]
-        along = _clip(dx * ux + dy * uy, -veh.length[j] / 2, veh.length[j] / 2)
-        side = np.hypot(dx - along * ux, dy - along * uy)
+        side = self._side_distances(path)[j]
         return bool(side.min() > (veh.width[i] + veh.width[j]) / 2 + WALKER_CLEARANCE_M)
 
     def _decide(self, p: _Pairs) -> None:
@@ -725,13 +721,14 @@ class Traffic:
         self.order[flip] = 2
         self.order[flip.T] = -2
 
-    def _pair_zones(self, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _pair_zones(self, half: np.ndarray, long: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(N, N) zone entry, exit and priority of every vehicle pair at the next contact of
         their routes that neither has cleared yet, and whether i merges onto j's lanelets past
-        it (wide zones for pairs with a long vehicle; NaN / False where none is left)."""
+        it (wide zones where ``long``, (N, N): a pair with a long vehicle; NaN / False where none
+        is left)."""
         veh = self.veh
         ri, rj = veh.route[:, None], veh.route[None, :]
-        long_pair = ((veh.length[:, None] > LONG_VEHICLE_M) | (veh.length[None, :] > LONG_VEHICLE_M))[..., None]
+        long_pair = long[..., None]
         c = self.c
         enter = np.where(long_pair, c.wide_enter[ri, rj], c.enter[ri, rj])  # (N, N, Z)
         leave = np.where(long_pair, c.wide_leave[ri, rj], c.leave[ri, rj])
@@ -910,13 +907,16 @@ class Traffic:
     def _beside(self, points: np.ndarray) -> np.ndarray:
         """(N, M) whether each point (M, 2) is within WALKER_KERB_M of a vehicle's side: its
         distance to the vehicle's centre line, rear to front."""
+        return self._side_distances(points) < (self.veh.width / 2 + WALKER_KERB_M)[:, None]
+
+    def _side_distances(self, points: np.ndarray) -> np.ndarray:
+        """(N, M) distance from each point (M, 2) to each vehicle's centre line, rear to front."""
         veh = self.veh
         half = veh.length / 2
         ux, uy = np.cos(veh.psi), np.sin(veh.psi)
         dx, dy = points[None, :, 0] - veh.x[:, None], points[None, :, 1] - veh.y[:, None]  # (N, M)
         along = _clip(dx * ux[:, None] + dy * uy[:, None], -half[:, None], half[:, None])
-        side = np.hypot(dx - along * ux[:, None], dy - along * uy[:, None])
-        return side < (veh.width / 2 + WALKER_KERB_M)[:, None]
+        return np.hypot(dx - along * ux[:, None], dy - along * uy[:, None])
 
     def _move_walkers(self) -> None:
         """Advance each walker along its path, except one whose next step would put it in the path
