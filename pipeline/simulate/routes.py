@@ -117,8 +117,16 @@ def build_routes(lmap: LaneletMap, speed_limit: float, lat_acc: float = 2.2, dec
     return [r for r in routes if r.length >= min_length]
 
 
-#: Contacts (separate meetings) of one route pair that get a zone each; any further ones join the last.
-MAX_CONTACTS = 3
+#: Contacts (separate meetings) of one route pair that get a zone each; any further ones join the
+#: last. A route once round the generated roundabout meets one that enters and leaves beside it
+#: four times (a merge and a split at each); with three, the last two were one zone of 30 m, for
+#: which entering cars waited until the ring car had left it. The Conflicts keep only as many as
+#: some pair has (one on the generated intersection).
+MAX_CONTACTS = 6
+#: The same for the wide zones (pairs with a truck or bus: decisions taken once and kept). Split
+#: like the car zones (along both routes, up to six), a truck turning off Bendplatz's southern
+#: approach at 3x demand swept a car standing at its stop line (0.07 m^2).
+WIDE_MAX_CONTACTS = 3
 
 
 @dataclass
@@ -201,10 +209,12 @@ def build_conflicts(lmap: LaneletMap, routes: list[Route], driven: DrivenPaths |
         # back past each other), not just after they part.
         fa, fb = ma[pa], mb[pb]
         counted = (fa & fb) | (fa & _far_from_shared(ra, ma)[pa]) | (fb & _far_from_shared(rb, mb)[pb])
-        for zones, near in ((close_zones, close & counted), (wide_zones, wide & counted)):
-            for k, (sa, sb) in enumerate(_contacts(ra.s[pa[near]], rb.s[pb[near]])):
+        for zones, near, car_pair in ((close_zones, close & counted, True), (wide_zones, wide & counted, False)):
+            for k, (sa, sb) in enumerate(_contacts(ra.s[pa[near]], rb.s[pb[near]], car_pair)):
                 _set_zone(zones, a, b, k, sa, sb, _priority(lmap, ra, sa.min(), rb, sb.min()))
-    return Conflicts(*close_zones, *wide_zones, none.lanelet_start, none.lanelet_index)
+    used = max(1, int(np.isfinite(close_zones[0]).any(axis=(0, 1)).sum()),
+               int(np.isfinite(wide_zones[0]).any(axis=(0, 1)).sum()))
+    return Conflicts(*(z[..., :used] for z in (*close_zones, *wide_zones)), none.lanelet_start, none.lanelet_index)
 
 
 def no_conflicts(routes: list[Route]) -> Conflicts:
@@ -355,17 +365,36 @@ def _priority(lmap: LaneletMap, ra: Route, sa: float, rb: Route, sb: float) -> i
 CONTACT_GAP_M = 5.0
 
 
-def _contacts(at_a: np.ndarray, at_b: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+def _contacts(at_a: np.ndarray, at_b: np.ndarray, car_pair: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
     """Arc lengths on routes a and b of the close point pairs (pairwise ``at_a``, ``at_b``, in
     order of a's point, then b's) of each contact of a with b, in order along a (at most
-    MAX_CONTACTS; further ones join the last). Where two routes meet twice (touch at a
-    roundabout's entry and again at its exit, or cross and later merge) each meeting is its
-    own zone: one zone spanning both would make a wait for b along everything in between."""
+    MAX_CONTACTS, WIDE_MAX_CONTACTS for the wide zones; further ones join the last). Where two
+    routes meet twice (touch at a roundabout's entry and again at its exit, or cross and later
+    merge) each meeting is its own zone: one zone spanning both would make a wait for b along
+    everything in between. For a pair of cars (``car_pair``) that holds seen along either route;
+    the wide zones of a pair with a truck, whose decisions are kept, split along a only."""
     if not len(at_a):
         return []
-    order = np.argsort(at_a, kind="stable")
-    breaks = np.flatnonzero(np.diff(at_a[order]) > CONTACT_GAP_M)[: MAX_CONTACTS - 1] + 1
-    return [(at_a[part], at_b[part]) for part in np.split(order, breaks)]
+    meetings = _gaps_apart(at_a, np.arange(len(at_a)))
+    if car_pair:
+        # ... and apart along b: a route that passes one place twice (a U-turn round a roundabout
+        # passes its own arm's entry and exit, side by side) meets a route there twice. As one
+        # zone, the U-turn waited at its entry for the ring to be clear of that route all the
+        # way round to its exit (100 m), and the arm behind it queued.
+        meetings = sorted((m for along_a in meetings for m in _gaps_apart(at_b, along_a)),
+                          key=lambda m: (at_a[m].min(), at_b[m].min()))
+    limit = MAX_CONTACTS if car_pair else WIDE_MAX_CONTACTS
+    if len(meetings) > limit:
+        meetings[limit - 1:] = [np.sort(np.concatenate(meetings[limit - 1:]))]
+    return [(at_a[m], at_b[m]) for m in meetings]
+
+
+def _gaps_apart(at: np.ndarray, part: np.ndarray) -> list[np.ndarray]:
+    """The indices ``part`` (in ascending order) split where their arc lengths ``at[part]``, in
+    order, lie more than CONTACT_GAP_M apart; each piece in ascending order."""
+    order = part[np.argsort(at[part], kind="stable")]
+    pieces = np.split(order, np.flatnonzero(np.diff(at[order]) > CONTACT_GAP_M) + 1)
+    return [np.sort(piece) for piece in pieces]
 
 
 #: m along a route from the lanelets it shares with another beyond which it meets that one anew.

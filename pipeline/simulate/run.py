@@ -109,22 +109,45 @@ class TrafficPlan:
                        self.truck_drive)
 
 
+#: m a lone car's centre may run beside its route's centre line: half of a 3 m lane, the narrowest
+#: of the real maps'. A corner sharper than a car can turn (a 2.7 m radius on Aseag) took cars
+#: 3-6 m wide, through the lanes beside, onto a walker waiting at the kerb of another lane.
+OFF_LANE_M = 1.5
+
+
+def _beside_route(route: Route, poses: np.ndarray) -> tuple[float, int]:
+    """How far a lone vehicle's centre (``poses``: (M, 3) as it passed each route point) ran
+    beside the route's centre line at most, and at which route point."""
+    dx, dy = poses[:, 0] - route.xy[:, 0], poses[:, 1] - route.xy[:, 1]
+    lateral = np.abs(-np.sin(route.heading) * dx + np.cos(route.heading) * dy)
+    k = int(np.argmax(lateral))
+    return float(lateral[k]), k
+
+
 def plan_traffic(lmap: LaneletMap, cfg: TrafficConfig, warn: Callable[[str], None] = _warn) -> TrafficPlan:
     """The map's traffic plan on the routes that a car can drive without leaving the drivable
-    lanelets; each other route (a corner sharper than any car turns, borders that do not join) is
-    dropped with a warning naming its lanelets and where the car left the road."""
+    lanelets or running more than OFF_LANE_M beside the route; each other route (a corner sharper
+    than any car turns, borders that do not join) is dropped with a warning naming its lanelets
+    and where the car left the road or its lane."""
     routes = build_routes(lmap, cfg.speed_limit)
     if not routes:
         raise InputError(lmap.path, "no drivable route from an entry lanelet to an exit lanelet")
     # Lone vehicles meet no one: the routes need no zones to be driven alone.
     traffic = Traffic(lmap, routes, no_conflicts(routes), cfg, np.random.default_rng(0))
     car = traffic.solo_drive(LARGEST_CAR_M[0])
-    for route, metres, s in zip(routes, car.excursion, car.where, strict=True):
+    beside = [_beside_route(route, poses) for route, poses in zip(routes, car.poses, strict=True)]
+    for route, metres, s, (wide, at_point) in zip(routes, car.excursion, car.where, beside, strict=True):
         if metres > OFF_ROAD_TOLERANCE_M:
             at = route.lanelets[route.point_lanelet[min(int(s / DS), len(route.s) - 1)]]
-            warn(f"{lmap.path}: route from lanelet {route.lanelets[0]} to {route.lanelets[-1]} dropped: a car "
-                 f"driving it leaves the drivable lanelets by {metres:.1f} m on lanelet {at}")
-    keep = np.flatnonzero(car.excursion <= OFF_ROAD_TOLERANCE_M)
+            why = f"leaves the drivable lanelets by {metres:.1f} m on lanelet {at}"
+        elif wide > OFF_LANE_M:
+            why = (f"runs {wide:.1f} m beside its centre line on lanelet "
+                   f"{route.lanelets[route.point_lanelet[at_point]]}, through other lanes")
+        else:
+            continue
+        warn(f"{lmap.path}: route from lanelet {route.lanelets[0]} to {route.lanelets[-1]} dropped: "
+             f"a car driving it {why}")
+    keep = np.flatnonzero((car.excursion <= OFF_ROAD_TOLERANCE_M) & (np.array([w for w, _ in beside]) <= OFF_LANE_M))
     if not len(keep):
         raise InputError(lmap.path, "no route that a car can drive without leaving the drivable lanelets")
     # On tight curves the steering lags the centreline and a truck's corners swing out of its

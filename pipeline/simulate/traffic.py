@@ -211,6 +211,8 @@ class _Pairs:
     t_ahead: np.ndarray  # ... or, where i merges onto j's lanelets, until its front has left it
     t_start: np.ndarray  # s until i would reach the zone accelerating from a standstill
     t_go: np.ndarray  # s until i would reach the zone accelerating from its speed
+    merge: np.ndarray  # i drives on j's lanelets past the zone (the two then follow each other)
+    t_exit: np.ndarray  # s until i's front reaches the zone's exit (at its speed, or from a standstill)
     can_stop: np.ndarray  # i can still stop comfortably before the zone
     parked: np.ndarray  # (N,) standing in a queue
     first_zone: np.ndarray  # (N,) arc length of the first zone on i's route (its junction entry)
@@ -488,7 +490,8 @@ class Traffic:
         d_in = zone - (s_i + h_i)
         d_out = leave - (s_i - h_i)
         # Merging, i is ahead of j once its front has passed the exit (j then follows it).
-        d_ahead = np.where(merge, leave - (s_i + h_i), d_out)
+        d_exit = leave - (s_i + h_i)
+        d_ahead = np.where(merge, d_exit, d_out)
         a = veh.accel[:, None]
         first_zone = np.where(veh.length > LONG_VEHICLE_M, self.first_conflict_wide[veh.route],
                               self.first_conflict[veh.route])
@@ -500,6 +503,8 @@ class Traffic:
                       t_ahead=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_ahead, 0.0)) - v_i) / a,
                       t_start=np.sqrt(2 * np.maximum(d_in, 0.0) / a),
                       t_go=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_in, 0.0)) - v_i) / a,
+                      merge=merge, t_exit=np.where(v_i < STANDING, np.sqrt(2 * np.maximum(d_exit, 0.0) / a),
+                                                   np.maximum(d_exit, 0.0) / np.maximum(v_i, 1.0)),
                       can_stop=d_in > v_i**2 / (2 * COMFORT_DECEL) + 1.0,
                       first_zone=first_zone, inside=veh.s + half > first_zone)
 
@@ -528,7 +533,12 @@ class Traffic:
         idx = np.arange(n)
         theirs = t_arr.T  # j's arrival at our zone
         first = (theirs < t_arr) | ((theirs == t_arr) & (idx[None, :] < idx[:, None]))  # j arrives first
-        wait = near & ~p.parked[None, :] & np.where(over.T, theirs < p.t_ahead + GAP_MARGIN_S, ~over & first)
+        # Merging, what matters is the order where the lanes join (the zone's exit): the other's
+        # front gets there with GAP_MARGIN_S to spare after my rear, or I wait. (At its zone's
+        # entry instead, a ring car 30 m up the merge held an entering car 6 s longer: on the
+        # generated roundabout the entering arms queued for a minute.)
+        yields = np.where(p.merge, p.t_clear + GAP_MARGIN_S > p.t_exit.T, theirs < p.t_ahead + GAP_MARGIN_S)
+        wait = near & ~p.parked[None, :] & np.where(over.T, yields, ~over & first)
         wait |= committed.T & near & (p.t_go < p.t_ahead.T + GAP_MARGIN_S)
         wait &= ~committed & (p.d_in > 0)  # a committed one goes on
         # Turned by the cycle breaker, until the pair is released or one of the two is committed
@@ -577,13 +587,22 @@ class Traffic:
 
     def _passes_clear(self, i: int, j: int, p: _Pairs) -> bool:
         """Whether vehicle i, driving on until its rear has left its zone with j, keeps its side
-        WALKER_CLEARANCE_M clear of j's body where j stands now (along i's path, every metre)."""
+        WALKER_CLEARANCE_M clear of j's body where j stands now (along i's path, every metre).
+        A truck's path is where the lone truck drove (its steering lags tight turns: turning off
+        Bendplatz's southern approach a truck ran 0.85 m beside its centre line and swept a car
+        that stood 0.6 m clear of it), and on a curve the corners swing out of the band by about
+        half-length^2 * curvature / 2."""
         veh = self.veh
+        route = veh.route[i]
         front = veh.s[i] + veh.length[i] / 2
         at = np.arange(front - veh.length[i], min(front + p.d_out[i, j], front + 60.0) + 1.0, 1.0)
-        path = self.rxy[self._index(at, np.full(len(at), veh.route[i]))]  # (K, 2) where i's centre line runs
+        points = self._index(at, np.full(len(at), route))
+        path = self.rxy[points]  # (K, 2) where i's centre runs
+        if veh.length[i] > LONG_VEHICLE_M and self.truck_route[route]:
+            path = self.truck_drive.poses[route][points - self.offset[route], :2]
         side = self._side_distances(path)[j]
-        return bool(side.min() > (veh.width[i] + veh.width[j]) / 2 + WALKER_CLEARANCE_M)
+        swing = 0.5 * (veh.length[i] / 2) ** 2 * np.abs(self.rcurv[points])
+        return bool((side - swing).min() > (veh.width[i] + veh.width[j]) / 2 + WALKER_CLEARANCE_M)
 
     def _decide(self, p: _Pairs) -> None:
         """New decisions for pairs that come within HORIZON, and release of settled ones.
