@@ -182,6 +182,13 @@ def test_two_meetings_of_two_routes_are_two_zones() -> None:
     close[15:40:4, 24:50] = True  # near all along in between (a every 4 m, b 48-98 m): one contact
     assert len(contacts(close)) == 1
     assert contacts(np.zeros_like(close)) == []
+    crossed = np.zeros_like(close)
+    crossed[10:15, 30:35] = True  # a at 10-14 m meets b at 60-68 m, then a at 20-22 m meets b at 48-52 m:
+    crossed[20:23, 24:27] = True  # crossed orders, within CROSSED_JOIN_M: one zone
+    assert len(contacts(crossed)) == 1
+    crossed[20:23, 24:27] = False
+    crossed[40:43, 10:13] = True  # the second crossed meeting 26 m on along a: two zones
+    assert len(contacts(crossed)) == 2
     many = np.zeros_like(close)
     for k in range(routes.MAX_CONTACTS + 2):  # beyond MAX_CONTACTS, the last ones join
         many[6 * k, 6 * k] = True
@@ -238,6 +245,7 @@ def test_a_truck_swinging_into_the_oncoming_lane_has_a_zone(ind_maps: Path, tmp_
 
     assert one_contact_holds(traffic.c, 75.0, 136.5)  # where the car stood and the truck swept it
     monkeypatch.setattr(routes, "_boxes_touch", lambda a, b, size: np.zeros(len(a), dtype=bool))
+    monkeypatch.setattr(routes, "CROSSED_JOIN_M", 0.0)  # (joined, crossed meetings around it cover it too)
     assert not one_contact_holds(build_conflicts(lmap, traffic.routes), 75.0, 136.5)  # the clearances alone
 
 

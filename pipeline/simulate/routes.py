@@ -361,6 +361,10 @@ def _priority(lmap: LaneletMap, ra: Route, sa: float, rb: Route, sb: float) -> i
     return rule
 
 
+#: m within which two meetings crossed in opposite orders along the two routes are one zone (a
+#: vehicle pair looks at one zone at a time; on a roundabout crossed meetings lie 30 m and more
+#: apart and are passed one after the other).
+CROSSED_JOIN_M = 15.0
 #: Close points of two routes further apart than this along the first route are separate contacts.
 CONTACT_GAP_M = 5.0
 
@@ -383,10 +387,39 @@ def _contacts(at_a: np.ndarray, at_b: np.ndarray, car_pair: bool = True) -> list
         # way round to its exit (100 m), and the arm behind it queued.
         meetings = sorted((m for along_a in meetings for m in _gaps_apart(at_b, along_a)),
                           key=lambda m: (at_a[m].min(), at_b[m].min()))
+    meetings = _in_one_order(meetings, at_a, at_b)
     limit = MAX_CONTACTS if car_pair else WIDE_MAX_CONTACTS
     if len(meetings) > limit:
         meetings[limit - 1:] = [np.sort(np.concatenate(meetings[limit - 1:]))]
     return [(at_a[m], at_b[m]) for m in meetings]
+
+
+def _in_one_order(meetings: list[np.ndarray], at_a: np.ndarray, at_b: np.ndarray) -> list[np.ndarray]:
+    """``meetings`` (index arrays, in order along a), two of them joined where a meets them in one
+    order and b in the other, within CROSSED_JOIN_M along both: a pair of vehicles looks at one
+    zone at a time, the next that both still have to clear, so each of two such meetings
+    (Frankenburg: a at 91-103 m meets b at 192-204 m, a at 108 m meets b at 183 m) was the other's
+    blind spot, and two cars collided there."""
+    out = list(meetings)
+    k = 0
+    while k < len(out):
+        for j in range(k + 1, len(out)):
+            m, n = out[k], out[j]
+            a_first = at_a[m].max() < at_a[n].min() or at_a[n].max() < at_a[m].min()
+            b_first = at_b[m].max() < at_b[n].min() or at_b[n].max() < at_b[m].min()
+            crossed = a_first and b_first and (at_a[m].max() < at_a[n].min()) != (at_b[m].max() < at_b[n].min())
+            if crossed and _apart(at_a[m], at_a[n]) < CROSSED_JOIN_M and _apart(at_b[m], at_b[n]) < CROSSED_JOIN_M:
+                out[k] = np.sort(np.concatenate([m, n]))
+                del out[j]
+                k = -1  # join again from the start: the joined one may cross another
+                break
+        k += 1
+    return out
+
+
+def _apart(x: np.ndarray, y: np.ndarray) -> float:
+    """m between two sets of arc lengths on one route (0 where they overlap)."""
+    return float(max(0.0, x.min() - y.max(), y.min() - x.max()))
 
 
 def _gaps_apart(at: np.ndarray, part: np.ndarray) -> list[np.ndarray]:
