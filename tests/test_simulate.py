@@ -396,6 +396,36 @@ def test_a_minor_car_takes_a_gap_and_a_committed_one_is_let_through(tmp_path: Pa
     assert minor_waits(zone_major - 20.0, 8.0, entry - 2.0, 7.0) == (True, False)
 
 
+def test_a_merging_car_goes_when_it_is_ahead_where_the_lanes_join(tmp_path: Path) -> None:
+    """Merging, the order where the lanes join decides: a car at its give-way line goes when the
+    ring car would reach the join (the zone's exit) 1.5 s after its own rear, although
+    that one reaches the start of the zone before its front has left it, and waits when it
+    would reach the join 0.5 s after (a ring car 30 m up the generated roundabout's merge held
+    entering cars at its zone's start)."""
+    lmap = place_map("roundabout", tmp_path).load()
+    traffic = build_traffic(lmap, default_config("roundabout"), 0, warn=lambda m: None)
+    c, first = traffic.c, traffic.first_conflict
+    # An entering car's merge with a ring car, within 8 m of the entry where it gives way: the
+    # one where the ring car's zone is longest.
+    merges = [(a, b, k) for a, b, k in zip(*np.nonzero(c.priority.transpose(1, 0, 2)), strict=True)
+              if traffic.merge[a, b, k] and traffic.merge[b, a, k] and c.enter[a, b, k] - first[a] <= 8.0]
+    minor, major, k = max(merges, key=lambda m: c.leave[m[1], m[0], m[2]] - c.enter[m[1], m[0], m[2]])
+    minor_front = first[minor] - STOP_MARGIN - 1.0  # standing at its give-way line
+    t_front_out = np.sqrt(2 * (c.leave[minor, major, k] - minor_front) / 1.5)  # from a standstill, a = 1.5
+    t_rear_out = np.sqrt(2 * (c.leave[minor, major, k] - minor_front + 4.5) / 1.5)
+
+    def minor_waits(after_s: float) -> bool:
+        """The ring car at 5 m/s, reaching the zone's exit ``after_s`` after the minor's rear."""
+        major_front = c.leave[major, minor, k] - 5.0 * (t_rear_out + after_s)
+        assert (c.enter[major, minor, k] - major_front) / 5.0 < t_front_out + 1.0  # at the zone before
+        _two_vehicles(traffic, [(minor, minor_front, 0.0), (major, major_front, 5.0)])
+        traffic._accelerations()
+        return bool(traffic.gap_order[0, 1] < 0)
+
+    assert not minor_waits(1.5)
+    assert minor_waits(0.5)
+
+
 @pytest.mark.parametrize(("spec", "rate", "seed"), [("roundabout", 6.0, 1), ("01_bendplatz", 5.0, 0)])
 def test_cycles_of_waits_are_broken_at_any_demand(spec: str, rate: float, seed: int, tmp_path: Path,
                                                   request: pytest.FixtureRequest) -> None:

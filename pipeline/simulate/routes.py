@@ -123,9 +123,9 @@ def build_routes(lmap: LaneletMap, speed_limit: float, lat_acc: float = 2.2, dec
 #: which entering cars waited until the ring car had left it. The Conflicts keep only as many as
 #: some pair has (one on the generated intersection).
 MAX_CONTACTS = 6
-#: The same for the wide zones (pairs with a truck or bus: decisions taken once and kept). Split
-#: like the car zones (along both routes, up to six), a truck turning off Bendplatz's southern
-#: approach at 3x demand swept a car standing at its stop line (0.07 m^2).
+#: The same for the wide zones (pairs with a truck or bus, whose decisions are taken once and
+#: kept): split along the first route only and three at most, as before the car zones' split
+#: along both routes, which was measured on gap acceptance (car pairs) only.
 WIDE_MAX_CONTACTS = 3
 
 
