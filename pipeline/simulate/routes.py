@@ -275,17 +275,7 @@ class _RoutePoints:
         (``_too_near``), at least one of each pair on a lanelet the other route does not use:
         pairwise indices into a's and b's points, in order of a's point, then b's, and which
         pairs are too near for two cars (close) and for a pair with a long vehicle (wide)."""
-        pts = shapely.points(self.xy)
-        i, j = shapely.STRtree(pts).query(pts, predicate="dwithin", distance=CONFLICT_REACH_M)
-        keep = self.route[i] < self.route[j]
-        i, j = i[keep], j[keep]
-        # A pair whose two points both lie on lanelets both routes use is car following's, never
-        # a conflict (build_conflicts counts none of them): on a roundabout's ring that is most
-        # of the pairs, so they go before anything else is computed.
-        free_i = ~self.uses[self.route[j], self.lanelet[i]]
-        free_j = ~self.uses[self.route[i], self.lanelet[j]]
-        keep = free_i | free_j
-        i, j = i[keep], j[keep]
+        i, j = self._candidates()
         close, wide = self._too_near(i, j)
         keep = close | wide
         i, j, close, wide = i[keep], j[keep], close[keep], wide[keep]
@@ -297,6 +287,35 @@ class _RoutePoints:
                 pi, pj = i[part], j[part]
                 yield (int(self.route[pi[0]]), int(self.route[pj[0]]), self.local[pi], self.local[pj], close[part],
                        wide[part])
+
+    def _candidates(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P,) twice: the points i of route a and j of route b > a within CONFLICT_REACH_M of
+        each other, at least one of the two on a lanelet the other route does not use.
+
+        A pair whose two points both lie on lanelets both routes use is car following's, never a
+        conflict (build_conflicts counts none of them). On a roundabout's ring that is most of
+        the pairs near each other (2.4 million of 3 million on the generated one), so they are
+        never queried: per route pair, a's free points against all of b's, then b's free points
+        against a's others."""
+        pts = shapely.points(self.xy)
+        n = len(self.first) - 1
+        spans = [slice(self.first[r], self.first[r + 1]) for r in range(n)]
+        trees = [shapely.STRtree(pts[span]) for span in spans]
+        lo = np.array([self.xy[span].min(axis=0) for span in spans]) - CONFLICT_REACH_M
+        hi = np.array([self.xy[span].max(axis=0) for span in spans])
+        found_i, found_j = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)]
+        for a, b in zip(*np.nonzero(np.triu(np.all((lo[:, None] <= hi[None, :]) & (lo[None, :] <= hi[:, None]),
+                                                   axis=2), 1)), strict=True):
+            free_a = ~self.uses[b, self.lanelet[spans[a]]]
+            free_b = ~self.uses[a, self.lanelet[spans[b]]]
+            from_a = np.flatnonzero(free_a)
+            qa, qb = trees[b].query(pts[spans[a]][from_a], predicate="dwithin", distance=CONFLICT_REACH_M)
+            from_b = np.flatnonzero(free_b)
+            rb, ra = trees[a].query(pts[spans[b]][from_b], predicate="dwithin", distance=CONFLICT_REACH_M)
+            shared = ~free_a[ra]  # b's free points against a's points on lanelets both use
+            found_i += [self.first[a] + from_a[qa], self.first[a] + ra[shared]]
+            found_j += [self.first[b] + qb, self.first[b] + from_b[rb[shared]]]
+        return np.concatenate(found_i), np.concatenate(found_j)
 
     def _too_near(self, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(P,) twice: whether points ``i`` and ``j`` (pairwise, of different routes) are too near

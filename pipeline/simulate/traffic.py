@@ -61,6 +61,7 @@ GIVE_WAY_RUN_IN_M = 4.0
 WALKER_CLEARANCE_M = 0.6
 WALKER_STOP_M = 2.0
 WALKER_LOOKAHEAD_M = 30.0
+_WALKER_AHEAD = np.arange(0.0, WALKER_LOOKAHEAD_M, 1.0)  # m ahead of a front, where its path is tested
 #: m a walker keeps from the side of a vehicle's path when it waits for the vehicle: more than
 #: the vehicle's own room, since a turning car's inner corners sweep inside its path.
 WALKER_KERB_M = 1.2
@@ -242,6 +243,7 @@ class Traffic:
         self.routes, self.c, self.cfg, self.rng = routes, conflicts, cfg, rng
         # All route points in one array, so that per-vehicle lookups are single fancy-indexing ops.
         self.offset = np.concatenate([[0], np.cumsum([len(r.s) for r in routes])])
+        self.last_point = np.array([len(r.s) - 1 for r in routes], dtype=np.int64)  # (R,) in-route index
         self.rxy = np.concatenate([r.xy for r in routes])
         self.rhead = np.concatenate([r.heading for r in routes])
         self.rcurv = np.concatenate([r.curvature for r in routes])
@@ -254,6 +256,12 @@ class Traffic:
                                             np.inf).min(axis=(1, 2))
         r = len(routes)
         self.merge, self.wide_merge = self._merges(conflicts.leave), self._merges(conflicts.wide_leave)
+        # Each pair's zones as (R, R, Z, 2) entry and exit, and priority and merge: one lookup a
+        # step for the close zones (and one for the wide ones, where a long vehicle is about).
+        self.close_spans = np.stack([conflicts.enter, conflicts.leave], axis=-1)
+        self.close_flags = np.stack([conflicts.priority, self.merge], axis=-1)
+        self.wide_spans = np.stack([conflicts.wide_enter, conflicts.wide_leave], axis=-1)
+        self.wide_flags = np.stack([conflicts.wide_priority, self.wide_merge], axis=-1)
         self.box_in, self.box_out = junction_boxes(conflicts.wide_enter.reshape(r, -1),
                                                    conflicts.wide_leave.reshape(r, -1))
         entries = sorted({r.lanelets[0] for r in routes})
@@ -366,8 +374,7 @@ class Traffic:
     # ---------------------------------------------------------------- interaction
     def _index(self, s: np.ndarray, route: np.ndarray) -> np.ndarray:
         """Global route-point index of arc length ``s`` on ``route`` (clamped to the route)."""
-        last = self.offset[route + 1] - self.offset[route] - 1
-        return self.offset[route] + _clip((s / DS).astype(np.int64), 0, last)
+        return self.offset[route] + _clip((s / DS).astype(np.int64), 0, self.last_point[route])
 
     def _rear_distances(self, routes: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(len(routes), N) twice: distance along each given route from ``s`` to the rear of
@@ -445,13 +452,13 @@ class Traffic:
         to where the path comes within ``clearance`` (a float, or (M,): one per point) of its
         side of each point (M, 2); inf where it does not."""
         veh = self.veh
-        ahead = np.arange(0.0, WALKER_LOOKAHEAD_M, 1.0)
+        ahead = _WALKER_AHEAD
         probe = self._index((veh.s + half)[:, None] + ahead[None, :], veh.route[:, None])  # (N, K)
         diff = self.rxy[probe][:, :, None, :] - points[None, None, :, :]  # (N, K, M, 2)
         # On a curve the body's corners swing out of the path's band by about half-length^2 *
         # curvature / 2 (0.6 m for a car on a 5 m radius).
-        reach = ((veh.width / 2)[:, None, None] + np.broadcast_to(clearance, len(points))[None, None, :]) + 0.5 * (
-            half**2)[:, None, None] * np.abs(self.rcurv[probe])[:, :, None]
+        room = (veh.width / 2)[:, None] + clearance  # (N, 1) or (N, M)
+        reach = room[:, None, :] + 0.5 * (half**2)[:, None, None] * np.abs(self.rcurv[probe])[:, :, None]
         hit = np.einsum("nkmd,nkmd->nkm", diff, diff) < reach**2
         return np.where(hit, ahead[None, :, None], np.inf).min(axis=1)
 
@@ -495,17 +502,22 @@ class Traffic:
         a = veh.accel[:, None]
         first_zone = np.where(veh.length > LONG_VEHICLE_M, self.first_conflict_wide[veh.route],
                               self.first_conflict[veh.route])
+        v2, two_a, pace = v_i**2, 2 * a, np.maximum(v_i, 1.0)
+        to_in, to_exit = np.maximum(d_in, 0.0), np.maximum(d_exit, 0.0)
+
+        def accelerating(d: np.ndarray) -> np.ndarray:  # s to drive d >= 0 accelerating from v_i
+            return (np.sqrt(v2 + two_a * d) - v_i) / a
+
         return _Pairs(zone=zone, prio=prio, d_in=d_in, d_out=d_out,
                       valid=np.isfinite(zone) & ~np.eye(n, dtype=bool), long=long,
                       parked=queued & (veh.v < STANDING),
-                      t_arrive=np.maximum(d_in, 0.0) / np.maximum(v_i, 1.0),
-                      t_clear=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_out, 0.0)) - v_i) / a,
-                      t_ahead=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_ahead, 0.0)) - v_i) / a,
-                      t_start=np.sqrt(2 * np.maximum(d_in, 0.0) / a),
-                      t_go=(np.sqrt(v_i**2 + 2 * a * np.maximum(d_in, 0.0)) - v_i) / a,
-                      merge=merge, t_exit=np.where(v_i < STANDING, np.sqrt(2 * np.maximum(d_exit, 0.0) / a),
-                                                   np.maximum(d_exit, 0.0) / np.maximum(v_i, 1.0)),
-                      can_stop=d_in > v_i**2 / (2 * COMFORT_DECEL) + 1.0,
+                      t_arrive=to_in / pace,
+                      t_clear=accelerating(np.maximum(d_out, 0.0)),
+                      t_ahead=accelerating(np.maximum(d_ahead, 0.0)),
+                      t_start=np.sqrt(2 * to_in / a),
+                      t_go=accelerating(to_in),
+                      merge=merge, t_exit=np.where(v_i < STANDING, np.sqrt(2 * to_exit / a), to_exit / pace),
+                      can_stop=d_in > v2 / (2 * COMFORT_DECEL) + 1.0,
                       first_zone=first_zone, inside=veh.s + half > first_zone)
 
     def _gap_waits(self, p: _Pairs, following: _Following) -> np.ndarray:
@@ -747,12 +759,11 @@ class Traffic:
         is left)."""
         veh = self.veh
         ri, rj = veh.route[:, None], veh.route[None, :]
-        long_pair = long[..., None]
-        c = self.c
-        enter = np.where(long_pair, c.wide_enter[ri, rj], c.enter[ri, rj])  # (N, N, Z)
-        leave = np.where(long_pair, c.wide_leave[ri, rj], c.leave[ri, rj])
-        prio = np.where(long_pair, c.wide_priority[ri, rj], c.priority[ri, rj])
-        merge = np.where(long_pair, self.wide_merge[ri, rj], self.merge[ri, rj])
+        spans, flags = self.close_spans[ri, rj], self.close_flags[ri, rj]  # (N, N, Z, 2)
+        if long.any():
+            spans = np.where(long[..., None, None], self.wide_spans[ri, rj], spans)
+            flags = np.where(long[..., None, None], self.wide_flags[ri, rj], flags)
+        enter, leave, prio, merge = spans[..., 0], spans[..., 1], flags[..., 0], flags[..., 1]
         with np.errstate(invalid="ignore"):
             d_out = leave - (veh.s - half)[:, None, None]
             live = np.isfinite(enter) & (d_out > 0) & (d_out.transpose(1, 0, 2) > 0)
@@ -869,12 +880,15 @@ class Traffic:
             # A vehicle at the end of its route leaves before this state is logged: at speed a
             # step takes it up to 1.4 m on, past the end of the last lanelet.
             done = veh.s >= self.rlen[veh.route] - 1.0
-            for i in np.flatnonzero(~done).tolist():
-                log = self.logs[int(veh.ids[i])]
-                log.x.append(float(veh.x[i]))
-                log.y.append(float(veh.y[i]))
-                log.psi.append(float(veh.psi[i]))
-                log.v.append(float(veh.v[i]))
+            on = ~done
+            logs = self.logs
+            for vid, x, y, psi, v in zip(veh.ids[on].tolist(), veh.x[on].tolist(), veh.y[on].tolist(),
+                                         veh.psi[on].tolist(), veh.v[on].tolist(), strict=True):
+                log = logs[vid]
+                log.x.append(x)
+                log.y.append(y)
+                log.psi.append(psi)
+                log.v.append(v)
             if done.any():
                 veh.keep(~done)
                 self.order = self.order[np.ix_(~done, ~done)]
