@@ -7,7 +7,13 @@ every generated map and the real inD maps when ../shared has them). Also prints 
 measures of 10 minutes on every generated map (pipeline.simulate.realism), including the
 constant-velocity error at 3 s for turning versus straight vehicles.
 
+``--against DIR`` times another checkout of StarNet (a ``git worktree`` of an older commit)
+side by side instead: each CLI run of this checkout at the same time as the same run of DIR's,
+one core each, so that the machine's swings in speed (2-3x within minutes on a shared VM) hit
+both alike; prints both and the median ratio per map, and nothing else.
+
     python benchmarks/simulate.py [--minutes 60] [--repeats 3]
+    git worktree add /tmp/before HEAD~1 && python benchmarks/simulate.py --against /tmp/before --repeats 5
 """
 
 from __future__ import annotations
@@ -19,9 +25,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import platform
+import statistics
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -37,28 +45,51 @@ REPO = Path(__file__).resolve().parents[1]
 IND_MAPS = REPO.parent / "shared" / "data" / "inD-maps" / "lanelets"
 
 
+def cli_run_seconds(repo: Path, map_spec: str, target: Path) -> float:
+    """Wall seconds of ``starnet simulate --map map_spec`` (2 minutes, one recording) of the
+    checkout ``repo``, as a fresh process."""
+    cmd = [sys.executable, str(repo / "cli.py"), "simulate", "--out", str(target), "--map", map_spec]
+    run = measure_command(cmd, os.environ | {"OMP_NUM_THREADS": "1", "PYTHONPATH": str(repo)})
+    if run.returncode:
+        sys.exit(f"{repo}: starnet simulate --map {map_spec} failed ({run.returncode})")
+    return run.wall_s
+
+
 def cli_seconds(map_spec: str, tmp: Path, repeats: int) -> list[float]:
-    """Wall seconds of ``starnet simulate --map map_spec`` (2 minutes, one recording) as a
-    fresh process, ``repeats`` times."""
-    out = []
-    for k in range(repeats):
-        target = tmp / f"cli-{k}"
-        cmd = [sys.executable, str(REPO / "cli.py"), "simulate", "--out", str(target), "--map", map_spec]
-        run = measure_command(cmd, os.environ | {"OMP_NUM_THREADS": "1"})
-        if run.returncode:
-            sys.exit(f"starnet simulate --map {map_spec} failed ({run.returncode})")
-        out.append(run.wall_s)
-    return out
+    """``cli_run_seconds`` of this checkout, ``repeats`` times."""
+    return [cli_run_seconds(REPO, map_spec, tmp / f"cli-{k}") for k in range(repeats)]
+
+
+def side_by_side(specs: list[str], other: Path, tmp: Path, repeats: int) -> None:
+    """Print, per map, the fastest CLI run of ``other`` and of this checkout and the median ratio
+    (this / other) over ``repeats`` rounds, the two runs of a round at the same time."""
+    print(f"side by side: {other} (A) and {REPO} (B), one core each, {repeats} rounds per map")
+    with ThreadPoolExecutor(2) as pool:
+        for spec in specs:
+            rounds = []
+            for k in range(repeats):
+                a = pool.submit(cli_run_seconds, other, spec, tmp / f"a-{k}")
+                b = pool.submit(cli_run_seconds, REPO, spec, tmp / f"b-{k}")
+                rounds.append((a.result(), b.result()))
+            ratio = statistics.median(b / a for a, b in rounds)
+            print(f"starnet simulate --map {Path(spec).name}: A fastest {min(a for a, _ in rounds):.2f} s, "
+                  f"B fastest {min(b for _, b in rounds):.2f} s, median B/A {ratio:.3f}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--repeats", type=int, default=3, help="CLI runs per map (the machine's speed varies)")
+    ap.add_argument("--against", type=Path, help="another StarNet checkout to time side by side")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores (one used), python {platform.python_version()}")
     with tempfile.TemporaryDirectory() as tmp:
         specs = sorted(GENERATED) + sorted(str(p) for p in IND_MAPS.glob("*/location*.osm"))
+        if args.against is not None:
+            if not (args.against / "cli.py").is_file():
+                sys.exit(f"{args.against}: not a StarNet checkout (no cli.py)")
+            side_by_side(specs, args.against.resolve(), Path(tmp), args.repeats)
+            return
         for spec in specs:
             runs = sorted(cli_seconds(spec, Path(tmp), args.repeats))
             print(f"starnet simulate --map {Path(spec).name} (2 minutes, the CLI as a user runs it): fastest "

@@ -136,7 +136,10 @@ def main() -> None:
     ap.add_argument("--models", nargs="+", default=list(MODELS))
     ap.add_argument("--simulate-ind", type=Path, default=None, help="inD maps folder: simulate, stage, sample first")
     ap.add_argument("--sim-minutes", type=float, default=10.0, help="simulated minutes per recording")
-    ap.add_argument("--sim-recordings", type=int, default=2, help="simulated recordings per inD map")
+    ap.add_argument("--sim-recordings", type=int, default=8,
+                    help="simulated recordings per inD map (8 of 10 minutes: 33k training samples, a third "
+                         "of the real INTERACTION split's 97k; with 2, StarNet's 10 CPU-minutes see each "
+                         "sample ~100 times and its gain over cv is bound by the data)")
     ap.add_argument("--no-warm-start", action="store_true", help="joint models from scratch for the whole budget")
     args = ap.parse_args()
     if args.simulate_ind is not None:

@@ -210,6 +210,23 @@ def test_a_route_round_the_roundabout_meets_each_route_at_each_place_apart(tmp_p
     assert plan_traffic(lmap, default_config("intersection")).conflicts.enter.shape[2] == 1
 
 
+def test_conflict_candidates_are_every_free_point_pair_within_reach(tmp_path: Path) -> None:
+    """The point pairs the conflict query tests (per route pair, skipping pairs whose points
+    both lie on lanelets both routes use) are exactly those of a brute-force distance test over
+    every pair of points of two routes, on the roundabout's ring and beside it."""
+    lmap = place_map("roundabout", tmp_path).load()
+    rts = build_routes(lmap, default_config("roundabout").speed_limit)[::3]  # 11 of 32 routes
+    points = routes._RoutePoints(rts, None, routes.no_conflicts(rts).lanelet_index)
+    i, j = points._candidates()
+    d = np.linalg.norm(points.xy[:, None] - points.xy[None, :], axis=2)
+    ri, rj = points.route[:, None], points.route[None, :]
+    free = ~points.uses[rj, points.lanelet[:, None]] | ~points.uses[ri, points.lanelet[None, :]]
+    expected = np.argwhere((ri < rj) & (d <= routes.CONFLICT_REACH_M) & free)
+    both_shared = np.argwhere((ri < rj) & (d <= routes.CONFLICT_REACH_M) & ~free)
+    assert len(both_shared) > 0.2 * len(expected) > 1000  # the ring's shared points are skipped
+    assert sorted(zip(i.tolist(), j.tolist(), strict=True)) == sorted(map(tuple, expected.tolist()))
+
+
 def test_footprint_test_is_shapely_intersects() -> None:
     """The zones' footprint test (separating axes, one box size) against shapely's polygons."""
     from pipeline.simulate.realism import _corners

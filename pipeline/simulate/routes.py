@@ -293,10 +293,10 @@ class _RoutePoints:
         each other, at least one of the two on a lanelet the other route does not use.
 
         A pair whose two points both lie on lanelets both routes use is car following's, never a
-        conflict (build_conflicts counts none of them). On a roundabout's ring that is most of
-        the pairs near each other (2.4 million of 3 million on the generated one), so they are
-        never queried: per route pair, a's free points against all of b's, then b's free points
-        against a's others."""
+        conflict (build_conflicts counts none of them). On a roundabout's ring those are many
+        (420,000 of the 1.1 million pairs within reach on the generated one), so they are never
+        queried: per route pair, a's free points against all of b's, then b's free points
+        against a's others (route pairs whose bounding boxes lie farther apart are skipped)."""
         pts = shapely.points(self.xy)
         n = len(self.first) - 1
         spans = [slice(self.first[r], self.first[r + 1]) for r in range(n)]
