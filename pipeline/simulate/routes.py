@@ -303,9 +303,9 @@ class _RoutePoints:
         trees = [shapely.STRtree(pts[span]) for span in spans]
         lo = np.array([self.xy[span].min(axis=0) for span in spans]) - CONFLICT_REACH_M
         hi = np.array([self.xy[span].max(axis=0) for span in spans])
+        boxes_near = np.all((lo[:, None] <= hi[None, :]) & (lo[None, :] <= hi[:, None]), axis=2)  # (R, R)
         found_i, found_j = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)]
-        for a, b in zip(*np.nonzero(np.triu(np.all((lo[:, None] <= hi[None, :]) & (lo[None, :] <= hi[:, None]),
-                                                   axis=2), 1)), strict=True):
+        for a, b in zip(*np.nonzero(np.triu(boxes_near, 1)), strict=True):
             free_a = ~self.uses[b, self.lanelet[spans[a]]]
             free_b = ~self.uses[a, self.lanelet[spans[b]]]
             from_a = np.flatnonzero(free_a)

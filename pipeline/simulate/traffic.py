@@ -819,8 +819,7 @@ class Traffic:
         base = ((veh.s + veh.v * DT) / DS).astype(np.int64)
         window = np.arange(-6, 10)
         cand = base[:, None] + window[None, :]
-        n_pts = (self.offset[veh.route + 1] - self.offset[veh.route])[:, None]
-        cand = _clip(cand, 0, n_pts - 1)
+        cand = _clip(cand, 0, self.last_point[veh.route][:, None])
         pts = self.rxy[self.offset[veh.route][:, None] + cand]
         d = np.hypot(pts[..., 0] - veh.x[:, None], pts[..., 1] - veh.y[:, None])
         best = cand[np.arange(len(cand)), np.argmin(d, axis=1)]
