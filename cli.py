@@ -281,7 +281,9 @@ def fit(
                                      help="Stop after this many CPU minutes of the process, all threads (0: none)."),
     seed: int = typer.Option(0, "--seed", help="Initial weights, batch order and validation subset."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
-    resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.pt."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.pt (same model and data)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace the run RUN holds (its files stay until "
+                                   "the new run's first epoch writes its own)."),
     max_val_samples: int | None = typer.Option(None, "--max-val-samples", help="Validate each epoch on a fixed "
                                                "random subset (0: the whole split; recipe cpu: 3000, paper: 0)."),
     no_map: bool = typer.Option(False, "--no-map", help="Ablation: mask the map out."),
@@ -334,7 +336,7 @@ def fit(
     chosen = _fit_recipe(recipe, model, size, threads, locals())
     from model.train import fit as run
 
-    report = run(data, out, model, chosen.model, chosen.train, device, resume, init)
+    report = run(data, out, model, chosen.model, chosen.train, device, resume, init, overwrite)
     best = ", ".join(f"{k} {v:.4g}" for k, v in report.best_val.items() if k.startswith("val_"))
     best = f"best epoch {report.best_epoch}: {best}" if best else "no val split: best.pt is the last epoch"
     console.print(f"{report.epochs_run} epochs, {best}; {report.samples_per_s:.0f} samples/s -> {out}")

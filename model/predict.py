@@ -15,6 +15,7 @@ from torch.utils.data import Dataset
 
 from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset
+from model.finite import check_outputs
 from model.metrics import summarize
 from model.registry import JOINT
 from pipeline.progress import human_rate, progress_bar
@@ -50,7 +51,8 @@ class BatchOutput:
 def forward_batches(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, size: int, device: str,
                     label: str | None, unit: str) -> Iterator[BatchOutput]:
     """The model's answers for ``size``-item batches of ``indices`` in eval mode, under a progress
-    bar when ``label`` is given (a whole split takes minutes on a CPU)."""
+    bar when ``label`` is given (a whole split takes minutes on a CPU); refused in one line at the
+    first batch whose answer is not finite."""
     model.eval()
     with torch.inference_mode(), progress_bar(transient=True, disable=label is None) as bar:
         task = bar.add_task(label or "", total=len(indices), rate="")
@@ -59,6 +61,7 @@ def forward_batches(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, si
             batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + size].tolist()).items()}
             with inference_kernels(len(batch["future"]), device):
                 pos, logits, actions = model(batch)
+            check_outputs(label or "the model", pos, logits)
             yield BatchOutput(start, batch, pos, torch.softmax(logits, dim=-1), actions)
             done = min(start + size, len(indices))
             bar.update(task, completed=done, rate=human_rate(done, time.perf_counter() - t0, unit))

@@ -28,7 +28,7 @@ from model.decoder import kinematic_start
 from model.kinematics import states
 from model.predict import forward_batches, predict_scenes
 from model.registry import JOINT
-from model.run import RunConfig, load_run
+from model.run import LoadedRun, RunConfig, load_run_weights
 from pipeline.config import DT, SAMPLE_SCHEMA_VERSION, SampleConfig, config_hash
 from pipeline.errors import InputError
 from pipeline.frames import to_global
@@ -87,13 +87,14 @@ def predict_recordings(run: Path, data: Path, out: Path | None = None,
     data, run = Path(data), Path(run)
     check_staged(data)
     cfg = SampleConfig()
-    model, config = _load_fitting(run, cfg, settings.device)
+    loaded = _load_fitting(run, cfg, settings.device)
+    model, config = loaded.model, loaded.config
     every = settings.every or cfg.stride
     if every < 1:
         raise InputError("--every", f"must be at least 1 step, not {every}")
     out = Path(out) if out is not None else data / "predictions"
     jobs = _chosen(recording_jobs(data), settings, data)
-    chash = _config_hash(run, cfg, every, config)
+    chash = _config_hash(loaded, cfg, every)
     report = PredictReport(out)
     with folder_lock(out, "predict"):
         remove_stale_temporaries(out)
@@ -134,11 +135,11 @@ def _stamped_windows(job: RecordingJob, data: Path, cfg: SampleConfig, every: in
     return stamp_files(_inputs(job, data)), cut_windows(job, cfg, every, joint)
 
 
-def _load_fitting(run: Path, cfg: SampleConfig, device: str) -> tuple[torch.nn.Module, RunConfig]:
-    """:func:`load_run`, once the run is known to read windows of ``cfg`` (checked before the
-    weights load: their shapes follow the history)."""
+def _load_fitting(run: Path, cfg: SampleConfig, device: str) -> LoadedRun:
+    """:func:`load_run_weights`, once the run is known to read windows of ``cfg`` (checked
+    before the weights load: their shapes follow the history)."""
     _check_fits(RunConfig.load(run), cfg, Path(run))
-    return load_run(run, device)
+    return load_run_weights(run, device)
 
 
 def _check_fits(config: RunConfig, cfg: SampleConfig, run: Path) -> None:
@@ -173,11 +174,12 @@ def _inputs(job: RecordingJob, data: Path) -> Inputs:
     return Inputs(data, (job.tracks, job.polylines))
 
 
-def _config_hash(run: Path, cfg: SampleConfig, every: int, config: RunConfig) -> str:
-    """What a predictions file depends on besides its recording: the weights, windows and model."""
-    weights = hashlib.sha256((run / "best.pt").read_bytes()).hexdigest()
+def _config_hash(loaded: LoadedRun, cfg: SampleConfig, every: int) -> str:
+    """What a predictions file depends on besides its recording: the weights (the bytes that were
+    loaded, not the file as it may be now), windows and model."""
+    config = loaded.config
     return config_hash(cfg, schema_version=SAMPLE_SCHEMA_VERSION) + hashlib.sha256(
-        f"{weights}:{every}:{config.model}:{config.model_config}".encode()).hexdigest()[:12]
+        f"{loaded.weights_sha256}:{every}:{config.model}:{config.model_config}".encode()).hexdigest()[:12]
 
 
 def _predict_one(model: torch.nn.Module, config: RunConfig, windows: InferenceWindows, cfg: SampleConfig,
@@ -257,7 +259,8 @@ def predict_recording(run: Path, data: Path, dataset: str, location: str, record
     """One staged recording's predictions (the predictions table's rows, in memory), for a joint
     run its virtual egos' only (each target once, in the scene it is the ego of)."""
     cfg = SampleConfig()
-    model, config = _load_fitting(run, cfg, settings.device)
+    loaded = _load_fitting(run, cfg, settings.device)
+    model, config = loaded.model, loaded.config
     jobs = [j for j in recording_jobs(Path(data)) if (j.info.dataset, j.info.location, j.info.recording)
             == (dataset, location, recording)]
     if not jobs:

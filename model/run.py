@@ -14,8 +14,10 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig, TrainConfig
+from model.finite import check_weights
 from model.registry import build_model
 from pipeline.errors import InputError
+from pipeline.lock import weights_lock
 from pipeline.store import atomic_path
 
 
@@ -72,6 +74,7 @@ class RunConfig:
     world_size: int = 1
     threads: int = 0  # torch intra-op threads of the run
     init: dict | None = None  # WarmStart.record() of a warm-started run
+    run_id: str = ""  # written into every checkpoint of this run, so weights of another run are recognised
 
     def save(self, run: Path) -> None:
         """Write RUN/config.json atomically."""
@@ -104,6 +107,16 @@ class RunConfig:
         return cls(**(raw | {"model_config": model_config, "train_config": train_config}))
 
 
+@dataclass(frozen=True)
+class LoadedRun:
+    """A run as loaded at one moment: its model (best weights, eval mode), its config and the
+    sha256 of the very bytes the weights came from (what a predictions manifest records)."""
+
+    model: nn.Module
+    config: RunConfig
+    weights_sha256: str
+
+
 def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, RunConfig]:
     """A finished run's model (its best weights, eval mode) and its config.
 
@@ -111,19 +124,35 @@ def load_run(run: Path, device: str = "cpu") -> tuple[nn.Module, RunConfig]:
     >>> config.model, model.training
     ('starnet', False)
     """
+    loaded = load_run_weights(run, device)
+    return loaded.model, loaded.config
+
+
+def load_run_weights(run: Path, device: str = "cpu") -> LoadedRun:
+    """:func:`load_run` with the fingerprint of the weights it loaded. config.json and best.pt are
+    read under the run's shared weights lock (``fit`` writes them under it alone), and refused in
+    one line when best.pt was written by another run or holds non-finite weights."""
     run = Path(run)
-    config = RunConfig.load(run)
     weights = run / "best.pt"
-    if not weights.is_file():
-        raise InputError(weights, "missing: not a finished 'starnet fit' run folder")
+    with weights_lock(run, shared=True):
+        config = RunConfig.load(run)
+        if not weights.is_file():
+            raise InputError(weights, "missing: not a finished 'starnet fit' run folder")
+        raw = weights.read_bytes()
+    state = load_checkpoint(weights, device, raw=raw)
+    if config.run_id and state.get("run_id") != config.run_id:
+        theirs = state.get("run_id") or "none"
+        raise InputError(weights, f"was written by another run (its run id {theirs}, this folder's config.json "
+                                  f"says {config.run_id}): its figures would be another run's; use that run's folder")
+    check_weights(state["model"], weights, "train the run again (a lower --lr)")
     model = model_from_config(config, run / "config.json").to(device)
     try:
-        model.load_state_dict(load_checkpoint(weights, device)["model"])
+        model.load_state_dict(state["model"])
     except RuntimeError as err:  # names or shapes of another model
         first = str(err).splitlines()[1].strip() if len(str(err).splitlines()) > 1 else str(err)
         raise InputError(weights, f"does not fit the run's config.json ({first}); train the run again") from None
     model.eval()
-    return model, config
+    return LoadedRun(model, config, hashlib.sha256(raw).hexdigest())
 
 
 def model_from_config(config: RunConfig, source: Path | str = "config.json") -> nn.Module:
@@ -157,6 +186,7 @@ def warm_start(model: nn.Module, init: Path) -> WarmStart:
         raise InputError(weights, "missing: --init takes a finished 'starnet fit' run folder")
     raw = weights.read_bytes()
     state = load_checkpoint(weights, remedy="--init needs a finished run", raw=raw)["model"]
+    check_weights(state, weights, "--init needs a run whose weights are finite")
     own = model.state_dict()
     for name, tensor in own.items():
         if name in state and state[name].shape != tensor.shape:

@@ -11,7 +11,9 @@ import contextlib
 import csv
 import dataclasses
 import math
+import os
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +26,7 @@ from model.config import ModelConfig, TrainConfig
 from model.curve import draw_training_curve
 from model.data import JointStoreDataset, NeighbourTargets, TargetOnlyDataset, identity_collate, without_context
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
+from model.finite import check_weights
 from model.frozen import FrozenJoint, FrozenScenes
 from model.losses import joint_wta_loss, wta_loss
 from model.neighbour_loss import WithNeighbours
@@ -32,8 +35,9 @@ from model.registry import JOINT, build_model
 from model.run import RunConfig, load_checkpoint, save_checkpoint, warm_start
 from model.starnet import StarNet
 from pipeline.errors import InputError
-from pipeline.lock import folder_lock
+from pipeline.lock import folder_lock, weights_lock
 from pipeline.progress import console, labelled, progress_bar
+from pipeline.store import atomic_path
 from pipeline.tensor_store import store_dir
 
 
@@ -106,9 +110,11 @@ def make_optimizer(model: torch.nn.Module, lr: float, context_group: bool = Fals
 
 def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConfig | None = None,
         train_cfg: TrainConfig | None = None, device: str = "cpu", resume: bool = False,
-        init: Path | None = None) -> FitReport:
+        init: Path | None = None, overwrite: bool = False) -> FitReport:
     """Train ``model_name`` on DATA's train store into OUT; ``init``: start from another run's
     best weights (every tensor whose name and shape match, :func:`model.run.warm_start`).
+    A folder that already holds a run is refused unless ``resume`` (continue it, on the same
+    data and model) or ``overwrite`` (replace it: its files stay until the new run writes its own).
 
     >>> cpu = starnet.RECIPES["cpu"]  # what `starnet fit` trains by default
     >>> report = starnet.fit(data, tmp / "run", "starnet", cpu.model, replace(cpu.train, epochs=1))
@@ -125,6 +131,7 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
     try:
         # Rank 0 writes the run folder, so it alone holds the folder's lock.
         with folder_lock(out, "fit") if world.main else contextlib.nullcontext():
+            _check_run_folder(out, data, model_name, resume, overwrite)
             return _fit(data, out, model_name, model_cfg, train_cfg, device, resume, world, init)
     finally:
         leave(world)
@@ -147,6 +154,14 @@ class _Clock:
 
     def cpu_s(self) -> float:
         return self.cpu_spent + time.process_time() - self.cpu_start
+
+    def reached(self) -> str:
+        """Which budget ended the run, as a user set it."""
+        wall = self.wall_s() / self.budget if self.budget else 0.0
+        cpu = self.cpu_s() / self.cpu_budget if self.cpu_budget else 0.0
+        if cpu >= wall:
+            return f"CPU budget reached ({self.cpu_s() / 60:.1f} of {self.cpu_budget / 60:g} CPU-minutes)"
+        return f"time budget reached ({self.wall_s() / 60:.1f} of {self.budget / 60:g} minutes)"
 
     def used(self) -> float:
         """Share of the tighter of the wall and CPU budgets used so far (0 without budgets)."""
@@ -175,11 +190,40 @@ class _Run:
     seen: int = 0
     context_start: float | None = None  # the run's progress (0..1) at its first step with context
     frozen: FrozenScenes | None = None  # while the frozen stage lasts (TrainConfig.frozen_epochs)
+    first_epoch: int = 0  # this process's first epoch (0: a fresh run)
+    record: RunConfig | None = None  # config.json, written with the checkpoints
 
     def epoch_data(self) -> tuple[Dataset, torch.nn.Module]:
         """What an epoch trains on, and the module that reads it: the frozen stage's cached
         features through the Joint MHA and decoder, or the store through the whole model."""
         return (self.frozen, FrozenJoint(self.model)) if self.frozen is not None else (self.train_ds, self.net)
+
+
+#: The files by which a folder holds a run (a fresh fit into it would replace them).
+RUN_FILES = ("config.json", "last.pt", "best.pt", "metrics.csv")
+
+
+def _check_run_folder(out: Path, data: Path, model_name: str, resume: bool, overwrite: bool) -> None:
+    """A fresh fit never replaces a run unasked, and a resumed one continues what it was: the
+    same model on the same data (config.json's record of epoch 1 is never rewritten)."""
+    held = [name for name in RUN_FILES if (out / name).exists()]
+    if not held:
+        return
+    if resume and overwrite:
+        raise InputError("--resume --overwrite", "choose one: continue the run or replace it")
+    if not resume and not overwrite:
+        raise InputError(out, f"holds a run ({', '.join(held)}): --resume continues it, --overwrite replaces it "
+                              "(its files stay until the new run writes its own), or choose another --out")
+    if not resume or not (out / "last.pt").is_file() or not (out / "config.json").is_file():
+        return
+    config = RunConfig.load(out)
+    if config.model != model_name:
+        raise InputError(out, f"holds a {config.model} run; resume it with --model {config.model} "
+                              f"(not {model_name}), or --overwrite to train {model_name} there")
+    here = str(Path(data).resolve())
+    if config.data != here:
+        raise InputError(out, f"was trained on {config.data}; resume it with --data {config.data} (not {here}), "
+                              "or --overwrite to train on other data")
 
 
 def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfig) -> None:
@@ -227,9 +271,16 @@ def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, in
     """(first epoch, best val minFDE, its epoch, clock) from RUN/last.pt, or a fresh start."""
     last = out / "last.pt"
     if resume and last.is_file():
-        state = load_checkpoint(last, run.device, "start the run again without --resume (best.pt, if readable, "
-                                "still holds its best weights)")
-        run.model.load_state_dict(state["model"])
+        remedy = "start the run again with --overwrite (best.pt, if readable, still holds its best weights)"
+        state = load_checkpoint(last, run.device, remedy)
+        check_weights(state["model"], last, remedy)
+        try:
+            run.model.load_state_dict(state["model"])
+        except RuntimeError as err:  # another model's names or shapes (another store history, other sizes)
+            lines = str(err).splitlines()
+            first = (lines[1] if len(lines) > 1 else lines[0]).strip()
+            raise InputError(last, f"does not fit this run's model ({first}); resume with the options and data it "
+                                   "was started with") from None
         try:
             run.opt.load_state_dict(state["optimizer"])
         except ValueError as err:  # e.g. resumed with another --context-restart than it was trained with
@@ -242,11 +293,9 @@ def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, in
             console.print(f"resuming {out} after epoch {state['epoch'] + 1}")
         clock = _Clock(state["spent_s"], state["cpu_s"])
         return state["epoch"] + 1, state["best"], state["best_epoch"], clock
-    if run.world.main:
-        if resume:
-            console.print(labelled("warning:", "yellow", f"nothing to resume in {out}; starting fresh"))
-        for old in ("metrics.csv", "last.pt", "best.pt"):
-            (out / old).unlink(missing_ok=True)
+    if run.world.main and resume:
+        console.print(labelled("warning:", "yellow", f"nothing to resume in {out}; starting fresh"))
+    # A folder's old run (--overwrite) stays whole until this run's first epoch replaces its files.
     return 0, float("inf"), -1, _Clock()
 
 
@@ -310,6 +359,7 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
             loss, info = _batch_loss(run, net, batch)
             run.opt.zero_grad()
             loss.backward()
+            _stop_if_not_finite(run, info["loss"], epoch, steps + 1)
             run.opt.step()
             steps += 1
             run.done_steps += 1
@@ -321,6 +371,27 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
             if any_rank(clock.used() > 1.0, run.world):
                 return steps, sums, True
     return steps, sums, False
+
+
+class NonFiniteTraining(InputError):
+    """Training met a NaN or an infinity: the run stops, its checkpoints keep the last finite epoch."""
+
+
+def _stop_if_not_finite(run: _Run, loss: float, epoch: int, step: int) -> None:
+    """Stop at the first non-finite loss or gradient, before the optimiser spreads it into the
+    weights. The gradients' total norm is one fused pass over them (about 1 % of a step)."""
+    grads = [p.grad for p in run.model.parameters() if p.grad is not None]
+    norm = float(torch.nn.utils.get_total_norm(grads)) if grads else 0.0
+    if math.isfinite(loss) and math.isfinite(norm):
+        return
+    what = "loss" if not math.isfinite(loss) else "gradient"
+    raise NonFiniteTraining(f"epoch {epoch + 1}, step {step}", f"the {what} is not finite: {_stopped(epoch)}")
+
+
+def _stopped(epoch: int) -> str:
+    """What a run stopped for a non-finite number in epoch ``epoch`` (0-based) keeps."""
+    kept = f"keeps epoch {epoch}'s checkpoints, the last finite ones" if epoch else "has no checkpoint yet"
+    return f"training stopped; the run folder {kept}; lower --lr and train again"
 
 
 def _batch_loss(run: _Run, net: torch.nn.Module, batch: dict[str, torch.Tensor]
@@ -335,9 +406,10 @@ def _batch_loss(run: _Run, net: torch.nn.Module, batch: dict[str, torch.Tensor]
     return wta_loss(pred, logits, batch["future"], run.cfg.beta)
 
 
-def _log_epoch(out: Path, row: dict, board) -> None:
-    """metrics.csv, TensorBoard (when installed) and the console line of one epoch."""
-    _append_csv(out / "metrics.csv", row)
+def _log_epoch(out: Path, row: dict, board, fresh: bool = False) -> None:
+    """metrics.csv (``fresh``: a new one in place of a replaced run's), TensorBoard (when
+    installed) and the console line of one epoch."""
+    _append_csv(out / "metrics.csv", row, fresh)
     if board is not None:
         for k, v in row.items():
             if k != "epoch":
@@ -383,23 +455,31 @@ def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: Train
     return run, val_ds
 
 
-def _write_config(run: _Run, out: Path, data: Path, model_name: str, init_record: dict | None) -> None:
-    """config.json: what was trained, on what, how (rank 0 only)."""
-    if run.world.main:
-        RunConfig(model_name, run.model_cfg, run.cfg, str(Path(data).resolve()), run.device, run.world.size,
-                  torch.get_num_threads(), init_record).save(out)
+def _run_record(run: _Run, out: Path, data: Path, model_name: str, init_record: dict | None, fresh: bool
+                ) -> RunConfig:
+    """config.json: what was trained, on what, how; written with each epoch's checkpoints (so a
+    folder's old run, replaced with --overwrite, stays whole until the new one has weights). A
+    fresh run draws the id its checkpoints carry; a resumed one keeps its own."""
+    run_id = uuid.uuid4().hex[:16] if fresh or not (out / "config.json").is_file() else RunConfig.load(out).run_id
+    return RunConfig(model_name, run.model_cfg, run.cfg, str(Path(data).resolve()), run.device, run.world.size,
+                     torch.get_num_threads(), init_record, run_id)
 
 
 def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | None, val_idx: np.ndarray | None,
                best: _Best, clock: _Clock, board) -> None:
     """Fresh BatchNorm statistics, validation, the plateau rule, best.pt and last.pt, the log row."""
     cfg = run.cfg
+    stopped = _stopped(epoch)
+    check_weights(run.model.state_dict(), f"epoch {epoch + 1}", stopped)
     module, train_ds, val_ds = _end_of_epoch_sets(run, val_ds)
     refresh_batchnorm(module, train_ds, max(cfg.batch_size, 32), seed=cfg.seed * 1000 + epoch)
     # Every rank validates the same subset with the same weights, so plateau decisions agree.
     improved = val_ds is None
     if val_ds is not None:
-        val = validate(run.model, val_ds, val_idx, run.device)
+        try:
+            val = validate(run.model, val_ds, val_idx, run.device)
+        except InputError:  # the model's answers are not finite
+            raise NonFiniteTraining(f"epoch {epoch + 1}", f"validation is not finite: {stopped}") from None
         row |= {f"val_{k}": v for k, v in val.items()}
         if cfg.schedule == "plateau":
             run.sched.step(val["minFDE"])
@@ -407,14 +487,19 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
         best.min_fde = min(best.min_fde, val["minFDE"])
     if improved:
         best.epoch = epoch + 1
-        if run.world.main:
-            save_checkpoint({"model": run.model.state_dict(), "epoch": epoch}, out / "best.pt")
-    if run.world.main:
+    if not run.world.main:
+        return
+    run_id = run.record.run_id
+    with weights_lock(out, shared=False):
+        run.record.save(out)
+        if improved:
+            save_checkpoint({"model": run.model.state_dict(), "epoch": epoch, "run_id": run_id}, out / "best.pt")
         save_checkpoint({"model": run.model.state_dict(), "optimizer": run.opt.state_dict(),
                          "scheduler": run.sched.state_dict(), "epoch": epoch, "best": best.min_fde,
                          "best_epoch": best.epoch, "rng": torch.get_rng_state(), "spent_s": clock.wall_s(),
-                         "cpu_s": clock.cpu_s(), "context_start": run.context_start}, out / "last.pt")
-        _log_epoch(out, row, board)
+                         "cpu_s": clock.cpu_s(), "context_start": run.context_start, "run_id": run_id},
+                        out / "last.pt")
+    _log_epoch(out, row, board, fresh=epoch == run.first_epoch == 0)
 
 
 def _end_of_epoch_sets(run: _Run, val_ds: Dataset | None) -> tuple[torch.nn.Module, Dataset, Dataset | None]:
@@ -447,7 +532,9 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
     best = _Best(best_fde, best_epoch)
     clock.budget, clock.cpu_budget = train_cfg.time_budget_min * 60.0, train_cfg.cpu_budget_min * 60.0
     run.done_steps = start_epoch * run.steps_per_epoch
-    _write_config(run, out, data, model_name, _initialise(run, out, init, fresh=start_epoch == 0))
+    run.first_epoch = start_epoch
+    run.record = _run_record(run, out, data, model_name, _initialise(run, out, init, fresh=start_epoch == 0),
+                             fresh=start_epoch == 0)
     val_idx = val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
     board = _tensorboard(out) if world.main else None
     # A run resumed after its budget was spent has nothing left to do (and must not train a step).
@@ -464,7 +551,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
         _end_epoch(run, out, epoch, row, val_ds, val_idx, best, clock, board)
         if by_budget:
             if world.main:
-                console.print("time budget reached")
+                console.print(clock.reached())
             break
     if world.main and (out / "metrics.csv").is_file():
         draw_training_curve(out / "metrics.csv", out / "curve.png")
@@ -482,13 +569,21 @@ def _tensorboard(out: Path):
     return SummaryWriter(str(out / "tensorboard"))
 
 
-def _append_csv(path: Path, row: dict) -> None:
-    new = not path.is_file()
+def _append_csv(path: Path, row: dict, fresh: bool = False) -> None:
+    """One row appended; ``fresh`` (or no file yet): a new file with its header, atomically."""
+    if fresh or not path.is_file():
+        tmp = atomic_path(path)
+        try:
+            with tmp.open("w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=list(row))
+                writer.writeheader()
+                writer.writerow(row)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return
     with path.open("a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(row))
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
+        csv.DictWriter(fh, fieldnames=list(row)).writerow(row)
 
 
 def _best_row(path: Path, epoch: int) -> dict[str, float]:

@@ -50,3 +50,27 @@ def folder_lock(folder: Path, command: str) -> Iterator[None]:
         raise
     finally:
         fh.close()
+
+
+#: Readers of a run folder's weights (evaluate, predict, export, plot, animate) share this lock;
+#: ``fit`` takes it alone while it writes config.json and the checkpoints, so a reader sees the
+#: config and the weights of one moment.
+WEIGHTS_LOCK_NAME = ".starnet.weights.lock"
+
+
+@contextmanager
+def weights_lock(folder: Path, shared: bool) -> Iterator[None]:
+    """Hold FOLDER's weights lock, shared (reading) or alone (writing); waits for the other side,
+    which holds it only while a file is written. A read-only folder that lacks the lock file has
+    no writer to wait for."""
+    path = Path(folder) / WEIGHTS_LOCK_NAME
+    try:
+        fh = path.open("a+") if not shared or not path.exists() else path.open("r")
+    except OSError:
+        if not shared:
+            raise
+        yield
+        return
+    with fh:
+        fcntl.flock(fh, fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
+        yield

@@ -183,7 +183,7 @@ def test_checkpoints_are_written_atomically_and_corrupt_ones_named(sim_data: Pat
     monkeypatch.undo()
     assert (run / "last.pt").read_bytes() == before and not list(run.glob(".*partial"))
     (run / "last.pt").write_bytes(b"\x00" * 10)  # what a full disk or a foreign tool leaves
-    with pytest.raises(InputError, match=r"last\.pt.*without --resume"):
+    with pytest.raises(InputError, match=r"last\.pt.*with --overwrite"):
         _fit(sim_data, run, epochs=2, resume=True)
     (run / "best.pt").write_bytes(b"garbage")
     with pytest.raises(InputError, match=r"best\.pt: not a readable StarNet checkpoint"):
@@ -207,6 +207,11 @@ def test_foreign_checkpoints_and_corrupt_run_folders_are_one_line(sim_data: Path
     other = tmp_path / "other"
     _fit(sim_data, other, model_cfg=replace(CHEAP, d_track=16))
     (run / "best.pt").write_bytes((other / "best.pt").read_bytes())
+    with pytest.raises(InputError, match=r"best\.pt: was written by another run"):
+        load_run(run)
+    # The same weights, with this run's id, are then refused for their shapes.
+    foreign = torch.load(other / "best.pt", weights_only=True) | {"run_id": RunConfig.load(run).run_id}
+    torch.save(foreign, run / "best.pt")
     with pytest.raises(InputError, match=r"best\.pt: does not fit the run's config\.json \(size mismatch"):
         load_run(run)
     (run / "best.pt").write_bytes(best)
