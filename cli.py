@@ -135,6 +135,8 @@ def simulate(
     trucks: float = typer.Option(0.06, "--trucks", help="Share of trucks and buses among vehicles."),
     pedestrians: float = typer.Option(4.0, "--pedestrians",
                                       help="Pedestrians per minute (on maps with walkways/crosswalks)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace the recordings OUT holds (the folder is "
+                                   "replaced whole once the new one is written)."),
 ) -> None:
     """Simulate traffic and write it as inD recordings (25 Hz, tracker noise) that `prepare inD` reads.
 
@@ -153,7 +155,7 @@ def simulate(
     cfg = replace(base, arrivals_per_minute=rate or base.arrivals_per_minute, truck_share=trucks,
                   pedestrians_per_minute=pedestrians)
     report = run(out, map_spec, minutes, recordings, seed, first_recording, cfg,
-                 warn=lambda m: console.print(labelled("warning:", "yellow", m)))
+                 warn=lambda m: console.print(labelled("warning:", "yellow", m)), overwrite=overwrite)
     console.print(f"wrote {len(report.recordings)} recordings ({report.tracks:,} tracks, "
                   f"{report.rows:,} rows at 25 Hz) on location {report.location_id} -> {out}")
 
@@ -632,8 +634,9 @@ def query(
     if output is None:
         sys.stdout.write(text if text.endswith("\n") else text + "\n")
     else:
-        from pipeline.store import atomic_path
+        from pipeline.store import atomic_path, sweep_dead_temporaries
 
+        sweep_dead_temporaries(output)
         tmp = atomic_path(output)
         tmp.write_text(text)
         tmp.replace(output)
@@ -662,15 +665,53 @@ def _terminal_table(df: polars.DataFrame) -> str:
         return "\n".join(rows)
 
 
+class Interrupted(BaseException):
+    """Ctrl-C, raised in place of KeyboardInterrupt, which typer would turn into a silent exit 130."""
+
+
+#: What an interrupted command keeps, and how to go on (the resume line of each command).
+RESUME_HINTS = {
+    "fit": "the run folder keeps its last finished epoch; rerun with --resume to continue",
+    "prepare": "finished recordings are kept; rerun the same command to resume",
+    "sample": "finished recordings are kept; rerun the same command to resume",
+    "predict": "finished recordings are kept; rerun the same command to resume",
+    "demo": "finished stages are kept; rerun the same command to resume",
+}
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise Interrupted
+
+
+def _os_error_line(err: OSError) -> str:
+    """One line for a failed write or read of the machine's files: which file, and what to do."""
+    import errno
+
+    where = err.filename or "a file"
+    if err.errno == errno.ENOSPC:
+        return f"no space left on device while writing {where}; free some and rerun (finished outputs are kept)"
+    if err.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+        return f"{where}: cannot write here ({err.strerror}); choose a writable folder"
+    return f"{where}: {err.strerror or err}"
+
+
 def main() -> None:
-    """Console-script entry: one line per bad-input error, exit status 1."""
+    """Console-script entry: one line per bad-input error, exit status 1; Ctrl-C: one line, 130."""
+    import signal
+
+    signal.signal(signal.SIGINT, _interrupt)
     try:
         app()
     except InputError as exc:
         console.print(labelled("error:", "red", exc))  # user data in the message: printed literally
         sys.exit(1)
-    except KeyboardInterrupt:
-        console.print("interrupted: finished outputs are kept; rerun to resume")
+    except OSError as exc:  # a full disk, a read-only folder, a path that is a file
+        console.print(labelled("error:", "red", _os_error_line(exc)))
+        sys.exit(1)
+    except Interrupted:
+        command = next((a for a in sys.argv[1:] if a in PIPELINE_ORDER), "")
+        hint = RESUME_HINTS.get(command, "nothing half-written is left; rerun the same command")
+        console.print(labelled("interrupted:", "yellow", hint))
         sys.exit(130)
 
 

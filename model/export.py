@@ -25,7 +25,7 @@ from model.registry import JOINT
 from model.run import load_run
 from model.starnet import StarNet
 from pipeline.errors import InputError
-from pipeline.store import atomic_path
+from pipeline.store import atomic_path, sweep_dead_temporaries
 
 #: The batch tensors an exported model takes, in this order.
 INPUTS = ("tracks", "actions", "map", "map_mask", "agent_mask", "scalars")
@@ -75,6 +75,7 @@ def export_run(run: Path, out: Path, data: Path | None = None) -> Path:
         program = torch.export.export(exportable(model), tuple(batch[k] for k in INPUTS),
                                       dynamic_shapes=tuple({0: batch_dim} for _ in INPUTS))
     out.parent.mkdir(parents=True, exist_ok=True)
+    sweep_dead_temporaries(out)
     tmp = atomic_path(out).with_suffix(".pt2")  # torch.export.save wants the suffix
     try:
         torch.export.save(program, tmp)

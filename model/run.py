@@ -6,7 +6,6 @@ import dataclasses
 import hashlib
 import io
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,19 +17,16 @@ from model.finite import check_weights
 from model.registry import build_model
 from pipeline.errors import InputError
 from pipeline.lock import weights_lock
-from pipeline.store import atomic_path
+from pipeline.store import write_bytes_atomically
 
 
 def save_checkpoint(obj: dict, path: Path) -> None:
-    """``torch.save`` to a temporary sibling, then an atomic rename: a kill mid-write leaves the
-    previous checkpoint, never a truncated one."""
-    path = Path(path)
-    tmp = atomic_path(path)  # the pipeline's temporary naming, so stale ones are recognised alike
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    """``torch.save`` to memory, then to a temporary sibling and an atomic rename: a kill
+    mid-write leaves the previous checkpoint, never a truncated one, and a full disk is an
+    OSError naming the file (torch's own writer reports it as an opaque RuntimeError)."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    write_bytes_atomically(Path(path), buffer.getvalue())
 
 
 def load_checkpoint(path: Path, device: str = "cpu", remedy: str = "train the run again",
@@ -78,13 +74,7 @@ class RunConfig:
 
     def save(self, run: Path) -> None:
         """Write RUN/config.json atomically."""
-        path = Path(run) / "config.json"
-        tmp = atomic_path(path)
-        try:
-            tmp.write_text(json.dumps(dataclasses.asdict(self), indent=1), encoding="utf-8")
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        write_bytes_atomically(Path(run) / "config.json", json.dumps(dataclasses.asdict(self), indent=1).encode())
 
     @classmethod
     def load(cls, run: Path) -> RunConfig:

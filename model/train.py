@@ -37,7 +37,7 @@ from model.starnet import StarNet
 from pipeline.errors import InputError
 from pipeline.lock import folder_lock, weights_lock
 from pipeline.progress import console, labelled, progress_bar
-from pipeline.store import atomic_path
+from pipeline.store import atomic_path, remove_stale_temporaries
 from pipeline.tensor_store import store_dir
 
 
@@ -132,6 +132,8 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
         # Rank 0 writes the run folder, so it alone holds the folder's lock.
         with folder_lock(out, "fit") if world.main else contextlib.nullcontext():
             _check_run_folder(out, data, model_name, resume, overwrite)
+            if world.main:
+                remove_stale_temporaries(out)  # a killed run's half-written checkpoints
             return _fit(data, out, model_name, model_cfg, train_cfg, device, resume, world, init)
     finally:
         leave(world)

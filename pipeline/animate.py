@@ -24,7 +24,7 @@ import polars as pl
 
 from pipeline.errors import InputError
 from pipeline.partitions import Partition
-from pipeline.store import atomic_path
+from pipeline.store import atomic_path, sweep_dead_temporaries
 
 #: Agent class -> box colour; vehicles are the prediction targets.
 CLASS_COLOURS = {"car": "#4c72b0", "van": "#55a868", "truck_bus": "#8172b2", "motorcycle": "#c44e52",
@@ -163,6 +163,7 @@ def render(scene: Scene, out: Path, fps: int = 10) -> Path:
                title_fontsize=9)
     fig.subplots_adjust(left=0.08, right=0.98, top=0.95, bottom=0.15)
     out.parent.mkdir(parents=True, exist_ok=True)
+    sweep_dead_temporaries(out)
     tmp = atomic_path(out).with_suffix(out.suffix)
     try:
         ENCODERS[out.suffix](_frames(fig, ax, artists, scene.steps), tmp, fps)

@@ -27,9 +27,12 @@ def _die_with_parent(parent: int) -> None:
     """Worker initializer: a worker never outlives the command that started it (a kill -9 of the
     parent runs no cleanup, and an orphan would go on writing files). Linux kills it with the
     parent (PR_SET_PDEATHSIG); everywhere, a daemon thread exits it once it is reparented."""
+    import signal
+
+    # Ctrl-C reaches the whole process group: the parent decides, a worker prints no traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         import ctypes
-        import signal
 
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
     except (OSError, AttributeError):
@@ -82,6 +85,12 @@ def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: C
                     yield job, fut.result()
                 except InputError as exc:
                     yield job, exc
+    except BaseException:
+        # Interrupted or failed: the running jobs' results would be thrown away, so end them now
+        # rather than wait for them (their outputs are temporaries, swept by the next run).
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
         if old is None:

@@ -9,10 +9,14 @@ outputs together (:class:`StagingArea`).
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import re
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,17 +33,46 @@ def atomic_path(target: Path) -> Path:
     return target.with_name(f"{_TMP_PREFIX}{os.getpid()}-{target.name}.partial")
 
 
+@contextmanager
+def written_atomically(target: Path) -> Iterator[Path]:
+    """A temporary sibling of ``target`` to write, renamed onto it when the block ends; a failed
+    write (a full disk) is an OSError naming ``target``, and leaves ``target`` as it was."""
+    target = Path(target)
+    tmp = atomic_path(target)
+    try:
+        try:
+            yield tmp
+        except OSError as err:
+            raise named_os_error(err, target) from None
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def named_os_error(err: OSError, target: Path) -> OSError:
+    """``err`` naming ``target``; its errno read from the message where a library left it out
+    (polars and pyarrow say "(os error 28)" or "[errno 28]")."""
+    code = err.errno
+    if code is None:
+        found = re.search(r"(?:os error|errno) (\d+)", str(err), re.IGNORECASE)
+        code = int(found.group(1)) if found else None
+    return OSError(code, os.strerror(code) if code else str(err), str(target))
+
+
+def write_bytes_atomically(target: Path, data: bytes) -> None:
+    """``data`` to ``target`` through a temporary sibling and a rename; a failed write (a full
+    disk) is an OSError naming ``target`` and leaves the old file as it was."""
+    with written_atomically(target) as tmp, tmp.open("wb") as fh:
+        fh.write(data)
+
+
 def write_parquet(table: pa.Table, target: Path, row_group_bytes: int) -> None:
     """Write ``table`` atomically with row groups of about ``row_group_bytes`` bytes."""
     target.parent.mkdir(parents=True, exist_ok=True)
     per_row = max(1, table.nbytes // max(1, table.num_rows))
     rows = max(1024, row_group_bytes // per_row)
-    tmp = atomic_path(target)
-    try:
+    with written_atomically(target) as tmp:
         pq.write_table(table, tmp, row_group_size=rows, compression="zstd")
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def write_json(obj: Any, target: Path) -> None:
@@ -50,6 +83,55 @@ def write_json(obj: Any, target: Path) -> None:
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def sweep_dead_temporaries(target: Path) -> int:
+    """Delete the temporaries of ``target`` (:func:`atomic_path`'s names) whose writer process is
+    gone: what a kill -9 of a single-file writer (animate, export, query --output) leaves. Called
+    by each such writer before it writes, without a folder lock (a simulate output folder's
+    temporary is a folder); returns how many."""
+    target = Path(target)
+    n = 0
+    if not target.parent.is_dir():
+        return 0
+    for p in target.parent.glob(f"{_TMP_PREFIX}*-{glob_escape(target.name)}*"):
+        pid = p.name[len(_TMP_PREFIX):].split("-", 1)[0]
+        if pid.isdigit() and not _pid_alive(int(pid)):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+            n += 1
+    return n
+
+
+def glob_escape(text: str) -> str:
+    """``text`` matched literally by a glob pattern (``[``, ``*`` and ``?`` are data in a path)."""
+    return "".join(f"[{c}]" if c in "[]*?" else c for c in text)
+
+
+def reserve(path: Path) -> None:
+    """Allocate a file's whole size on disk now, so a full disk is an OSError here and not a
+    SIGBUS later, when a memory map of the file is written (a no-op where the file system
+    cannot)."""
+    fd = os.open(path, os.O_RDWR)
+    try:
+        os.posix_fallocate(fd, 0, os.fstat(fd).st_size)
+    except OSError as err:
+        if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
+            raise OSError(err.errno, err.strerror, str(path)) from None
+    finally:
+        os.close(fd)
 
 
 def remove_stale_temporaries(root: Path) -> int:

@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 from pipeline.config import SampleConfig
 from pipeline.errors import InputError
 from pipeline.partitions import Partition, find
+from pipeline.store import reserve
 from pipeline.vectorize import KINDS
 
 SCALARS = ("v0", "vx0_local", "vy0_local", "length", "width", "past_psi_start", "past_v_start",
@@ -216,6 +217,8 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
         arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", mode="w+", shape=spec.shape(total, sizes),
                                                dtype=xy_t if spec.dtype == XY else np.dtype(spec.dtype))
                   for k, spec in LAYOUT.items()}
+        for k in arrays:
+            reserve(tmp / f"{k}.npy")
         index_parts = []
         at = 0
         for path in paths:

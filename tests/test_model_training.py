@@ -174,7 +174,7 @@ def test_checkpoints_are_written_atomically_and_corrupt_ones_named(sim_data: Pat
     before = (run / "last.pt").read_bytes()
 
     def killed(obj, f, *args, **kwargs):  # a kill halfway through writing the checkpoint
-        Path(f).write_bytes(b"half a checkpoint")
+        f.write(b"half a checkpoint")
         raise KeyboardInterrupt
 
     monkeypatch.setattr("model.run.torch.save", killed)

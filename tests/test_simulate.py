@@ -114,7 +114,7 @@ def test_official_columns_and_determinism(tmp_path: Path) -> None:
     assert sorted(seen) == [3, 4] and seen[3] != seen[4]
     lmap = place_map("merge", tmp_path / "m").load()
     assert seen[4] == recording_logs(lmap, 0.5, default_config("merge"), 7, 4)[0]
-    b = simulate(tmp_path / "b", "merge", minutes=0.5, recordings=2, seed=7)
+    b = simulate(tmp_path / "b", "merge", minutes=0.5, recordings=2, seed=7, overwrite=True)
     assert [digest(p) for p in a.recordings] == [digest(p) for p in b.recordings]
     assert digest(a.recordings[0]) != digest(c.recordings[0])
     tracks = pl.read_csv(a.recordings[0])

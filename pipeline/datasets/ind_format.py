@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
+from pipeline.store import written_atomically
+
 TRACK_COLUMNS = (
     "recordingId", "trackId", "frame", "trackLifetime", "xCenter", "yCenter", "heading", "width", "length",
     "xVelocity", "yVelocity", "xAcceleration", "yAcceleration", "lonVelocity", "latVelocity",
@@ -88,16 +90,20 @@ def write_ind_recording(data_dir: Path, meta: IndRecordingMeta, tracks: list[Ind
     paths = (data_dir / f"{prefix}_tracks.csv", data_dir / f"{prefix}_tracksMeta.csv",
              data_dir / f"{prefix}_recordingMeta.csv")
     tracks_df = pl.concat(parts) if parts else pl.DataFrame(schema=dict.fromkeys(TRACK_COLUMNS, pl.Float64))
-    tracks_df.select(TRACK_COLUMNS).write_csv(paths[0], float_precision=5)
-    pl.DataFrame(metas).write_csv(paths[1])
+    with written_atomically(paths[0]) as tmp:
+        tracks_df.select(TRACK_COLUMNS).write_csv(tmp, float_precision=5)
+    with written_atomically(paths[1]) as tmp:
+        pl.DataFrame(metas).write_csv(tmp)
     last_frame = max((m["finalFrame"] for m in metas), default=0)
     vrus = sum(m["class"] in ("pedestrian", "bicycle") for m in metas)
-    pl.DataFrame([{
+    recording_meta = pl.DataFrame([{
         "recordingId": meta.recording_id, "locationId": meta.location_id, "frameRate": fps,
         "speedLimit": meta.speed_limit, "weekday": meta.weekday, "startTime": meta.start_time,
         "duration": (last_frame + 1) / fps, "numTracks": len(metas), "numVehicles": len(metas) - vrus,
         "numVRUs": vrus, "latLocation": meta.lat_location, "lonLocation": meta.lon_location,
         "xUtmOrigin": meta.x_utm_origin, "yUtmOrigin": meta.y_utm_origin,
         "orthoPxToMeter": meta.ortho_px_to_meter,
-    }]).write_csv(paths[2])
+    }])
+    with written_atomically(paths[2]) as tmp:
+        recording_meta.write_csv(tmp)
     return paths

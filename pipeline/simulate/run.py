@@ -9,6 +9,7 @@ so simulated positions and staged positions live in one frame.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import shutil
 import sys
@@ -38,6 +39,7 @@ from pipeline.simulate.routes import (
     no_conflicts,
 )
 from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, AgentLog, SoloDrive, Traffic, TrafficConfig
+from pipeline.store import atomic_path, sweep_dead_temporaries
 
 FPS = 25.0
 STEPS_PER_MINUTE = 600
@@ -254,12 +256,62 @@ def default_config(map_spec: str) -> TrafficConfig:
 RecordingObserver = Callable[[int, list[AgentLog], LaneletMap], None]
 
 
+def existing_recordings(out: Path) -> list[int]:
+    """Ids of the inD recordings (XX_tracks.csv) a folder already holds."""
+    data = Path(out) / "data"
+    ids = [p.name.split("_", 1)[0] for p in data.glob("*_tracks.csv")] if data.is_dir() else []
+    return sorted(int(i) for i in ids if i.isdigit())
+
+
+#: What a simulate output folder holds; --overwrite replaces only such a folder.
+OUTPUT_ENTRIES = frozenset({"data", "maps"})
+
+
+def _output_folder(out: Path, first_recording: int, overwrite: bool) -> Path:
+    """Where this run writes: a new folder beside ``out`` that replaces it whole at the end (a
+    new or --overwrite output: a kill leaves the old folder, or none, never a mixture), or
+    ``out`` itself when the run adds recordings after the ones it holds (--first-recording)."""
+    held = existing_recordings(out)
+    if held and not overwrite and first_recording <= held[-1]:
+        raise InputError(out, f"holds recordings {held[0]:02d}-{held[-1]:02d}: --overwrite replaces them, "
+                              f"--first-recording {held[-1] + 1} adds to them, or choose another --out")
+    if held and not overwrite:
+        return out
+    if out.is_dir() and overwrite:
+        others = sorted(p.name for p in out.iterdir() if p.name not in OUTPUT_ENTRIES)
+        if others:
+            raise InputError(out, f"holds {others[0]!r}, which no simulate wrote: --overwrite replaces only a "
+                                  "simulate output folder")
+    elif out.is_dir() and any(out.iterdir()):
+        return out  # a folder of the user's that holds no recording: data/ and maps/ go beside the rest
+    sweep_dead_temporaries(out)
+    work = atomic_path(out)
+    shutil.rmtree(work, ignore_errors=True)
+    return work
+
+
+def _land(work: Path, out: Path) -> None:
+    """Put a finished output folder in the place of ``out`` (and of its old contents)."""
+    if work == out:
+        return
+    old = None
+    if out.exists():
+        old = out.with_name(atomic_path(out).name + ".old")
+        out.rename(old)
+    work.rename(out)
+    if old is not None:
+        shutil.rmtree(old)
+
+
 def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, recordings: int = 1,
              seed: int = 0, first_recording: int = 0, cfg: TrafficConfig | None = None,
-             observe: RecordingObserver | None = None, warn: Callable[[str], None] = _warn) -> SimulateReport:
+             observe: RecordingObserver | None = None, warn: Callable[[str], None] = _warn,
+             overwrite: bool = False) -> SimulateReport:
     """Write ``recordings`` recordings of ``minutes`` each on one map into ``out`` (inD layout);
     ``observe`` sees each recording's traffic as simulated (a benchmark measures it without
-    simulating it again); ``warn`` gets each dropped route once."""
+    simulating it again); ``warn`` gets each dropped route once. A folder that holds
+    recordings is refused unless ``overwrite`` (replaced whole) or ``first_recording`` comes
+    after them (added to it)."""
     said: set[str] = set()
 
     def warn_once(message: str) -> None:
@@ -271,6 +323,19 @@ def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, re
     if minutes <= 0 or recordings < 1:
         raise InputError("simulate", "--minutes must be > 0 and --recordings >= 1")
     out = Path(out)
+    final, out = out, _output_folder(out, first_recording, overwrite)
+    try:
+        report = _simulate_into(out, map_spec, minutes, recordings, seed, first_recording, cfg, observe, warn_once)
+        _land(out, final)
+    finally:
+        if out != final:
+            shutil.rmtree(out, ignore_errors=True)
+    return dataclasses.replace(report, recordings=[final / p.relative_to(out) for p in report.recordings])
+
+
+def _simulate_into(out: Path, map_spec: str, minutes: float, recordings: int, seed: int, first_recording: int,
+                   cfg: TrafficConfig, observe: RecordingObserver | None, warn_once: Callable[[str], None]
+                   ) -> SimulateReport:
     sim_map = place_map(map_spec, out)
     lmap = sim_map.load()
     plan = plan_traffic(lmap, cfg, warn_once)
