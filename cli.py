@@ -207,6 +207,7 @@ def sample_show(
 
       starnet sample show interaction:DR_USA_Roundabout_FT:003:240:j12 --png joint.png
     """
+    _check_output_file(png)
     from pipeline.plot import plot_sample
 
     plot_sample(data, sample_id, png)
@@ -405,6 +406,7 @@ def plot(
 
       starnet plot runs/starnet inD:05_intersection:01:340:12 --data staged --png p.png
     """
+    _check_output_file(png)
     from model.plot import plot_prediction
 
     plot_prediction(run, data, sample_id, png)
@@ -460,6 +462,8 @@ def evaluate(
     from pipeline.errors import InputError as _InputError
 
     runs = runs or []
+    for path in (json_out, markdown, csv_out):
+        _check_output_file(path)
     if table:
         if not runs:
             raise _InputError("--table", "name at least one RUN folder")
@@ -492,6 +496,16 @@ def evaluate(
     sys.stdout.write(format_table(split, results) + "\n")
     if json_out is not None:
         json_out.write_text(json.dumps({"split": split, "results": results}, indent=1))
+
+
+def _check_output_file(path: Path | None) -> None:
+    """An output file's path is usable before the work that fills it starts."""
+    if path is None:
+        return
+    if path.is_dir():
+        raise InputError(path, "is a folder; name the file to write")
+    if not path.parent.is_dir():
+        raise InputError(path, f"its folder {path.parent} does not exist")
 
 
 @app.command()
@@ -556,6 +570,7 @@ def export(
 
       starnet export runs/mlp --out mlp.pt2 --data staged
     """
+    _check_output_file(out)
     from model.export import export_run
 
     console.print(f"wrote {export_run(run, out, data)}")
@@ -585,6 +600,7 @@ def animate(
 
       starnet animate staged --recording 01 --from 300 --to 500 --run runs/starnet --out turn.mp4
     """
+    _check_output_file(out)
     from pipeline.animate import find_recording, load_scene, render
 
     predictions = None
@@ -620,10 +636,7 @@ def query(
     """
     from pipeline.query import run_query
 
-    if output is not None and not output.parent.is_dir():
-        raise InputError(output, f"its folder {output.parent} does not exist")
-    if output is not None and output.is_dir():
-        raise InputError(output, "is a folder; --output names the file to write")
+    _check_output_file(output)
     df = run_query(data, sql, unsafe)
     if fmt is OutputFormat.csv:
         text = df.write_csv()
@@ -692,6 +705,10 @@ def _os_error_line(err: OSError) -> str:
         return f"no space left on device while writing {where}; free some and rerun (finished outputs are kept)"
     if err.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
         return f"{where}: cannot write here ({err.strerror}); choose a writable folder"
+    if err.errno in (errno.EEXIST, errno.ENOTDIR):
+        return f"{where}: is a file, not a folder (or lies under one); choose a folder"
+    if err.errno == errno.EISDIR:
+        return f"{where}: is a folder; name the file to write"
     return f"{where}: {err.strerror or err}"
 
 

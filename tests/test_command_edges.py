@@ -1,0 +1,166 @@
+"""The edges of every command: Ctrl-C, a full disk, read-only and wrong output paths, outputs of
+one command inside another's folder, a simulate folder of other recordings, dead temporaries."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.simulate.run import simulate
+from pipeline.store import sweep_dead_temporaries
+
+REPO = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, str(REPO / "cli.py")]
+
+
+def _cli(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, cwd=REPO, timeout=timeout)
+
+
+def _one_line(proc: subprocess.CompletedProcess, needle: str, code: int = 1) -> str:
+    """The command ended with ``code`` and one error line (after any progress lines), no traceback."""
+    out = (proc.stdout + proc.stderr).strip()
+    assert proc.returncode == code, out
+    errors = [line for line in out.splitlines() if line.startswith(("error:", "interrupted:"))]
+    assert "Traceback" not in out and len(errors) == 1 and out.endswith(errors[0]), out
+    assert needle in errors[0], out
+    return errors[0]
+
+
+def _interrupted(args: list[str], started: Path, min_wait: float = 0.0) -> subprocess.CompletedProcess:
+    """Run a command in its own process group, wait until ``started`` exists, then Ctrl-C the
+    whole group (as a terminal does: workers get it too)."""
+    proc = subprocess.Popen([*CLI, *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.monotonic() + 300
+    while not started.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    time.sleep(min_wait)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    return subprocess.CompletedProcess(args, proc.returncode, out, err)
+
+
+def test_ctrl_c_says_what_was_kept_and_a_rerun_resumes(sim_data: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    proc = _interrupted(["fit", "--data", str(sim_data), "--out", str(run), "--epochs", "500", "--batch-size", "8"],
+                        run / "last.pt")
+    _one_line(proc, "rerun with --resume to continue", code=130)
+    proc = _cli("fit", "--data", str(sim_data), "--out", str(run), "--resume", "--epochs", "1")
+    assert proc.returncode == 0 and "resuming" in proc.stdout + proc.stderr, proc.stdout + proc.stderr
+
+
+def test_ctrl_c_of_workers_prints_no_traceback(tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    simulate(raw, "intersection", minutes=3, recordings=4, seed=2)
+    staged = tmp_path / "staged"
+    assert _cli("prepare", "inD", "--raw", str(raw), "--out", str(staged), "--workers", "1").returncode == 0
+    proc = _interrupted(["sample", "--data", str(staged), "--joint", "--workers", "2"], staged / ".starnet.lock",
+                        min_wait=2.0)
+    _one_line(proc, "rerun the same command to resume", code=130)
+    proc = _cli("sample", "--data", str(staged), "--joint", "--workers", "2")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[Callable[[str], Path]]:
+    """Small file systems (``small_disk("400k")``) on which writes run out of space."""
+    mounts: list[Path] = []
+
+    def mount(size: str) -> Path:
+        folder = tmp_path / f"disk{len(mounts)}"
+        folder.mkdir()
+        proc = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
+                              capture_output=True)
+        if proc.returncode != 0:
+            pytest.skip(f"a full disk needs a small file system, and mounting one needs root here: {proc.stderr!r}")
+        mounts.append(folder)
+        return folder
+
+    yield mount
+    for folder in mounts:
+        subprocess.run(["umount", "-l", str(folder)], check=False)
+
+
+def test_a_full_disk_is_one_line_naming_the_file(sim_data: Path, small_disk: Callable[[str], Path],
+                                                 tmp_path: Path) -> None:
+    disk = small_disk("400k")
+    out = _one_line(_cli("simulate", "--out", str(disk / "sim"), "--minutes", "2"), "no space left on device")
+    assert "00_tracks.csv" in out and not os.listdir(disk)  # nothing half-written is left
+    out = _one_line(_cli("fit", "--data", str(sim_data), "--out", str(small_disk("300k") / "run"), "--epochs", "1"),
+                    "no space left on device while writing")
+    assert "best.pt" in out or "last.pt" in out
+    raw = tmp_path / "raw"
+    simulate(raw, "intersection", minutes=1.5, recordings=2, seed=3)
+    staged = small_disk("200k") / "staged"
+    _one_line(_cli("prepare", "inD", "--raw", str(raw), "--out", str(staged)), "no space left")
+    assert not list(staged.glob("tracks/**/*.parquet"))  # outputs land together, or not at all
+    # sample: its tensor store is reserved on disk before it is mapped (a map's write would SIGBUS).
+    # (room for the shards, not for the store: a disk that fills while the store is built).
+    staged = small_disk("10m") / "staged"
+    shutil.copytree(sim_data, staged, ignore=shutil.ignore_patterns("samples", "joint_samples", "store",
+                                                                    "_samples_manifest.json", "predictions"))
+    out = _one_line(_cli("sample", "--data", str(staged), "--joint"), "no space left on device while writing")
+    assert ".npy" in out, out
+
+
+def test_read_only_and_wrong_output_paths_are_one_line(sim_data: Path, tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("x")
+    _one_line(_cli("fit", "--data", str(sim_data), "--out", str(tmp_path / "file"), "--epochs", "1"),
+              "is a file, not a folder")
+    _one_line(_cli("simulate", "--out", str(tmp_path / "file"), "--minutes", "0.5"), "is a file, not a folder")
+    _one_line(_cli("evaluate", "--data", str(sim_data), "--json", str(tmp_path / "missing" / "m.json")),
+              "does not exist")
+    _one_line(_cli("evaluate", "--data", str(sim_data), "--json", str(tmp_path)), "is a folder")
+    if os.geteuid() == 0:
+        return  # root writes anywhere: the read-only folder below cannot be made
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o555)
+    _one_line(_cli("simulate", "--out", str(locked / "sim"), "--minutes", "0.5"), "cannot write here")
+
+
+def test_simulate_replaces_a_folder_of_recordings_whole_or_refuses_it(tmp_path: Path) -> None:
+    out = tmp_path / "sim"
+    simulate(out, "intersection", minutes=0.5, recordings=2, seed=1)
+    with pytest.raises(InputError, match="holds recordings 00-01: --overwrite replaces them, --first-recording 2"):
+        simulate(out, "merge", minutes=0.5, recordings=1, seed=1)
+    simulate(out, "merge", minutes=0.5, recordings=1, seed=1, first_recording=2)
+    assert sorted(p.name for p in (out / "maps" / "lanelets").iterdir()) == ["05_intersection", "07_merge"]
+    simulate(out, "merge", minutes=0.5, recordings=1, seed=1, overwrite=True)
+    assert sorted(p.name for p in (out / "data").iterdir()) == ["00_recordingMeta.csv", "00_tracks.csv",
+                                                                 "00_tracksMeta.csv"]
+    assert [p.name for p in (out / "maps" / "lanelets").iterdir()] == ["07_merge"]
+    assert [p.name for p in tmp_path.iterdir()] == ["sim"]  # no temporary left beside it
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match=r"holds 'notes\.txt', which no simulate wrote"):
+        simulate(out, "merge", minutes=0.5, recordings=1, seed=1, overwrite=True)
+
+
+def test_temporaries_of_killed_writers_are_swept(sim_data: Path, tmp_path: Path) -> None:
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    pid = int(dead.stdout)
+    left = [tmp_path / f".tmp-{pid}-a.gif.gif", tmp_path / f".tmp-{pid}-a.gif.partial"]
+    for p in left:
+        p.write_bytes(b"half")
+    live = tmp_path / f".tmp-{os.getpid()}-a.gif.partial"
+    live.write_bytes(b"being written")
+    other = tmp_path / f".tmp-{pid}-b.gif.partial"
+    other.write_bytes(b"another file's")
+    assert sweep_dead_temporaries(tmp_path / "a.gif") == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, other.name])
+    # The writers sweep before they write: a killed query --output leaves nothing the next one keeps.
+    (tmp_path / f".tmp-{pid}-out.csv.partial").write_bytes(b"half")
+    proc = _cli("query", "SELECT 1 AS one", "--data", str(sim_data), "--format", "csv", "--output",
+                str(tmp_path / "out.csv"))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert (tmp_path / "out.csv").read_text() == "one\n1\n"
+    assert not (tmp_path / f".tmp-{pid}-out.csv.partial").exists()
