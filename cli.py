@@ -207,7 +207,7 @@ def sample_show(
 
       starnet sample show interaction:DR_USA_Roundabout_FT:003:240:j12 --png joint.png
     """
-    _check_output_file(png)
+    _check_output_file(png, "--png")
     from pipeline.plot import plot_sample
 
     plot_sample(data, sample_id, png)
@@ -406,7 +406,7 @@ def plot(
 
       starnet plot runs/starnet inD:05_intersection:01:340:12 --data staged --png p.png
     """
-    _check_output_file(png)
+    _check_output_file(png, "--png")
     from model.plot import plot_prediction
 
     plot_prediction(run, data, sample_id, png)
@@ -462,8 +462,8 @@ def evaluate(
     from pipeline.errors import InputError as _InputError
 
     runs = runs or []
-    for path in (json_out, markdown, csv_out):
-        _check_output_file(path)
+    for path, option in ((json_out, "--json"), (markdown, "--markdown"), (csv_out, "--csv")):
+        _check_output_file(path, option)
     if table:
         if not runs:
             raise _InputError("--table", "name at least one RUN folder")
@@ -498,14 +498,18 @@ def evaluate(
         json_out.write_text(json.dumps({"split": split, "results": results}, indent=1))
 
 
-def _check_output_file(path: Path | None) -> None:
-    """An output file's path is usable before the work that fills it starts."""
+def _check_output_file(path: Path | None, option: str = "the output") -> None:
+    """An output file's path is usable before the work that fills it starts, and lies in no
+    folder another command owns (a staged data, predictions, run or raw folder)."""
     if path is None:
         return
     if path.is_dir():
         raise InputError(path, "is a folder; name the file to write")
     if not path.parent.is_dir():
         raise InputError(path, f"its folder {path.parent} does not exist")
+    from pipeline.ownership import check_output
+
+    check_output(path, option)
 
 
 @app.command()
@@ -570,7 +574,7 @@ def export(
 
       starnet export runs/mlp --out mlp.pt2 --data staged
     """
-    _check_output_file(out)
+    _check_output_file(out, "--out")
     from model.export import export_run
 
     console.print(f"wrote {export_run(run, out, data)}")
@@ -600,7 +604,7 @@ def animate(
 
       starnet animate staged --recording 01 --from 300 --to 500 --run runs/starnet --out turn.mp4
     """
-    _check_output_file(out)
+    _check_output_file(out, "--out")
     from pipeline.animate import find_recording, load_scene, render
 
     predictions = None
@@ -636,7 +640,7 @@ def query(
     """
     from pipeline.query import run_query
 
-    _check_output_file(output)
+    _check_output_file(output, "--output")
     df = run_query(data, sql, unsafe)
     if fmt is OutputFormat.csv:
         text = df.write_csv()

@@ -5,7 +5,7 @@ Every (model, budget) pair is its own run of the default `starnet fit` recipe wi
 not the 10-minute point of a 120-minute run), evaluated on the whole val split by
 `starnet evaluate`. `--jobs N` trains N runs at a time; the figure counts each process's own
 CPU seconds, so sharing the machine only stretches wall time. Interrupted curves resume:
-finished runs and evaluations are kept (`fit --resume`, RUN/val.json). Prints the machine's
+finished runs and evaluations are kept (`fit --resume`, RUN.val.json beside RUN). Prints the machine's
 fp32 matmul rate, the figure every CPU budget depends on, and writes RUNS/curve.md, curve.csv
 and the picture. ``--no-train`` only tabulates and draws the runs already evaluated (a curve put
 together from runs of several sessions, linked into one RUNS folder).
@@ -39,6 +39,11 @@ ENTRIES = {
 }
 
 
+
+def val_json(run: Path) -> Path:
+    """A run's evaluation, beside its folder (which only fit writes)."""
+    return run.with_name(run.name + ".val.json")
+
 def matmul_gflops(threads: int = 1, n: int = 1024, repeats: int = 20) -> float:
     """fp32 matrix-multiply rate of this machine on ``threads`` torch threads (GFLOP/s)."""
     import torch
@@ -63,13 +68,13 @@ def fit_job(data: Path, runs: Path, label: str, budget: float, seed: int, extra:
 
 
 def needs_eval(run: Path) -> bool:
-    result, best = run / "val.json", run / "best.pt"
+    result, best = val_json(run), run / "best.pt"
     return not result.is_file() or result.stat().st_mtime < best.stat().st_mtime
 
 
 def overall(run: Path) -> dict[str, float]:
     """The whole-val metrics and the run's own figures (epochs, CPU seconds) of one run."""
-    results = json.loads((run / "val.json").read_text())["results"]
+    results = json.loads(val_json(run).read_text())["results"]
     mine = next(v for k, v in results.items() if k != "cv")["overall"]
     with (run / "metrics.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -93,7 +98,7 @@ def write_outputs(runs: Path, labels: list[str], budgets: list[float], gflops: f
     """RUNS/curve.md, curve.csv (and the picture) of every evaluated run; ``rate_when`` says when the
     matmul rate was measured when it was not during training (``--no-train``)."""
     table = {(lab, b): overall(run_dir(runs, lab, b)) for lab in labels for b in budgets
-             if (run_dir(runs, lab, b) / "val.json").is_file()}
+             if val_json(run_dir(runs, lab, b)).is_file()}
     head = "| model | " + " | ".join(f"{b:g} CPU-min" for b in budgets) + " |"
     lines = [f"val minFDE3 / minADE3 (whole val split), one thread per run; fp32 matmul {gflops:.0f} GFLOP/s "
              f"on one thread{rate_when}", "", head, "|---" * (len(budgets) + 1) + "|"]
@@ -166,7 +171,7 @@ def main() -> None:
                                                                 args.fit_args)) for lab, b in pairs], args.jobs)
     evals = [Job(run_dir(args.runs, lab, b).name, ["evaluate", str(run_dir(args.runs, lab, b)), "--data",
                                                     str(args.data), "--split", "val", "--json",
-                                                    str(run_dir(args.runs, lab, b) / "val.json")])
+                                                    str(val_json(run_dir(args.runs, lab, b)))])
              for lab, b in pairs if needs_eval(run_dir(args.runs, lab, b))]
     run_parallel(evals, args.jobs)
     print(write_outputs(args.runs, args.models, args.budgets, gflops, args.png))

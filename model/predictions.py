@@ -33,6 +33,7 @@ from pipeline.config import DT, SAMPLE_SCHEMA_VERSION, SampleConfig, config_hash
 from pipeline.errors import InputError
 from pipeline.frames import to_global
 from pipeline.lock import folder_lock
+from pipeline.ownership import check_output
 from pipeline.parallel import run_jobs
 from pipeline.predictions import (
     PREDICTIONS_SCHEMA,
@@ -93,6 +94,8 @@ def predict_recordings(run: Path, data: Path, out: Path | None = None,
     if every < 1:
         raise InputError("--every", f"must be at least 1 step, not {every}")
     out = Path(out) if out is not None else data / "predictions"
+    if out.resolve() != (data / "predictions").resolve():  # the default, the staged folder's own
+        check_output(out, "--out", "predictions", inputs=(data, run))
     jobs = _chosen(recording_jobs(data), settings, data)
     chash = _config_hash(loaded, cfg, every)
     report = PredictReport(out)

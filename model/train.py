@@ -36,6 +36,7 @@ from model.run import RunConfig, load_checkpoint, save_checkpoint, warm_start
 from model.starnet import StarNet
 from pipeline.errors import InputError
 from pipeline.lock import folder_lock, weights_lock
+from pipeline.ownership import check_output
 from pipeline.progress import console, labelled, progress_bar
 from pipeline.store import atomic_path, remove_stale_temporaries
 from pipeline.tensor_store import store_dir
@@ -124,6 +125,9 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
     model_cfg = model_cfg or ModelConfig()
     train_cfg = train_cfg or TrainConfig()
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "is a file, not a folder (--out names the run folder)")
+    check_output(out, "--out", "run", inputs=(Path(data),))
     if device == "cuda" and not torch.cuda.is_available():
         raise InputError("--device cuda", "no CUDA device is available")
     world = join(device)

@@ -33,6 +33,7 @@ from pipeline.errors import InputError
 from pipeline.geometry import polyline_length
 from pipeline.lanelet_map import LaneletMap
 from pipeline.lock import folder_lock
+from pipeline.ownership import check_output
 from pipeline.parallel import run_jobs
 from pipeline.partitions import STAGED_TABLES, Partition, find
 from pipeline.progress import console, human_rate, labelled, progress_bar
@@ -218,6 +219,7 @@ def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder (--out names the staged folder)")
+    check_output(out, "--out", "staged", inputs=(Path(raw),))
     with folder_lock(out, "prepare"):
         return _prepare(dataset, Path(raw), out, workers, skip_bad, cfg or PrepareConfig())
 

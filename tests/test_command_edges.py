@@ -164,3 +164,32 @@ def test_temporaries_of_killed_writers_are_swept(sim_data: Path, tmp_path: Path)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (tmp_path / "out.csv").read_text() == "one\n1\n"
     assert not (tmp_path / f".tmp-{pid}-out.csv.partial").exists()
+
+
+def test_no_command_writes_inside_another_commands_folder(sim_data: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    assert _cli("fit", "--data", str(sim_data), "--out", str(run), "--epochs", "1").returncode == 0
+    raw = tmp_path / "raw"
+    simulate(raw, "intersection", minutes=0.5, recordings=1, seed=1)
+    before = {p: p.stat().st_mtime_ns for p in sim_data.rglob("*") if p.is_file()}
+    cases = [
+        (("fit", "--data", str(sim_data), "--out", str(sim_data / "store" / "train")), "which this command reads"),
+        (("fit", "--data", str(sim_data), "--out", str(raw / "runs" / "a")), "a raw recordings folder"),
+        (("fit", "--data", str(sim_data), "--out", str(run / "inner")), "a run folder"),
+        (("prepare", "inD", "--raw", str(raw), "--out", str(raw / "staged")), "which this command reads"),
+        (("prepare", "inD", "--raw", str(raw), "--out", str(run / "staged")), "a run folder"),
+        (("predict", str(run), "--data", str(sim_data), "--out", str(sim_data)), "which this command reads"),
+        (("predict", str(run), "--data", str(sim_data), "--out", str(run / "p")), "which this command reads"),
+        (("query", "SELECT 1", "--data", str(sim_data), "--output", str(sim_data / "tracks" / "x.parquet")),
+         "a staged data folder"),
+        (("query", "SELECT 1", "--data", str(sim_data), "--output", str(sim_data / "store" / "train" / "meta.json")),
+         "a staged data folder"),
+        (("evaluate", str(run), "--data", str(sim_data), "--json", str(run / "m.json")), "a run folder"),
+        (("simulate", "--out", str(sim_data / "sim"), "--minutes", "0.5"), "a staged data folder"),
+        (("export", str(run), "--out", str(sim_data / "m.pt2")), "a staged data folder"),
+    ]
+    for args, needle in cases:
+        _one_line(_cli(*args), needle)
+    assert {p: p.stat().st_mtime_ns for p in sim_data.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in run.iterdir() if not p.name.startswith(".")) == [
+        "best.pt", "config.json", "curve.png", "last.pt", "metrics.csv"]

@@ -329,7 +329,7 @@ def test_learning_curve_tables_every_finished_run(tmp_path: Path) -> None:
                                                      "model_config": {}, "train_config": {"batch_size": 10}}))
         rows = "\n".join(f"{i + 1},{s},{60.0 * budget * (i + 1) / len(steps)}" for i, s in enumerate(steps))
         (run / "metrics.csv").write_text("epoch,steps,cpu_s\n" + rows + "\n")
-        (run / "val.json").write_text(json.dumps({"split": "val", "results": {
+        lc.val_json(run).write_text(json.dumps({"split": "val", "results": {
             f"starnet ({run.name})": {"overall": {"minADE": fde / 3, "minFDE": fde, "MR": 0.1}},
             "cv": {"overall": {"minADE": 1.3, "minFDE": 3.7, "MR": 0.7}}}}))
 

@@ -27,6 +27,7 @@ from pipeline.datasets.ind_format import IndRecordingMeta, IndTrack, write_ind_r
 from pipeline.errors import InputError
 from pipeline.lanelet_map import LaneletMap
 from pipeline.osm import read_osm, utm_projector
+from pipeline.ownership import check_output
 from pipeline.simulate.mapgen import GENERATED, GENERATED_ORIGIN_UTM, GENERATED_PX_TO_METER, write_generated
 from pipeline.simulate.routes import (
     DS,
@@ -323,6 +324,9 @@ def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, re
     if minutes <= 0 or recordings < 1:
         raise InputError("simulate", "--minutes must be > 0 and --recordings >= 1")
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "is a file, not a folder (--out names the folder to write)")
+    check_output(out, "--out", "raw")
     final, out = out, _output_folder(out, first_recording, overwrite)
     try:
         report = _simulate_into(out, map_spec, minutes, recordings, seed, first_recording, cfg, observe, warn_once)
