@@ -62,6 +62,22 @@ app = typer.Typer(
 )
 
 
+def _finite(value: float | None) -> float | None:
+    """A float option's value, refused where it is not a finite number (a range check passes NaN)."""
+    import math
+
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"{value} is not a finite number")
+    return value
+
+
+def _positive(value: float | None) -> float | None:
+    """A float option that must be a finite number above 0."""
+    if value is not None and not (_finite(value) > 0):
+        raise typer.BadParameter(f"{value} is not above 0")
+    return value
+
+
 def _version(show: bool) -> None:
     if show:
         from importlib.metadata import PackageNotFoundError, version
@@ -97,7 +113,7 @@ def prepare(
     dataset: DatasetName = typer.Argument(..., help="Raw layout: 'interaction' or 'inD'.", case_sensitive=False),
     raw: Path = typer.Option(..., "--raw", help="Folder of the raw release (official layout)."),
     out: Path = typer.Option(Path("staged"), "--out", help="Staged data folder (shared by all datasets)."),
-    workers: int = typer.Option(0, "--workers", help="Worker processes; 0 = all cores."),
+    workers: int = typer.Option(0, "--workers", min=0, help="Worker processes; 0 = all cores."),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Stage good recordings, list the bad ones."),
 ) -> None:
     """Stage raw CSV tracks and Lanelet2 maps as Parquet tables (tracks, recordings, polylines, lanelets).
@@ -127,13 +143,17 @@ def simulate(
     out: Path = typer.Option(..., "--out", help="Folder to write (official inD layout: data/ and maps/lanelets/)."),
     map_spec: str = typer.Option("intersection", "--map",
                                  help="intersection, roundabout, merge, or a Lanelet2 .osm file."),
-    minutes: float = typer.Option(2.0, "--minutes", help="Recorded minutes per recording."),
-    recordings: int = typer.Option(1, "--recordings", help="Number of recordings."),
+    minutes: float = typer.Option(2.0, "--minutes", max=1440, callback=_positive,
+                                  help="Recorded minutes per recording."),
+    recordings: int = typer.Option(1, "--recordings", min=1, max=100, help="Number of recordings."),
     seed: int = typer.Option(0, "--seed", help="Random seed; the same seed writes the same files."),
-    first_recording: int = typer.Option(0, "--first-recording", help="Id of the first recording (XX_tracks.csv)."),
-    rate: float = typer.Option(0.0, "--rate", help="Vehicles per minute per entry lane; 0 = the map's default."),
-    trucks: float = typer.Option(0.06, "--trucks", help="Share of trucks and buses among vehicles."),
-    pedestrians: float = typer.Option(4.0, "--pedestrians",
+    first_recording: int = typer.Option(0, "--first-recording", min=0, max=999,
+                                        help="Id of the first recording (XX_tracks.csv)."),
+    rate: float = typer.Option(0.0, "--rate", min=0, max=60, callback=_finite,
+                               help="Vehicles per minute per entry lane; 0 = the map's default."),
+    trucks: float = typer.Option(0.06, "--trucks", min=0, max=1, callback=_finite,
+                                 help="Share of trucks and buses among vehicles."),
+    pedestrians: float = typer.Option(4.0, "--pedestrians", min=0, max=600, callback=_finite,
                                       help="Pedestrians per minute (on maps with walkways/crosswalks)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace the recordings OUT holds (the folder is "
                                    "replaced whole once the new one is written)."),
@@ -171,7 +191,7 @@ def sample(
     joint: bool = typer.Option(False, "--joint",
                                help="Also write joint samples (virtual-ego candidate sets)."),
     split: str = typer.Option("all", "--split", help="train, val, test or all."),
-    workers: int = typer.Option(0, "--workers", help="Worker processes; 0 = all cores."),
+    workers: int = typer.Option(0, "--workers", min=0, help="Worker processes; 0 = all cores."),
 ) -> None:
     """Cut staged recordings into samples (2.5 s past + 3 s future, stride 1.5 s) and build the tensor store.
 
@@ -219,20 +239,23 @@ def sample_show(
 _FIT_DECODER_STATE = typer.Option(None, "--decoder-state/--no-decoder-state",
                                   help="Not in the paper: feed the target's v0 and length "
                                   "to the decoder (recipe cpu: on, paper: off).")
-_FIT_MAP_CHUNKS = typer.Option(None, "--map-chunks", help="StarNet reads the nearest N stored map chunks "
+_FIT_MAP_CHUNKS = typer.Option(None, "--map-chunks", min=0, help="StarNet reads the nearest N stored map chunks "
                                "(0: all).")
-_FIT_CONTEXT_WARMUP = typer.Option(None, "--context-warmup", help="Share of the run (epochs or "
+_FIT_CONTEXT_WARMUP = typer.Option(None, "--context-warmup", min=0, max=0.99, callback=_finite,
+                                   help="Share of the run (epochs or "
                                    "budget) that trains with map and neighbours masked, at a fraction "
                                    "of the CPU (not joint models).")
-_FIT_CONTEXT_WARMUP_EPOCHS = typer.Option(None, "--context-warmup-epochs", help="End the context "
+_FIT_CONTEXT_WARMUP_EPOCHS = typer.Option(None, "--context-warmup-epochs", min=0, callback=_finite,
+                                          help="End the context "
                                           "warm-up after this many epochs at most (0: no cap).")
 _FIT_CONTEXT_RESTART = typer.Option(None, "--context-restart/--no-context-restart", help="Not in the paper: "
                                     "after the context warm-up, the star graph and the MHA (untrained until "
                                     "then) run the cosine schedule afresh from --lr over the rest of the run.")
-_FIT_NEIGHBOUR_LOSS = typer.Option(None, "--neighbour-loss", help="Not in the paper: StarNet also decodes "
+_FIT_NEIGHBOUR_LOSS = typer.Option(None, "--neighbour-loss", min=0, max=100, callback=_finite,
+                                   help="Not in the paper: StarNet also decodes "
                                    "the other targets in each sample's context (needs sample --joint) and adds "
                                    "their loss with this weight (0: off).")
-_FIT_GRU_HIDDEN = typer.Option(None, "--gru-hidden", help="Width of the decoder's GRU (recipe cpu: "
+_FIT_GRU_HIDDEN = typer.Option(None, "--gru-hidden", min=1, max=8192, help="Width of the decoder's GRU (recipe cpu: "
                                "256, paper: 512).")
 _FIT_DECODER_HEAD = typer.Option(None, "--decoder-head", help="The action decoder's head: gru (the paper's, "
                                  "one GRU step per mode) or linear (not in the paper: every mode's actions from "
@@ -246,16 +269,17 @@ _FIT_CONTEXT_RESIDUAL = typer.Option(None, "--context-residual/--no-context-resi
                                      help="Not in the paper: StarNet's decoder reads the "
                                      "target's embedding plus the map-dependent MHA's reading of the rest "
                                      "(recipe cpu: on, paper: off).")
-_FIT_NEIGHBOURS = typer.Option(None, "--neighbours", help="StarNet reads the nearest N other agents "
+_FIT_NEIGHBOURS = typer.Option(None, "--neighbours", min=0, help="StarNet reads the nearest N other agents "
                                "(0: all; joint candidates are always kept).")
 _FIT_STAR_EDGES = typer.Option(None, "--star-edges", help="StarNet's star graph edges: undirected "
                                "(centre <-> vectors; recipe paper) or directed (vectors -> centre, the "
                                "paper's; recipe cpu).")
-_FIT_SCENE_WTA = typer.Option(None, "--scene-wta", help="Not in the paper: joint models learn this share "
+_FIT_SCENE_WTA = typer.Option(None, "--scene-wta", min=0, max=1, callback=_finite,
+                              help="Not in the paper: joint models learn this share "
                               "of their loss with one mode per scene (the index of least summed ADE over its "
                               "agents, as minJointADE chooses) instead of each agent's own (0: the paper's; "
                               "recipe cpu: 0.5, paper: 0).")
-_FIT_FROZEN_EPOCHS = typer.Option(None, "--frozen-epochs", help="Not in the paper: with --init, a joint model "
+_FIT_FROZEN_EPOCHS = typer.Option(None, "--frozen-epochs", min=0, help="Not in the paper: with --init, a joint model "
                                   "first trains only its Joint MHA and decoder for this many epochs, on the "
                                   "init run's local features computed once (a fifth of a step's CPU), then "
                                   "the whole model (0: end to end from the start).")
@@ -274,20 +298,22 @@ def fit(
     recipe: str = typer.Option("cpu", "--recipe", help="cpu (the best CPU-budget recipe measured: fast sizes, decoder "
                                "state, batch 64, cosine, 1 thread) or paper (the paper's sizes and schedule exactly). "
                                "Every option below replaces one setting of it."),
-    epochs: int | None = typer.Option(None, "--epochs", help="Epochs at most (recipe cpu: 20, or "
+    epochs: int | None = typer.Option(None, "--epochs", min=1, help="Epochs at most (recipe cpu: 20, or "
                                     "no cap when a budget is given; paper: 10)."),
-    batch_size: int | None = typer.Option(None, "--batch-size", help="Samples (or joint scenes) per step "
+    batch_size: int | None = typer.Option(None, "--batch-size", min=1, help="Samples (or joint scenes) per step "
                                           "(recipe cpu: 64, paper: 8)."),
-    lr: float | None = typer.Option(None, "--lr", help="Adam learning rate (recipe cpu: 7e-4, paper: 1e-4)."),
-    time_budget: float = typer.Option(0.0, "--time-budget", help="Stop after this many minutes (0: no limit)."),
-    cpu_budget: float = typer.Option(0.0, "--cpu-budget",
+    lr: float | None = typer.Option(None, "--lr", max=1, callback=_positive,
+                                    help="Adam learning rate (recipe cpu: 7e-4, paper: 1e-4)."),
+    time_budget: float = typer.Option(0.0, "--time-budget", min=0, callback=_finite,
+                                      help="Stop after this many minutes (0: no limit)."),
+    cpu_budget: float = typer.Option(0.0, "--cpu-budget", min=0, callback=_finite,
                                      help="Stop after this many CPU minutes of the process, all threads (0: none)."),
     seed: int = typer.Option(0, "--seed", help="Initial weights, batch order and validation subset."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
     resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.pt (same model and data)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace the run RUN holds (its files stay until "
                                    "the new run's first epoch writes its own)."),
-    max_val_samples: int | None = typer.Option(None, "--max-val-samples", help="Validate each epoch on a fixed "
+    max_val_samples: int | None = typer.Option(None, "--max-val-samples", min=0, help="Validate each epoch on a fixed "
                                                "random subset (0: the whole split; recipe cpu: 3000, paper: 0)."),
     no_map: bool = typer.Option(False, "--no-map", help="Ablation: mask the map out."),
     no_neighbours: bool = typer.Option(False, "--no-neighbours",
@@ -296,7 +322,8 @@ def fit(
                                         "improvement) or cosine (anneal over epochs / budget; recipe cpu: cosine)."),
     size: str | None = typer.Option(None, "--size", help="Model sizes: paper (the paper's widths) or fast (half "
                                     "widths) (recipe cpu: fast)."),
-    threads: int | None = typer.Option(None, "--threads", help="CPU threads of torch, its BLAS and the data loading "
+    threads: int | None = typer.Option(None, "--threads", min=0,
+                                       help="CPU threads of torch, its BLAS and the data loading "
                                        "(0: one per core; recipe cpu: 1, paper: 0)."),
     decoder_state: bool | None = _FIT_DECODER_STATE,
     map_chunks: int | None = _FIT_MAP_CHUNKS,
@@ -416,8 +443,10 @@ def plot(
 @app.command()
 def demo(
     out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for everything the demo makes."),
-    minutes: float = typer.Option(4.0, "--minutes", help="Simulated minutes per recording (3 recordings)."),
-    train_minutes: float = typer.Option(4.0, "--train-minutes", help="CPU-minutes of StarNet training."),
+    minutes: float = typer.Option(4.0, "--minutes", max=1440, callback=_positive,
+                                  help="Simulated minutes per recording (3 recordings)."),
+    train_minutes: float = typer.Option(4.0, "--train-minutes", callback=_positive,
+                                        help="CPU-minutes of StarNet training."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulation, the sampling order and the training."),
 ) -> None:
     """The whole tool on simulated data: simulate, prepare, sample, fit StarNet, evaluate vs cv, picture.
@@ -520,11 +549,11 @@ def predict(
                                     "run's name is its run= partition)."),
     split: str = typer.Option("val", "--split", help="Recordings of this split (all: every split)."),
     recording: str | None = typer.Option(None, "--recording", help="Only this recording (any split)."),
-    every: int = typer.Option(0, "--every", help="Steps between t0s (0: the sampling stride, 15 = 1.5 s)."),
-    batch_size: int = typer.Option(256, "--batch-size", help="Samples per forward pass (joint runs: a quarter "
+    every: int = typer.Option(0, "--every", min=0, help="Steps between t0s (0: the sampling stride, 15 = 1.5 s)."),
+    batch_size: int = typer.Option(256, "--batch-size", min=1, help="Samples per forward pass (joint runs: a quarter "
                                    "as many scenes)."),
-    threads: int = typer.Option(1, "--threads", help="CPU threads of torch (0: one per core)."),
-    workers: int = typer.Option(1, "--workers", help="Processes that cut the next recordings' windows while "
+    threads: int = typer.Option(1, "--threads", min=0, help="CPU threads of torch (0: one per core)."),
+    workers: int = typer.Option(1, "--workers", min=0, help="Processes that cut the next recordings' windows while "
                                 "this one predicts."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
 ) -> None:
@@ -585,14 +614,14 @@ def animate(
     data: Path = typer.Argument(..., help="Staged data folder (`starnet prepare`)."),
     recording: str = typer.Option(..., "--recording", help="RECORDING, or LOCATION/RECORDING where the name is "
                                   "not unique (INTERACTION numbers its recordings per scenario)."),
-    first: int | None = typer.Option(None, "--from", help="First 10 Hz step (default: the recording's first)."),
-    last: int | None = typer.Option(None, "--to", help="Last step (default: one minute after --from)."),
+    first: int | None = typer.Option(None, "--from", min=0, help="First 10 Hz step (default: the recording's first)."),
+    last: int | None = typer.Option(None, "--to", min=0, help="Last step (default: one minute after --from)."),
     run: Path | None = typer.Option(None, "--run", help="Also draw this run's predicted modes, refreshed at "
                                     "every t0 (predicted on the fly), and the recorded future."),
     out: Path = typer.Option(Path("animation.gif"), "--out", help="FILE.gif, FILE.html (a self-contained "
                              "player) or FILE.mp4 (needs ffmpeg)."),
-    every: int = typer.Option(0, "--every", help="With --run: steps between t0s (0: the sampling stride)."),
-    threads: int = typer.Option(1, "--threads", help="With --run: CPU threads of torch."),
+    every: int = typer.Option(0, "--every", min=0, help="With --run: steps between t0s (0: the sampling stride)."),
+    threads: int = typer.Option(1, "--threads", min=0, help="With --run: CPU threads of torch."),
 ) -> None:
     """A recording as a moving picture: map, agents as oriented boxes with ids and trails, predictions.
 
@@ -682,6 +711,12 @@ def _terminal_table(df: polars.DataFrame) -> str:
         return "\n".join(rows)
 
 
+try:  # the click that typer uses: its own copy in recent releases
+    from typer._click.exceptions import ClickException as _ClickException
+except ImportError:  # pragma: no cover - typer releases that depend on click
+    from click.exceptions import ClickException as _ClickException
+
+
 class Interrupted(BaseException):
     """Ctrl-C, raised in place of KeyboardInterrupt, which typer would turn into a silent exit 130."""
 
@@ -722,7 +757,12 @@ def main() -> None:
 
     signal.signal(signal.SIGINT, _interrupt)
     try:
-        app()
+        code = app(prog_name="starnet", standalone_mode=False)
+    except _ClickException as exc:  # a bad option or argument: one line, click's exit status (2)
+        ctx = getattr(exc, "ctx", None)
+        see = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+        console.print(labelled("error:", "red", exc.format_message() + see))
+        sys.exit(exc.exit_code)
     except InputError as exc:
         console.print(labelled("error:", "red", exc))  # user data in the message: printed literally
         sys.exit(1)
@@ -734,6 +774,7 @@ def main() -> None:
         hint = RESUME_HINTS.get(command, "nothing half-written is left; rerun the same command")
         console.print(labelled("interrupted:", "yellow", hint))
         sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

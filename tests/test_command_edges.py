@@ -193,3 +193,27 @@ def test_no_command_writes_inside_another_commands_folder(sim_data: Path, tmp_pa
     assert {p: p.stat().st_mtime_ns for p in sim_data.rglob("*") if p.is_file()} == before
     assert sorted(p.name for p in run.iterdir() if not p.name.startswith(".")) == [
         "best.pt", "config.json", "curve.png", "last.pt", "metrics.csv"]
+
+
+BAD_NUMBERS = [
+    ("fit", "--batch-size", "0"), ("fit", "--batch-size", "-1"), ("fit", "--lr", "-1"), ("fit", "--lr", "nan"),
+    ("fit", "--gru-hidden", "0"), ("fit", "--neighbours", "-2"), ("fit", "--cpu-budget", "-1"),
+    ("fit", "--cpu-budget", "nan"), ("fit", "--time-budget", "-1"), ("fit", "--max-val-samples", "-5"),
+    ("fit", "--context-warmup", "2"), ("fit", "--threads", "-1"), ("fit", "--epochs", "0"), ("fit", "--epochs", "-1"),
+    ("prepare", "--workers", "-1"), ("sample", "--workers", "-1"), ("simulate", "--minutes", "nan"),
+    ("simulate", "--minutes", "inf"), ("simulate", "--minutes", "0"), ("simulate", "--first-recording", "-1"),
+    ("simulate", "--rate", "-5"), ("simulate", "--trucks", "2"), ("simulate", "--pedestrians", "-3"),
+    ("simulate", "--recordings", "0"), ("predict", "--batch-size", "0"), ("predict", "--every", "-1"),
+    ("predict", "--workers", "-1"), ("animate", "--from", "-1"), ("demo", "--train-minutes", "0"),
+]
+
+
+@pytest.mark.parametrize("command, option, value", BAD_NUMBERS, ids=[" ".join(c) for c in BAD_NUMBERS])
+def test_bad_numbers_are_refused_where_they_are_parsed(tmp_path: Path, command: str, option: str,
+                                                       value: str) -> None:
+    needs = {"fit": ["--out", str(tmp_path / "run")], "prepare": ["inD", "--raw", str(tmp_path)],
+             "simulate": ["--out", str(tmp_path / "sim")], "predict": [str(tmp_path / "run")],
+             "animate": ["--recording", "00"], "sample": [], "demo": ["--out", str(tmp_path / "demo")]}[command]
+    out = _one_line(_cli(command, *needs, f"{option}={value}"), option, code=2)
+    assert "Invalid value" in out and f"'starnet {command} --help'" in out
+    assert not any(tmp_path.iterdir())  # refused before any work
