@@ -655,37 +655,55 @@ def query(
     output: Path | None = typer.Option(None, "--output", help="Write the result to this file instead of stdout."),
     unsafe: bool = typer.Option(False, "--unsafe", help="Lift the read-only rules: any statement (COPY, "
                                 "ATTACH, INSTALL, ...) and any file on the machine."),
+    rows: int = typer.Option(50, "--rows", min=1, max=100_000,
+                             help="With --format table: show at most this many rows (the rest is counted)."),
+    memory_limit: str | None = typer.Option(None, "--memory-limit", help="DuckDB's memory limit, e.g. 4GB "
+                                            "(default: a quarter of this machine's memory)."),
 ) -> None:
     """Run SQL (DuckDB) over every staged table.
 
     By default a query only reads: SELECT (and EXPLAIN) statements, files under --data only,
-    no extension installs; --unsafe lifts these rules.
+    no extension installs; --unsafe lifts these rules. A table in the terminal shows the first
+    --rows rows and says how many it left out; csv and json stream every row (to --output, or
+    stdout), in bounded memory.
 
     Examples:
 
       starnet query "SELECT split, count(*) FROM recordings GROUP BY split"
 
       starnet query "SELECT * FROM tracks LIMIT 5" --format csv --output head.csv
+
+      starnet query "SELECT * FROM tracks" --format csv --output /tmp/tracks.csv --memory-limit 2GB
     """
-    from pipeline.query import run_query
+    from pipeline.query import head, open_query, write_result
 
     _check_output_file(output, "--output")
-    df = run_query(data, sql, unsafe)
-    if fmt is OutputFormat.csv:
-        text = df.write_csv()
-    elif fmt is OutputFormat.json:
-        text = df.write_json()
-    else:
-        text = _terminal_table(df)
-    if output is None:
-        sys.stdout.write(text if text.endswith("\n") else text + "\n")
-    else:
-        from pipeline.store import atomic_path, sweep_dead_temporaries
+    if output is not None:
+        from pipeline.ownership import check_output
 
-        sweep_dead_temporaries(output)
-        tmp = atomic_path(output)
-        tmp.write_text(text)
-        tmp.replace(output)
+        check_output(output, "--output", inputs=(data,))
+    result = open_query(data, sql, unsafe, memory_limit)
+    if fmt is OutputFormat.table:
+        first = head(result, rows, data)
+        text = _terminal_table(first.rows)
+        if first.total > first.rows.height:
+            more = "more than " if first.capped else ""
+            text += (f"\n({first.rows.height:,} rows shown, {more}{first.total - first.rows.height:,} left out: "
+                     "--rows N shows more, --format csv --output FILE writes them all)")
+        if output is None:
+            sys.stdout.write(text if text.endswith("\n") else text + "\n")
+            return
+    if output is None:
+        write_result(result, fmt.value, sys.stdout, data)
+        return
+    from pipeline.store import sweep_dead_temporaries, written_atomically
+
+    sweep_dead_temporaries(output)
+    with written_atomically(output) as tmp, tmp.open("w", encoding="utf-8", newline="") as fh:
+        if fmt is OutputFormat.table:
+            fh.write(text if text.endswith("\n") else text + "\n")
+        else:
+            write_result(result, fmt.value, fh, data)
 
 
 #: A result this wide or wider is printed one row at a time, a column per line.

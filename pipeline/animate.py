@@ -23,7 +23,7 @@ import numpy as np
 import polars as pl
 
 from pipeline.errors import InputError
-from pipeline.partitions import Partition
+from pipeline.partitions import Partition, table_files
 from pipeline.store import atomic_path, sweep_dead_temporaries
 
 #: Agent class -> box colour; vehicles are the prediction targets.
@@ -51,7 +51,7 @@ class Scene:
 def find_recording(data: Path, recording: str) -> tuple[str, str, str]:
     """(dataset, location, recording) of ``recording`` (``RECORDING`` when its name is unique in
     the staged data, else ``LOCATION/RECORDING``)."""
-    recs = pl.read_parquet(Path(data) / "recordings" / "**" / "*.parquet", hive_partitioning=True)
+    recs = pl.read_parquet(table_files(data, "recordings"), hive_partitioning=True, glob=False)
     location, _, name = recording.rpartition("/")
     hits = recs.filter((pl.col("recording") == name) & ((pl.col("location") == location) if location else True))
     if hits.height == 1:
@@ -68,7 +68,7 @@ def load_scene(data: Path, recording: str, first: int | None, last: int | None,
     """The recording's tracks between steps ``first`` and ``last`` (default: its first minute)."""
     data = Path(data)
     dataset, location, name = find_recording(data, recording)
-    tracks = pl.read_parquet(data / Partition("tracks", dataset, location).file(name))
+    tracks = pl.read_parquet(data / Partition("tracks", dataset, location).file(name), glob=False)
     lo = int(tracks["step"].min()) if first is None else first
     hi = lo + 599 if last is None else last
     if hi < lo:
@@ -78,8 +78,8 @@ def load_scene(data: Path, recording: str, first: int | None, last: int | None,
     if not len(steps):
         raise InputError(f"--from {lo} --to {hi}", f"outside the recording's steps {tracks['step'].min()}.."
                                                    f"{tracks['step'].max()}")
-    lanelets = pl.read_parquet(data / Partition("lanelets", dataset, location).file("map"))
-    polylines = pl.read_parquet(data / Partition("polylines", dataset, location).file("map"))
+    lanelets = pl.read_parquet(data / Partition("lanelets", dataset, location).file("map"), glob=False)
+    polylines = pl.read_parquet(data / Partition("polylines", dataset, location).file("map"), glob=False)
     if predictions is not None:
         predictions = predictions.filter(pl.col("recording") == name)
     return Scene(window, lanelets, polylines, predictions, steps, f"{dataset} {location} {name}")

@@ -48,7 +48,8 @@ def _strip_names(names: list[str]) -> list[str]:
 
 
 def _first_bad_row(path: Path, column: str, dtype: pl.DataType) -> tuple[int, str]:
-    raw = pl.scan_csv(path, infer_schema=False, with_column_names=_strip_names).select(column).collect()[column]
+    raw = pl.scan_csv(path, glob=False, infer_schema=False,
+                      with_column_names=_strip_names).select(column).collect()[column]
     cast = raw.str.strip_chars().cast(dtype, strict=False)
     bad = (raw.is_not_null() & cast.is_null()).arg_true()
     if len(bad):
@@ -71,7 +72,8 @@ def read_typed_csv(path: Path, schema: Schema, bounds: Bounds | None = None) -> 
     if missing:
         raise InputError(path, f"missing column(s) {', '.join(missing)} (header: {','.join(header)})")
     try:
-        df = pl.scan_csv(path, schema_overrides=schema, with_column_names=_strip_names).select(list(schema)).collect()
+        df = pl.scan_csv(path, glob=False, schema_overrides=schema,
+                         with_column_names=_strip_names).select(list(schema)).collect()
     except (pl.exceptions.ComputeError, pl.exceptions.InvalidOperationError, pl.exceptions.SchemaError):
         line = _first_invalid_utf8_line(path)
         if line is not None:

@@ -13,8 +13,36 @@ so a split's shards are one glob.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
+
+from pipeline.errors import InputError
+
+#: What a name that becomes a partition folder or a file name may not hold: "=" and "/" would
+#: change what hive partitioning reads back, "[", "]", "*" and "?" what a glob matches, quotes
+#: and control characters what SQL and a terminal show; a lone surrogate is a byte that was not
+#: UTF-8 in the file system's name.
+_UNSAFE = re.compile(r"[=/\\\[\]*?'\"\x00-\x1f\x7f\ud800-\udfff]")
+
+
+def check_name(value: str, what: str) -> None:
+    """Refuse, in one line, a dataset, location, recording or run name that cannot be a
+    partition value as it is."""
+    bad = _UNSAFE.search(value)
+    if bad or not value or value in (".", ".."):
+        shown = value.encode("utf-8", "backslashreplace").decode("ascii", "backslashreplace")
+        char = f" holds {bad.group()!r}" if bad and not 0xD800 <= ord(bad.group()) <= 0xDFFF else (
+            " is not valid UTF-8" if bad else " is empty")
+        raise InputError(shown, f"this {what} name{char}, which cannot name a staged partition; rename it "
+                                "(letters, digits, '_', '-', '.' and spaces are safe)")
+
+
+def table_files(root: Path, table: str) -> list[Path]:
+    """Every Parquet file of a table under ``root`` (listed here, so no path is read as a glob
+    pattern: pass them to polars with ``glob=False``)."""
+    folder = Path(root) / table
+    return sorted(folder.rglob("*.parquet")) if folder.is_dir() else []
 
 #: Tables that ``starnet prepare`` writes, and those ``starnet sample`` writes (split level).
 STAGED_TABLES = ("tracks", "polylines", "lanelets", "recordings")
@@ -31,6 +59,12 @@ class Partition:
     split: str | None = None
     run: str | None = None  # predictions: the trained run's name
 
+    def __post_init__(self) -> None:
+        for what, value in (("dataset", self.dataset), ("location", self.location), ("split", self.split),
+                            ("run", self.run)):
+            if value is not None and value != "*":  # "*": find()'s wildcard
+                check_name(value, what)
+
     @property
     def folder(self) -> str:
         """The folder, relative to the data folder (POSIX separators, as manifests record it)."""
@@ -42,6 +76,8 @@ class Partition:
 
     def file(self, name: str) -> str:
         """The file ``name``.parquet of this partition, relative to the data folder."""
+        if name != "*":
+            check_name(name, "recording")
         return f"{self.folder}/{name}.parquet"
 
     @classmethod

@@ -35,7 +35,7 @@ def _rows(data: Path, table: str, column: str, ids: list[str]) -> pl.DataFrame:
     if not files:
         raise InputError(data, f"no {table} shard for {dataset}/{location}/{recording} (run 'starnet sample"
                                f"{' --joint' if table == 'joint_samples' else ''}')")
-    df = pl.concat([pl.read_parquet(f) for f in files]).filter(pl.col(column).is_in(ids))
+    df = pl.concat([pl.read_parquet(f, glob=False) for f in files]).filter(pl.col(column).is_in(ids))
     missing = set(ids) - set(df[column].to_list())
     if missing:
         raise InputError(sorted(missing)[0], f"not found in {table}")
@@ -88,7 +88,8 @@ def draw_agent_boxes(ax, data: Path, row: dict, rows: int, place=lambda xy: xy) 
     files = find(data, "tracks", dataset, location, name=recording)
     if not files or not ids:
         return
-    at_t0 = pl.read_parquet(files[0]).filter((pl.col("step") == row["t0_step"]) & pl.col("track_id").is_in(ids))
+    at_t0 = pl.read_parquet(files[0], glob=False).filter((pl.col("step") == row["t0_step"])
+                                                         & pl.col("track_id").is_in(ids))
     length, width = agent_sizes(at_t0)
     corners = box_corners(at_t0["x"].to_numpy(), at_t0["y"].to_numpy(), at_t0["heading"].to_numpy(), length, width)
     local = to_local(corners.reshape(1, -1, 2), np.array([[row["x0"], row["y0"]]]), np.array([row["psi0"]]))

@@ -24,7 +24,7 @@ from pipeline.config import SAMPLE_SCHEMA_VERSION, PrepareConfig, SampleConfig, 
 from pipeline.errors import InputError
 from pipeline.lock import folder_lock
 from pipeline.parallel import run_jobs
-from pipeline.partitions import SAMPLE_TABLES, Partition, RecordingInfo, find
+from pipeline.partitions import SAMPLE_TABLES, Partition, RecordingInfo, find, table_files
 from pipeline.progress import human_rate, progress_bar
 from pipeline.samples import build_samples
 from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, stamp_files, write_parquet
@@ -87,8 +87,8 @@ def check_staged(data: Path) -> None:
 def load_recording(job: RecordingJob, cfg: SampleConfig, extra_steps: int = 0) -> tuple[Grid, MapChunks]:
     """A recording's dense grid (``extra_steps`` absent steps after its last: room for a future
     that an inference window near the end lacks) and its location's map chunks."""
-    tracks = pl.read_parquet(job.tracks)
-    pol = pl.read_parquet(job.polylines)
+    tracks = pl.read_parquet(job.tracks, glob=False)
+    pol = pl.read_parquet(job.polylines, glob=False)
     chunks = vectorize([np.column_stack([x, y]) for x, y in zip(pol["x"].to_list(), pol["y"].to_list(), strict=True)],
                        [KINDS.index(k) for k in pol["kind"]], pol["polyline_id"].to_list(),
                        cfg.vector_length_m, cfg.chunk_vectors)
@@ -131,7 +131,7 @@ def sample(data: Path, joint: bool = False, split: str = "all", workers: int | N
 
 def recording_jobs(data: Path, joint: bool = False) -> list[RecordingJob]:
     """One job per staged recording (every split)."""
-    recs = pl.read_parquet(data / "recordings" / "**" / "*.parquet", hive_partitioning=True)
+    recs = pl.read_parquet(table_files(data, "recordings"), hive_partitioning=True, glob=False)
     jobs = []
     for r in recs.iter_rows(named=True):
         pol = data / Partition("polylines", r["dataset"], r["location"]).file("map")

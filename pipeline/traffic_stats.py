@@ -173,7 +173,7 @@ def data_figures(data: Path, split: str = "all", cfg: SampleConfig | None = None
     by_type: dict[str, WindowFigures] = {}
     for job in recording_jobs(Path(data)):
         if split in ("all", job.info.split):
-            grid = build_grid(pl.read_parquet(job.tracks), job.first_step, job.last_step)
+            grid = build_grid(pl.read_parquet(job.tracks, glob=False), job.first_step, job.last_step)
             by_type.setdefault(map_type(job.info.location), WindowFigures()).add(grid_figures(grid, cfg))
     return by_type
 

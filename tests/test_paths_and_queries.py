@@ -1,0 +1,122 @@
+"""Paths are data, never patterns or code; queries stay within a memory bound and show a
+bounded number of rows; a missing table says which command makes it."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline.prepare import prepare
+from pipeline.query import run_query
+from tests.fakes import write_interaction_release
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True,
+                          cwd=REPO, timeout=300)
+
+
+def _error(proc: subprocess.CompletedProcess, needle: str) -> str:
+    """Exit 1 and one error line, the last (after any warnings), no traceback."""
+    out = (proc.stdout + proc.stderr).strip()
+    errors = [line for line in out.splitlines() if line.startswith("error:")]
+    assert proc.returncode == 1 and "Traceback" not in out, out
+    assert len(errors) == 1 and out.endswith(errors[0]) and needle in errors[0], out
+    return errors[0]
+
+
+@pytest.fixture(scope="module")
+def twins(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two staged folders, ``st[1]`` (3 recordings) and ``st1`` (2): a glob of the first matches the second."""
+    root = tmp_path_factory.mktemp("twins")
+    prepare("interaction", write_interaction_release(root / "raw3", recordings=3), root / "st[1]", workers=1)
+    prepare("interaction", write_interaction_release(root / "raw2", recordings=2), root / "st1", workers=1)
+    return root
+
+
+def test_a_folder_name_is_never_a_glob_pattern(twins: Path) -> None:
+    assert run_query(twins / "st[1]", "SELECT count(DISTINCT recording) AS n FROM tracks")["n"].to_list() == [3]
+    assert run_query(twins / "st1", "SELECT count(DISTINCT recording) AS n FROM tracks")["n"].to_list() == [2]
+    from pipeline.sampler import sample
+
+    report = sample(twins / "st[1]", workers=1)
+    assert report.staged == 3  # its own recordings, not st1's
+    from pipeline.animate import load_scene
+
+    scene = load_scene(twins / "st[1]", "002", None, None, None)
+    assert len(scene.steps)  # recording 002 exists in st[1] only
+
+
+def test_a_quote_in_a_folder_name_is_data_in_sql(twins: Path, tmp_path: Path) -> None:
+    quoted = tmp_path / "it's here"
+    shutil.copytree(twins / "st1", quoted)
+    proc = _cli("query", "SELECT count(*) AS n FROM tracks", "--data", str(quoted), "--format", "csv")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines() == ["n", "720"]
+
+
+@pytest.mark.parametrize("scenario, shown", [("DR_a=b", "'='"), ("DR_x[1]", "'['"), (b"DR_caf\xe9", "UTF-8")])
+def test_a_name_that_cannot_be_a_partition_is_refused_at_prepare(tmp_path: Path, scenario: str | bytes,
+                                                                  shown: str) -> None:
+    raw = tmp_path / "raw"
+    if isinstance(scenario, bytes):  # a name that is not UTF-8: the scenario's folder and map renamed
+        write_interaction_release(raw, recordings=1, scenario="DR_cafe")
+        for old, new in (("recorded_trackfiles/DR_cafe", b"recorded_trackfiles/" + scenario),
+                         ("maps/DR_cafe.osm", b"maps/" + scenario + b".osm")):
+            os.rename(os.fsencode(raw / old), os.fsencode(raw) + b"/" + new)
+    else:
+        write_interaction_release(raw, recordings=1, scenario=scenario)
+    out = _error(_cli("prepare", "interaction", "--raw", str(raw), "--out", str(tmp_path / "staged")), shown)
+    assert "rename it" in out
+    assert not (tmp_path / "staged").exists()
+
+
+def test_a_terminal_shows_a_bounded_number_of_rows_and_counts_the_rest(twins: Path) -> None:
+    proc = _cli("query", "SELECT * FROM range(1000000000000)", "--data", str(twins / "st1"), "--rows", "5")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert "│ 4     │" in proc.stdout and "│ 5     │" not in proc.stdout
+    assert lines[-1].startswith("(5 rows shown, more than 9,999,995 left out")
+    proc = _cli("query", "SELECT * FROM tracks", "--data", str(twins / "st1"), "--rows", "10")
+    assert proc.stdout.splitlines()[-1].startswith("(10 rows shown, 710 left out"), proc.stdout
+
+
+def test_csv_streams_in_bounded_memory(twins: Path, tmp_path: Path) -> None:
+    """Ten million rows written as CSV (about 240 MB as arrays, 190 MB as text) by a process
+    that never holds more than a batch of them."""
+    out = tmp_path / "big.csv"
+    sql = "SELECT range AS i, range * 2 AS j, range * 3 AS k FROM range(10000000)"
+    proc = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "query", sql, "--data", str(twins / "st1"),
+                             "--format", "csv", "--output", str(out)], cwd=REPO, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0, proc.stderr.read()
+    with out.open() as fh:
+        assert fh.readline() == "i,j,k\n"
+        assert sum(1 for _ in fh) == 10_000_000
+    assert usage.ru_maxrss < 350_000, f"peak {usage.ru_maxrss / 1024:.0f} MB"  # kB on Linux
+
+
+def test_memory_limit_is_set_and_can_be_chosen(twins: Path) -> None:
+    limit = run_query(twins / "st1", "SELECT current_setting('memory_limit') AS m")["m"][0]
+    total_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    value, unit = limit.split()
+    assert unit == "GiB" and 0.2 * total_gib < float(value) < 0.3 * total_gib
+    proc = _cli("query", "SELECT current_setting('memory_limit') AS m", "--data", str(twins / "st1"), "--format",
+                "csv", "--memory-limit", "300MB")
+    assert proc.stdout.splitlines() == ["m", "286.1 MiB"], proc.stdout + proc.stderr
+    _error(_cli("query", "SELECT 1", "--data", str(twins / "st1"), "--memory-limit", "3XB"), "--memory-limit")
+
+
+def test_a_missing_table_names_the_command_that_makes_it_and_hints_survive(twins: Path) -> None:
+    _error(_cli("query", "SELECT * FROM predictions", "--data", str(twins / "st1")),
+           "no predictions under")
+    out = _error(_cli("query", "SELECT * FROM predictions", "--data", str(twins / "st1")), "starnet predict")
+    assert "Catalog Error" not in out
+    _error(_cli("query", "SELECT * FROM trakcs", "--data", str(twins / "st1")), 'Did you mean "tracks"')
