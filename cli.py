@@ -579,8 +579,9 @@ def predict(
     settings = PredictSettings(None if split == "all" else split, recording, every, batch_size, device, workers)
     report = predict_recordings(run, data, out, settings)
     rate = report.targets / report.seconds if report.seconds else 0.0
-    console.print(f"{report.recordings} recordings predicted ({report.current} already current): {report.targets} "
-                  f"targets, {report.rows} rows, {rate:.0f} targets/s -> {report.out}")
+    removed = f", {len(report.removed)} of recordings no longer staged removed" if report.removed else ""
+    console.print(f"{report.recordings} recordings predicted ({report.current} already current{removed}): "
+                  f"{report.targets} targets, {report.rows} rows, {rate:.0f} targets/s -> {report.out}")
 
 
 @app.command()

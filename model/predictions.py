@@ -35,6 +35,7 @@ from pipeline.frames import to_global
 from pipeline.lock import folder_lock
 from pipeline.ownership import check_output
 from pipeline.parallel import run_jobs
+from pipeline.partitions import Partition
 from pipeline.predictions import (
     PREDICTIONS_SCHEMA,
     Forecast,
@@ -43,6 +44,7 @@ from pipeline.predictions import (
     partition,
     predictions_table,
 )
+from pipeline.predictions import TABLE as PREDICTIONS_TABLE
 from pipeline.progress import human_rate, progress_bar
 from pipeline.sampler import RecordingJob, check_staged, recording_jobs
 from pipeline.store import Inputs, Manifest, remove_stale_temporaries, stamp_files, write_parquet
@@ -72,6 +74,7 @@ class PredictReport:
     rows: int = 0  # predictions rows written now
     seconds: float = 0.0
     files: list[str] = field(default_factory=list)
+    removed: list[str] = field(default_factory=list)  # predictions of recordings no longer staged
 
 
 def predict_recordings(run: Path, data: Path, out: Path | None = None,
@@ -96,12 +99,14 @@ def predict_recordings(run: Path, data: Path, out: Path | None = None,
     out = Path(out) if out is not None else data / "predictions"
     if out.resolve() != (data / "predictions").resolve():  # the default, the staged folder's own
         check_output(out, "--out", "predictions", inputs=(data, run))
-    jobs = _chosen(recording_jobs(data), settings, data)
+    staged = recording_jobs(data)
+    jobs = _chosen(staged, settings, data)
     chash = _config_hash(loaded, cfg, every)
     report = PredictReport(out)
     with folder_lock(out, "predict"):
         remove_stale_temporaries(out)
         manifest = Manifest(out, MANIFEST)
+        report.removed = _prune(out, run, staged, manifest)
         todo = [j for j in jobs if not manifest.is_current(_file(run, j), chash, _inputs(j, data), empty_ok=True)]
         report.current = len(jobs) - len(todo)
         with progress_bar() as bar:
@@ -166,6 +171,23 @@ def _chosen(jobs: list[RecordingJob], settings: PredictSettings, data: Path) -> 
         splits = ", ".join(sorted({j.info.split for j in jobs}))
         raise InputError(settings.split, f"no staged recording in this split (splits here: {splits})")
     return chosen
+
+
+def _prune(out: Path, run: Path, staged: list[RecordingJob], manifest: Manifest) -> list[str]:
+    """Delete this run's predictions of recordings that are no longer staged (as sample prunes
+    its shards), so the predictions table follows its inputs; returns what it removed."""
+    keep = {_file(run, job) for job in staged}
+    level = Path(Partition(PREDICTIONS_TABLE, "*", "*", run=run.name).folder).parts[1]  # run=<name>
+    folder = out / level
+    on_disk = {p.relative_to(out).as_posix() for p in folder.rglob("*.parquet")} if folder.is_dir() else set()
+    mine = {rel for rel in manifest.entries if rel.startswith(f"{level}/")} | on_disk
+    removed = sorted(mine - keep)
+    for rel in removed:
+        (out / rel).unlink(missing_ok=True)
+        manifest.forget(rel)
+    if removed:
+        manifest.save()
+    return removed
 
 
 def _file(run: Path, job: RecordingJob) -> str:

@@ -91,16 +91,19 @@ def test_a_terminal_shows_a_bounded_number_of_rows_and_counts_the_rest(twins: Pa
 def test_csv_streams_in_bounded_memory(twins: Path, tmp_path: Path) -> None:
     """Ten million rows written as CSV (about 240 MB as arrays, 190 MB as text) by a process
     that never holds more than a batch of them."""
+    from benchmarks._measure import measure
+
     out = tmp_path / "big.csv"
     sql = "SELECT range AS i, range * 2 AS j, range * 3 AS k FROM range(10000000)"
-    proc = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "query", sql, "--data", str(twins / "st1"),
-                             "--format", "csv", "--output", str(out)], cwd=REPO, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0, proc.stderr.read()
+    # Sampled from /proc while it runs: a child's ru_maxrss would start at the forking test
+    # process's own size (Linux keeps the high-water mark across exec).
+    run = measure([sys.executable, str(REPO / "cli.py"), "query", sql, "--data", str(twins / "st1"), "--format",
+                   "csv", "--output", str(out)], interval=0.01)
+    assert run.returncode == 0
     with out.open() as fh:
         assert fh.readline() == "i,j,k\n"
         assert sum(1 for _ in fh) == 10_000_000
-    assert usage.ru_maxrss < 350_000, f"peak {usage.ru_maxrss / 1024:.0f} MB"  # kB on Linux
+    assert run.peak_rss_bytes < 350 * 2**20, f"peak {run.peak_rss_bytes / 2**20:.0f} MB"
 
 
 def test_memory_limit_is_set_and_can_be_chosen(twins: Path) -> None:

@@ -335,3 +335,26 @@ def test_exported_graph_equals_eager_on_real_batches(sampled_interaction: Path) 
             got_pos, got_probs = graph(*(batch[k] for k in INPUTS))
             torch.testing.assert_close(got_pos, pos, atol=1e-4, rtol=1e-4)
             torch.testing.assert_close(got_probs, torch.softmax(logits, -1), atol=1e-5, rtol=1e-5)
+
+
+def test_predictions_of_a_deleted_recording_leave_with_it(sim_data: Path, trained: Path, tmp_path: Path) -> None:
+    from pipeline.prepare import prepare
+    from pipeline.sampler import sample
+
+    raw = tmp_path / "raw"
+    shutil.copytree(sim_data.parent / "raw", raw)
+    staged = tmp_path / "staged"
+    prepare("inD", raw, staged, workers=1)
+    sample(staged, workers=1)
+    everything = PredictSettings(split=None)
+    assert predict_recordings(trained, staged, settings=everything).recordings == 2
+    recordings = "SELECT DISTINCT recording FROM predictions ORDER BY 1"
+    assert run_query(staged, recordings)["recording"].to_list() == ["00", "01"]
+    for name in ("01_tracks.csv", "01_tracksMeta.csv", "01_recordingMeta.csv"):
+        (raw / "data" / name).unlink()
+    prepare("inD", raw, staged, workers=1)
+    sample(staged, workers=1)
+    report = predict_recordings(trained, staged, settings=everything)
+    assert report.removed == [f"run={trained.name}/dataset=inD/location=05_intersection/01.parquet"]
+    assert (report.recordings, report.current) == (0, 1)
+    assert run_query(staged, recordings)["recording"].to_list() == ["00"]

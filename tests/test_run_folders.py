@@ -102,8 +102,8 @@ def test_fit_stops_at_the_first_non_finite_number_and_keeps_the_last_finite_chec
     assert {name: (run / name).read_bytes() for name in before} == before
     # A fresh run that diverges in its first epoch leaves no weights at all.
     fresh = tmp_path / "fresh"
-    _one_line(_cli("fit", "--data", str(sim_data), "--out", str(fresh), "--epochs", "2", "--lr", "1e30"),
-              "has no checkpoint yet")
+    with pytest.raises(InputError, match=r"^epoch 1, step \d+: .*has no checkpoint yet"):
+        fit(sim_data, fresh, "starnet", CHEAP, diverging)
     assert not (fresh / "best.pt").exists() and not (fresh / "last.pt").exists()
 
 
