@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import polars as pl
+import pyarrow as pa
 
 from pipeline.config import SAMPLE_SCHEMA_VERSION, PrepareConfig, SampleConfig, config_hash
 from pipeline.errors import InputError
@@ -30,7 +31,7 @@ from pipeline.samples import build_samples
 from pipeline.store import MANIFEST, Inputs, Manifest, StagingArea, remove_stale_temporaries, stamp_files, write_parquet
 from pipeline.tensor_store import build_store, shard_paths, store_dir
 from pipeline.vectorize import KINDS, MapChunks, vectorize
-from pipeline.windows import Grid, build_grid
+from pipeline.windows import MAX_GRID_CELLS, Grid, build_grid, training_grids
 
 SAMPLES_MANIFEST = "_samples_manifest.json"
 SPLITS = ("train", "val", "test")
@@ -84,22 +85,37 @@ def check_staged(data: Path) -> None:
                                           f"{expected}): rerun 'starnet prepare'")
 
 
+def load_chunks(job: RecordingJob, cfg: SampleConfig) -> MapChunks:
+    """The map chunks of a recording's location."""
+    pol = pl.read_parquet(job.polylines, glob=False)
+    return vectorize([np.column_stack([x, y]) for x, y in zip(pol["x"].to_list(), pol["y"].to_list(), strict=True)],
+                     [KINDS.index(k) for k in pol["kind"]], pol["polyline_id"].to_list(),
+                     cfg.vector_length_m, cfg.chunk_vectors)
+
+
 def load_recording(job: RecordingJob, cfg: SampleConfig, extra_steps: int = 0) -> tuple[Grid, MapChunks]:
     """A recording's dense grid (``extra_steps`` absent steps after its last: room for a future
     that an inference window near the end lacks) and its location's map chunks."""
     tracks = pl.read_parquet(job.tracks, glob=False)
-    pol = pl.read_parquet(job.polylines, glob=False)
-    chunks = vectorize([np.column_stack([x, y]) for x, y in zip(pol["x"].to_list(), pol["y"].to_list(), strict=True)],
-                       [KINDS.index(k) for k in pol["kind"]], pol["polyline_id"].to_list(),
-                       cfg.vector_length_m, cfg.chunk_vectors)
-    return build_grid(tracks, job.first_step, job.last_step + extra_steps), chunks
+    return build_grid(tracks, job.first_step, job.last_step + extra_steps), load_chunks(job, cfg)
+
+
+def recording_samples(job: RecordingJob, cfg: SampleConfig, max_cells: int = MAX_GRID_CELLS
+                      ) -> tuple[pa.Table | None, pa.Table | None]:
+    """A recording's samples and joint samples (None: none), cut from grids of its windows
+    (pipeline.windows.training_grids), so memory follows the agents a window can hold."""
+    tracks = pl.read_parquet(job.tracks, glob=False)
+    chunks = load_chunks(job, cfg)
+    parts = [build_samples(grid, chunks, job.info, cfg)
+             for grid in training_grids(tracks, job.first_step, job.last_step, cfg, max_cells)]
+    tables = [[part[i] for part in parts if part[i] is not None] for i in (0, 1)]
+    return tuple(None if not t else t[0] if len(t) == 1 else pa.concat_tables(t).combine_chunks() for t in tables)
 
 
 def _run(job: RecordingJob, root: Path, cfg: SampleConfig, data: Path) -> dict:
     """One recording's shards under ``root``; its counts and its inputs' stamps (taken first)."""
     stamps = stamp_files(job.inputs(data))
-    grid, chunks = load_recording(job, cfg)
-    table, joint = build_samples(grid, chunks, job.info, cfg)
+    table, joint = recording_samples(job, cfg)
     single_out, joint_out = job.outputs()
     n = 0 if table is None else table.num_rows
     for out, tab, wanted in ((single_out, table, True), (joint_out, joint, job.joint)):

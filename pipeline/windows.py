@@ -63,6 +63,43 @@ def build_grid(tracks: pl.DataFrame, first_step: int, last_step: int) -> Grid:
                 size("width"), present, **cols)
 
 
+#: A recording's grid is built whole up to this many (agent, step) cells (about 40 bytes each);
+#: beyond, in blocks of windows, so memory follows the agents that can be in a window, not
+#: every track times the recording's length (a recording of many short tracks).
+MAX_GRID_CELLS = 4_000_000
+
+
+def training_grids(tracks: pl.DataFrame, first_step: int, last_step: int, cfg: SampleConfig,
+                   max_cells: int = MAX_GRID_CELLS) -> Iterator[Grid]:
+    """The grids whose training windows are the recording's, in order: one grid of the whole
+    recording when it has at most ``max_cells`` cells, else grids of consecutive windows, each
+    holding the agents present on its steps, as few windows as keep it under ``max_cells`` (one
+    at least). Agents keep their order (by track id), so every window's targets, neighbours and
+    candidates are those of the whole grid."""
+    steps = last_step - first_step + 1
+    n_windows = len(range(0, steps - cfg.window + 1, cfg.stride))
+    if n_windows == 0:
+        return
+    track_steps = tracks["step"].to_numpy().astype(np.int64)
+    if tracks["track_id"].n_unique() * steps <= max_cells:
+        yield build_grid(tracks, first_step, last_step)
+        return
+    order = np.argsort(track_steps, kind="stable")
+    sorted_steps, ids = track_steps[order], tracks["track_id"].to_numpy()[order]
+    k, m = 0, n_windows
+    while k < n_windows:
+        m = min(m, n_windows - k)
+        while True:
+            lo, hi = first_step + k * cfg.stride, first_step + (k + m - 1) * cfg.stride + cfg.window
+            rows = slice(np.searchsorted(sorted_steps, lo), np.searchsorted(sorted_steps, hi))
+            if m == 1 or len(np.unique(ids[rows])) * (hi - lo) <= max_cells:
+                break
+            m //= 2
+        yield build_grid(tracks[np.sort(order[rows])], lo, hi - 1)
+        k += m
+        m *= 2
+
+
 def window_starts(grid: Grid, cfg: SampleConfig) -> np.ndarray:
     """Grid indices of every window start (stride from the recording's first step)."""
     return np.arange(0, grid.steps - cfg.window + 1, cfg.stride)
