@@ -208,7 +208,9 @@ def sample(
     from pipeline.sampler import sample as run
 
     report = run(data, joint, split, workers or None)
-    stores = ", ".join(f"{k} {v:,}" for k, v in report.stores.items())
+    from pipeline.tensor_store import NO_WINDOW
+
+    stores = ", ".join(f"{k} {v:,}" for k, v in report.stores.items()) or f"none ({NO_WINDOW})"
     console.print(f"{report.samples:,} samples, {report.joint_samples:,} joint samples ({report.staged} recordings "
                   f"sampled, {report.current} current) in {report.seconds:.1f} s; tensor stores: {stores}")
 

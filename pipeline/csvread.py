@@ -7,6 +7,7 @@ row (as a 1-based line number of the file, header = line 1) and column.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -21,10 +22,32 @@ Schema = dict[str, type[pl.DataType] | pl.DataType]
 Bounds = dict[str, tuple[float, float]]
 
 
+def file_problem(path: Path) -> str | None:
+    """Why ``path`` is not a regular file to read (None: it is one), in words a user acts on."""
+    path = Path(path)
+    if path.is_symlink() and not path.exists():
+        return f"a link to {os.readlink(path)}, which does not exist"
+    if not path.exists():
+        return "file not found"
+    if path.is_dir():
+        return "is a folder, not a file"
+    if not path.is_file():
+        return "is not a regular file (a FIFO, socket or device): copy the data into a file"
+    if not os.access(path, os.R_OK):
+        return "cannot be read (permission denied)"
+    return None
+
+
+def check_file(path: Path) -> None:
+    """One line naming ``path`` when it is not a regular, readable file."""
+    problem = file_problem(path)
+    if problem is not None:
+        raise InputError(path, problem)
+
+
 def read_header(path: Path) -> list[str]:
     """The column names of a CSV file; an empty file is an error."""
-    if not path.is_file():
-        raise InputError(path, "file not found")
+    check_file(path)
     with path.open("r", encoding="utf-8-sig", errors="replace") as fh:
         first = fh.readline()
     if not first.strip():

@@ -28,7 +28,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.config import SampleConfig
+from pipeline.config import DT, SampleConfig
 from pipeline.errors import InputError
 from pipeline.partitions import Partition, find
 from pipeline.store import reserve
@@ -288,6 +288,11 @@ def open_joint(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.load(path / "joint_rows.npy"), np.load(path / "joint_context.npy")
 
 
+#: Why a sampled folder can have no samples at all.
+NO_WINDOW = (f"a sample needs a vehicle on every step of a {SampleConfig().window}-step window, "
+             f"{SampleConfig().window * DT:g} s; every recording here is shorter or has none")
+
+
 def open_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
     """(meta, memory-mapped arrays) of a built store folder."""
     path = Path(path)
@@ -297,6 +302,8 @@ def open_store(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
         if others:  # sampled, but no recording fell into this split
             raise InputError(path, f"no {path.name} split in this data (its stores: {', '.join(others)}); "
                                    f"evaluate with --split {others[0]}, or stage recordings into {path.name}")
+        if (path.parent.parent / "_samples_manifest.json").is_file():  # sampled, and no window anywhere
+            raise InputError(path, f"no tensor store: 'starnet sample' found no sample in this data ({NO_WINDOW})")
         raise InputError(path, "no tensor store here (run 'starnet sample')")
     meta = json.loads(meta_file.read_text())
     if meta.get("version") != STORE_VERSION:

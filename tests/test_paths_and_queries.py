@@ -123,3 +123,35 @@ def test_a_missing_table_names_the_command_that_makes_it_and_hints_survive(twins
     out = _error(_cli("query", "SELECT * FROM predictions", "--data", str(twins / "st1")), "starnet predict")
     assert "Catalog Error" not in out
     _error(_cli("query", "SELECT * FROM trakcs", "--data", str(twins / "st1")), 'Did you mean "tracks"')
+
+
+@pytest.mark.parametrize("kind", ["folder", "fifo", "dangling link"])
+def test_a_tracks_path_that_is_not_a_file_says_what_it_is(tmp_path: Path, kind: str) -> None:
+    raw = write_interaction_release(tmp_path / "raw", recordings=2)
+    path = raw / "recorded_trackfiles" / "DR_TEST_Road" / "vehicle_tracks_001.csv"
+    path.unlink()
+    if kind == "folder":
+        path.mkdir()
+    elif kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.symlink_to(tmp_path / "gone.csv")
+    needle = {"folder": "is a folder, not a file", "fifo": "is not a regular file",
+              "dangling link": "which does not exist"}[kind]
+    out = _error(_cli("prepare", "interaction", "--raw", str(raw), "--out", str(tmp_path / "staged")), needle)
+    assert "vehicle_tracks_001.csv" in out
+
+
+def test_data_without_a_single_window_says_so_at_sample_and_fit(tmp_path: Path) -> None:
+    from tests.fakes import HEADER, interaction_rows
+
+    raw = tmp_path / "raw"
+    write_interaction_release(raw, recordings=1)
+    short = raw / "recorded_trackfiles" / "DR_TEST_Road" / "vehicle_tracks_000.csv"
+    short.write_text("\n".join([HEADER, *interaction_rows(n_tracks=3, n_frames=1)]) + "\n")  # one frame each
+    staged = tmp_path / "staged"
+    assert _cli("prepare", "interaction", "--raw", str(raw), "--out", str(staged)).returncode == 0
+    proc = _cli("sample", "--data", str(staged))
+    shown = proc.stdout + proc.stderr
+    assert proc.returncode == 0 and "tensor stores: none (a sample needs a vehicle on every step" in shown, shown
+    _error(_cli("fit", "--data", str(staged), "--out", str(tmp_path / "run")), "found no sample in this data")

@@ -9,6 +9,7 @@ by its map folder (e.g. ``01_bendplatz``). Splits by recording id (``PrepareConf
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +18,7 @@ import numpy as np
 import polars as pl
 
 from pipeline.config import PrepareConfig
-from pipeline.csvread import check_track_rows, check_unique, read_typed_csv
+from pipeline.csvread import check_track_rows, check_unique, file_problem, read_typed_csv
 from pipeline.datasets.base import MapSource, RecordingSource, Skip, raiser
 from pipeline.errors import InputError
 from pipeline.resample import resample_tracks
@@ -122,9 +123,13 @@ class InDDataset:
         out = []
         for m in self._metas:
             files = tuple(self.data_dir / f"{m['prefix']}_{kind}.csv" for kind in ("tracks", "tracksMeta"))
-            absent = [f for f in files if not f.is_file()]
+            absent = [f for f in files if not os.path.lexists(f)]
             if absent:
                 self.skip(InputError(absent[0], f"missing (recording {m['prefix']} has a recordingMeta file)"))
+                continue
+            unreadable = [(f, file_problem(f)) for f in files if file_problem(f)]
+            if unreadable:
+                self.skip(InputError(*unreadable[0]))
                 continue
             files += (self.data_dir / f"{m['prefix']}_recordingMeta.csv",)
             ox, oy = origins[m["location"]]

@@ -8,6 +8,7 @@ Map frame: UTM zone 31 minus utm(0, 0), as the official tools do.
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from pipeline.csvread import check_track_rows, read_typed_csv
+from pipeline.csvread import check_file, check_track_rows, read_typed_csv
 from pipeline.datasets.base import MapSource, RecordingSource, Skip, raiser
 from pipeline.errors import InputError
 from pipeline.osm import utm_zone
@@ -100,11 +101,13 @@ class InteractionDataset:
             val_numbers = {s.split("_")[-1] for s in val.get(sdir.name, set())}
             for num in numbers:
                 vehicle = sdir / f"vehicle_tracks_{num}.csv"
-                if not vehicle.is_file():
-                    raise InputError(sdir / f"pedestrian_tracks_{num}.csv", "has no vehicle_tracks file beside it")
-                files = (vehicle,)
                 ped = sdir / f"pedestrian_tracks_{num}.csv"
-                if ped.is_file():
+                if not os.path.lexists(vehicle):
+                    raise InputError(ped, "has no vehicle_tracks file beside it")
+                check_file(vehicle)  # a folder, FIFO or dangling link of that name
+                files = (vehicle,)
+                if os.path.lexists(ped):
+                    check_file(ped)
                     files += (ped,)
                 split = "val" if num in val_numbers else "train"
                 out.append(RecordingSource(NAME, sdir.name, num, split, files, 10.0))
