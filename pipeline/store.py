@@ -9,7 +9,6 @@ outputs together (:class:`StagingArea`).
 
 from __future__ import annotations
 
-import errno
 import hashlib
 import json
 import os
@@ -120,18 +119,27 @@ def glob_escape(text: str) -> str:
     return "".join(f"[{c}]" if c in "[]*?" else c for c in text)
 
 
-def reserve(path: Path) -> None:
-    """Allocate a file's whole size on disk now, so a full disk is an OSError here and not a
-    SIGBUS later, when a memory map of the file is written (a no-op where the file system
-    cannot)."""
-    fd = os.open(path, os.O_RDWR)
-    try:
-        os.posix_fallocate(fd, 0, os.fstat(fd).st_size)
-    except OSError as err:
-        if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
-            raise OSError(err.errno, err.strerror, str(path)) from None
-    finally:
-        os.close(fd)
+class OutputFile:
+    """A binary file opened for writing whose failed writes (a full disk) are OSErrors naming it."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        try:
+            self._fh = self.path.open("wb")
+        except OSError as err:
+            raise named_os_error(err, self.path) from None
+
+    def write(self, data: bytes) -> int:
+        try:
+            return self._fh.write(data)
+        except OSError as err:
+            raise named_os_error(err, self.path) from None
+
+    def close(self) -> None:
+        try:
+            self._fh.close()
+        except OSError as err:
+            raise named_os_error(err, self.path) from None
 
 
 def remove_stale_temporaries(root: Path) -> int:

@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 from pipeline.config import DT, SampleConfig
 from pipeline.errors import InputError
 from pipeline.partitions import Partition, find
-from pipeline.store import reserve
+from pipeline.store import OutputFile
 from pipeline.vectorize import KINDS
 
 SCALARS = ("v0", "vx0_local", "vy0_local", "length", "width", "past_psi_start", "past_v_start",
@@ -198,45 +198,78 @@ def encode_in_memory(samples: pa.Table, joint: pa.Table | None, cfg: SampleConfi
     return _meta(n, cfg), arrays, _joint_arrays(joint, samples.column("sample_id").to_pylist(), cfg.joint_max_agents)
 
 
+class _ArrayFiles:
+    """The LAYOUT arrays of a store being built, as .npy files written front to back: each batch's
+    rows are appended, so memory holds one batch whatever the store's size (a memory map of the
+    files would keep every written page resident until the end, and turn a full disk into a
+    SIGBUS)."""
+
+    def __init__(self, folder: Path, total: int, sizes: dict[str, int], xy_t: np.dtype) -> None:
+        self.sizes = sizes
+        self.dtypes = {k: xy_t if spec.dtype == XY else np.dtype(spec.dtype) for k, spec in LAYOUT.items()}
+        self.files = {k: OutputFile(folder / f"{k}.npy") for k in LAYOUT}
+        for k, spec in LAYOUT.items():
+            header = {"descr": np.lib.format.dtype_to_descr(self.dtypes[k]), "fortran_order": False,
+                      "shape": spec.shape(total, sizes)}
+            np.lib.format.write_array_header_1_0(self.files[k], header)
+
+    def buffers(self, rows: int) -> dict[str, np.ndarray]:
+        """Empty arrays for the next ``rows`` rows, which the caller fills whole."""
+        return {k: np.empty(spec.shape(rows, self.sizes), dtype=self.dtypes[k]) for k, spec in LAYOUT.items()}
+
+    def append(self, rows: dict[str, np.ndarray]) -> None:
+        for k, fh in self.files.items():
+            fh.write(np.ascontiguousarray(rows[k]).tobytes())
+
+    def __enter__(self) -> _ArrayFiles:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for fh in self.files.values():
+            fh.close()
+
+
 def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
-    """(Re)build the store of one split unless current; returns its number of samples."""
+    """(Re)build the store of one split unless current; returns its number of samples. The
+    shards are read one recording at a time and every output is written front to back, so
+    memory holds one recording's joint sets and one batch of samples, whatever the split's size."""
     data = Path(data)
     paths = shard_paths(data, split)
     fp = shards_fingerprint(_all_shards(data, split), data, cfg)
     target = store_dir(data, split)
     if is_current(data, split, cfg):
         return int(json.loads((target / "meta.json").read_text())["count"])
-    counts = [pq.ParquetFile(p).metadata.num_rows for p in paths]
-    total = int(sum(counts))
+    total = int(sum(pq.ParquetFile(p).metadata.num_rows for p in paths))
+    joint_paths = {_recording_key(p, data): p for p in shard_paths(data, split, "joint_samples")}
+    joints = int(sum(pq.ParquetFile(p).metadata.num_rows for p in joint_paths.values()))
     xy_t = _xy_dtype(cfg)
     tmp = target.with_name(f".tmp-{os.getpid()}-{split}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    sizes = dim_sizes(cfg)
     try:
-        arrays = {k: np.lib.format.open_memmap(tmp / f"{k}.npy", mode="w+", shape=spec.shape(total, sizes),
-                                               dtype=xy_t if spec.dtype == XY else np.dtype(spec.dtype))
-                  for k, spec in LAYOUT.items()}
-        for k in arrays:
-            reserve(tmp / f"{k}.npy")
-        index_parts = []
-        at = 0
-        for path in paths:
-            part = Partition.of(path, data)
-            for batch in pq.ParquetFile(path).iter_batches(batch_size=2048):
-                m = batch.num_rows
-                _encode(batch, arrays, slice(at, at + m), cfg, xy_t, str(path))
-                index_parts.append(pa.Table.from_batches([batch.select(list(INDEX_COLUMNS))]).append_column(
-                    "location", pa.array([part.location] * m)).append_column("dataset", pa.array([part.dataset] * m)))
-                at += m
-        for arr in arrays.values():
-            arr.flush()
-        del arrays
-        joints = 0
-        if index_parts:
-            index = pa.concat_tables(index_parts)
-            pq.write_table(index, tmp / "index.parquet")
-            joints = _build_joint_index(shard_paths(data, split, "joint_samples"), index, cfg.joint_max_agents, tmp)
+        with _ArrayFiles(tmp, total, dim_sizes(cfg), xy_t) as files, _JointFiles(tmp, joints, cfg) as joint_files:
+            index = _TableFile(tmp / "index.parquet")
+            at = 0
+            for path in paths:
+                part = Partition.of(path, data)
+                for batch in pq.ParquetFile(path).iter_batches(batch_size=STORE_BATCH):
+                    rows = files.buffers(batch.num_rows)
+                    _encode(batch, rows, slice(0, batch.num_rows), cfg, xy_t, str(path))
+                    files.append(rows)
+                shard = pq.read_table(path, columns=list(INDEX_COLUMNS))
+                m = shard.num_rows
+                index.write(shard.append_column("location", pa.array([part.location] * m)).append_column(
+                    "dataset", pa.array([part.dataset] * m)))
+                ids = shard.column("sample_id").to_pylist()
+                joint = joint_paths.pop(_recording_key(path, data), None)
+                if joint is not None:  # a recording's joint sets name only its own samples
+                    joint_files.append(pq.read_table(joint, columns=list(JOINT_COLUMNS)), ids, at)
+                at += len(ids)
+            index.close()
+            if joint_paths:  # joint sets of a recording that has no samples here
+                stray = next(iter(joint_paths.values()))
+                raise InputError(stray, "joint samples of a recording without samples in this split; rerun "
+                                        "'starnet sample --joint'")
         (tmp / "meta.json").write_text(json.dumps({
             "fingerprint": fp, "shards": shards_state(data, split), "joint_count": joints, **_meta(total, cfg)},
             indent=1))
@@ -248,27 +281,75 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
     return total
 
 
-def _build_joint_index(paths: list[Path], index: pa.Table, k_max: int, out: Path) -> int:
-    """Write joint_rows / joint_context / joint_index.parquet for the joint shards; their count."""
-    if not paths:
-        return 0
-    table = pa.concat_tables([pq.read_table(p, columns=["joint_id", "k", "candidate_sample_ids", "context_index"])
-                              for p in paths])
-    rows, context = _joint_arrays(table, index.column("sample_id").to_pylist(), k_max)
-    np.save(out / "joint_rows.npy", rows)
-    np.save(out / "joint_context.npy", context)
-    pq.write_table(table.select(["joint_id", "k"]), out / "joint_index.parquet")
-    return table.num_rows
+#: Samples encoded at a time: about 40 kB each while they are encoded.
+STORE_BATCH = 1024
+#: The joint shards' columns the store reads, and the files it writes of them.
+JOINT_COLUMNS = ("joint_id", "k", "candidate_sample_ids", "context_index")
+JOINT_FILES = ("joint_rows.npy", "joint_context.npy", "joint_index.parquet")
 
 
-def _joint_arrays(table: pa.Table, sample_ids: list[str], k_max: int) -> tuple[np.ndarray, np.ndarray]:
+def _recording_key(path: Path, data: Path) -> tuple[str, ...]:
+    """A shard's partition (less its table) and name: a recording's samples and joint samples share it."""
+    return Path(path).relative_to(data).parts[1:]
+
+
+class _TableFile:
+    """A Parquet file written one table at a time (opened at the first)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.writer = path, None
+
+    def write(self, table: pa.Table) -> None:
+        if self.writer is None:
+            self.writer = pq.ParquetWriter(self.path, table.schema)
+        self.writer.write_table(table)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+class _JointFiles:
+    """joint_rows (J, K_max) int32, joint_context (J, K_max, K_max) int16 and joint_index.parquet
+    (joint_id, k), appended one recording's joint shard at a time (none: nothing is written)."""
+
+    def __init__(self, folder: Path, count: int, cfg: SampleConfig) -> None:
+        self.k_max, self.count = cfg.joint_max_agents, count
+        self.rows = self.context = None
+        self.index = _TableFile(folder / "joint_index.parquet")
+        if count:
+            self.rows, self.context = OutputFile(folder / JOINT_FILES[0]), OutputFile(folder / JOINT_FILES[1])
+            for fh, dtype, shape in ((self.rows, np.int32, (count, self.k_max)),
+                                     (self.context, np.int16, (count, self.k_max, self.k_max))):
+                np.lib.format.write_array_header_1_0(fh, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)),
+                                                          "fortran_order": False, "shape": shape})
+
+    def append(self, table: pa.Table, sample_ids: list[str], first_row: int) -> None:
+        """One recording's joint sets, whose candidates are ``sample_ids`` at store rows from ``first_row``."""
+        rows, context = _joint_arrays(table, sample_ids, self.k_max, first_row)
+        self.rows.write(rows.tobytes())
+        self.context.write(context.tobytes())
+        self.index.write(table.select(["joint_id", "k"]))
+
+    def __enter__(self) -> _JointFiles:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for fh in (self.rows, self.context):
+            if fh is not None:
+                fh.close()
+        self.index.close()
+
+
+def _joint_arrays(table: pa.Table, sample_ids: list[str], k_max: int, first_row: int = 0
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """(joint_rows (J, K_max), joint_context (J, K_max, K_max)) of a joint table whose candidates'
-    samples are ``sample_ids`` (in store row order)."""
+    samples are ``sample_ids``, at store rows ``first_row`` on."""
     j = table.num_rows
-    row_of = {sid: r for r, sid in enumerate(sample_ids)}
+    row_of = {sid: first_row + r for r, sid in enumerate(sample_ids)}
     rows = np.full((j, k_max), -1, dtype=np.int32)
     context = np.full((j, k_max, k_max), -1, dtype=np.int16)
-    columns = (table.column(c).to_pylist() for c in ("joint_id", "k", "candidate_sample_ids", "context_index"))
+    columns = (table.column(c).to_pylist() for c in JOINT_COLUMNS)
     for n, (jid, k, sids, ctx) in enumerate(zip(*columns, strict=True)):
         missing = [s for s in sids if s not in row_of]
         if missing or k > k_max:

@@ -189,12 +189,14 @@ def _arc(radius: float, a0: float, a1: float, spacing: float = 2.0) -> np.ndarra
     return np.column_stack([radius * np.cos(a), radius * np.sin(a)])
 
 
-def roundabout(r_island: float = 12.5, n_arms: int = 4, spread_deg: float = 24.0, length: float = 70.0) -> MapBuilder:
-    """A two-lane roundabout (counter-clockwise) with single-lane two-way arms; the ring has priority."""
+def roundabout(r_island: float = 12.5, n_arms: int = 4, spread_deg: float = 24.0, length: float = 70.0,
+               lanes: int = 2, jitter_deg: tuple[float, ...] = ()) -> MapBuilder:
+    """A roundabout of ``lanes`` ring lanes (counter-clockwise) with single-lane two-way arms, the
+    k-th arm at 360 k / n_arms degrees plus ``jitter_deg[k]``; the ring has priority."""
     b = MapBuilder()
-    radii = (r_island, r_island + LANE, r_island + 2 * LANE)  # island curb, lane divider, outer curb
-    r_arm = radii[2] + 7.0
-    arm_angles = [360.0 * k / n_arms for k in range(n_arms)]
+    radii = tuple(r_island + LANE * k for k in range(lanes + 1))  # island curb, lane dividers, outer curb
+    r_arm = radii[-1] + 7.0
+    arm_angles = [360.0 * k / n_arms + (jitter_deg[k] if k < len(jitter_deg) else 0.0) for k in range(n_arms)]
     arms = [_arm(b, ang, r_arm, length, True) for ang in arm_angles]
     delta = np.radians(spread_deg)
     # Ring cut points, counter-clockwise: exit (angle - delta) then entry (angle + delta) of each arm.
@@ -205,17 +207,19 @@ def roundabout(r_island: float = 12.5, n_arms: int = 4, spread_deg: float = 24.0
     exit_of = {k: (np.radians(a) - delta) % (2 * np.pi) for k, a in enumerate(arm_angles)}
     # One node per radius per cut, shared by the ring lanelets and the connectors.
     cut_nodes = {i: [b.node(*(r * np.array([np.cos(c), np.sin(c)]))) for r in radii] for i, c in enumerate(cuts)}
-    ring: dict[tuple[int, int], int] = {}  # (cut index where it starts, lane 0 inner / 1 outer) -> lanelet
+    ring: dict[tuple[int, int], int] = {}  # (cut index where it starts, lane 0 innermost) -> lanelet
+    outer = lanes  # index of the outer curb in radii
     for i, c0 in enumerate(cuts):
         c1 = cuts[(i + 1) % len(cuts)]
         c1 = c1 + 2 * np.pi if c1 <= c0 else c1
         is_arm_gap = any(abs(((c0 - exit_of[k]) + np.pi) % (2 * np.pi) - np.pi) < 1e-9 for k in exit_of)
         ways = []
         for r_idx, r in enumerate(radii):
-            tags = LINE if r_idx == 1 else (VIRTUAL if (r_idx == 2 and is_arm_gap) else CURB)
+            inside = 0 < r_idx < outer
+            tags = LINE if inside else (VIRTUAL if (r_idx == outer and is_arm_gap) else CURB)
             ways.append(b.polyline(_arc(r, c0, c1), tags, cut_nodes[i][r_idx], cut_nodes[(i + 1) % len(cuts)][r_idx]))
-        ring[(i, 0)] = b.lanelet(ways[0], ways[1])
-        ring[(i, 1)] = b.lanelet(ways[1], ways[2])
+        for lane in range(lanes):
+            ring[(i, lane)] = b.lanelet(ways[lane], ways[lane + 1])
     index = {round(c, 9): i for i, c in enumerate(cuts)}
     entries, exits, inner_exits, ring_priority = [], [], [], []
     for k, arm in enumerate(arms):
@@ -223,28 +227,46 @@ def roundabout(r_island: float = 12.5, n_arms: int = 4, spread_deg: float = 24.0
         ce, cx = cuts[ie], cuts[ix]
         tan_e = np.array([-np.sin(ce), np.cos(ce)])
         tan_x = np.array([-np.sin(cx), np.cos(cx)])
-        for lane in (1, 0):  # outer lane first: its right bound is the physical curb
+        for lane in reversed(range(lanes)):  # outer lane first: its right bound is the physical curb
+            curb = CURB if lane == lanes - 1 else VIRTUAL
             lnode, rnode = cut_nodes[ie][lane], cut_nodes[ie][lane + 1]
             left = b.polyline(bezier(b.xy(b.last(arm.centre)), -arm.u, b.xy(lnode), tan_e), VIRTUAL,
                               b.last(arm.centre), lnode)
-            right = b.polyline(bezier(b.xy(b.last(arm.curb_in)), -arm.u, b.xy(rnode), tan_e),
-                               CURB if lane == 1 else VIRTUAL, b.last(arm.curb_in), rnode)
+            right = b.polyline(bezier(b.xy(b.last(arm.curb_in)), -arm.u, b.xy(rnode), tan_e), curb,
+                               b.last(arm.curb_in), rnode)
             entries.append(b.lanelet(left, right))
             lnode, rnode = cut_nodes[ix][lane], cut_nodes[ix][lane + 1]
             left = b.polyline(bezier(b.xy(lnode), tan_x, b.xy(b.last(arm.centre)), arm.u), VIRTUAL,
                               lnode, b.last(arm.centre))
-            right = b.polyline(bezier(b.xy(rnode), tan_x, b.xy(b.last(arm.curb_out)), arm.u),
-                               CURB if lane == 1 else VIRTUAL, rnode, b.last(arm.curb_out))
+            right = b.polyline(bezier(b.xy(rnode), tan_x, b.xy(b.last(arm.curb_out)), arm.u), curb,
+                               rnode, b.last(arm.curb_out))
             exits.append(b.lanelet(left, right))
-            if lane == 0:
+            if lane < lanes - 1:
                 inner_exits.append(exits[-1])
         before = (ie - 1) % len(cuts)
-        ring_priority += [ring[(before, 0)], ring[(before, 1)], ring[(ie, 0)], ring[(ie, 1)]]
-    # Entering traffic yields to the ring and to leaving traffic; leaving the inner lane yields to
+        ring_priority += [ring[(before, lane)] for lane in range(lanes)] + [ring[(ie, lane)] for lane in range(lanes)]
+    # Entering traffic yields to the ring and to leaving traffic; leaving an inner lane yields to
     # the outer lane it crosses.
     b.right_of_way(sorted(set(ring_priority)) + exits, entries + [a.incoming for a in arms])
-    b.right_of_way([ll for (_, lane), ll in sorted(ring.items()) if lane == 1], inner_exits)
+    if inner_exits:
+        b.right_of_way([ll for (_, lane), ll in sorted(ring.items()) if lane == lanes - 1], inner_exits)
     return b
+
+
+def variant(kind: str, seed: int) -> MapBuilder:
+    """A generated map of ``kind`` (intersection, roundabout or merge) with its shape drawn from
+    ``seed``: radii, lane counts, arm counts and entry angles the simulator has not been tuned on
+    (the safety property test and benchmarks/safety.py --variants run these)."""
+    rng = np.random.default_rng(seed)
+    if kind == "roundabout":
+        n_arms = int(rng.integers(3, 6))
+        return roundabout(r_island=float(rng.uniform(8.0, 22.0)), n_arms=n_arms,
+                          spread_deg=float(rng.uniform(16.0, 30.0)) * 4 / n_arms, lanes=int(rng.integers(1, 3)),
+                          jitter_deg=tuple(rng.uniform(-12.0, 12.0, n_arms)))
+    base = [0.0, 90.0, 180.0, 270.0] if kind == "intersection" else [0.0, 180.0, 270.0]
+    angles = [a + float(rng.uniform(-18.0, 18.0)) for a in base]
+    majors = [True, False, True, False] if kind == "intersection" else [True, True, False]
+    return junction(angles, majors, r_box=float(rng.uniform(10.0, 18.0)), length=float(rng.uniform(60.0, 90.0)))
 
 
 GENERATED = {"intersection": (5, intersection), "roundabout": (6, roundabout), "merge": (7, merge)}
