@@ -7,6 +7,11 @@ pipeline.simulate.realism. Prints a Markdown table, a row per map, the figures o
 
     python benchmarks/safety.py --ind-maps ../shared/data/inD-maps/lanelets --seeds 5 --minutes 10
     python benchmarks/safety.py --ind-maps ../shared/data/inD-maps/lanelets --demand 3 --only roundabout bendplatz
+    python benchmarks/safety.py --variants 8 --seeds 2 --minutes 3
+
+``--variants N`` adds N shapes of each generated map (pipeline.simulate.mapgen.variant: radii,
+ring lanes, arm counts and entry angles drawn from the variant's number), maps the simulator was
+never tuned on.
 
 ``--demand`` multiplies each map's default arrivals (stress: queues, cycles of waits); the
 gridlock column is the longest stretch in which every vehicle on the map stands.
@@ -24,7 +29,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pipeline.simulate.mapgen import GENERATED  # noqa: E402
+from pipeline.simulate.mapgen import GENERATED, variant  # noqa: E402
 from pipeline.simulate.realism import measure  # noqa: E402
 from pipeline.simulate.run import default_config, place_map, simulate_logs  # noqa: E402
 
@@ -36,11 +41,18 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=10.0, help="simulated minutes per seed")
     ap.add_argument("--demand", type=float, default=1.0, help="multiple of each map's default arrivals per minute")
     ap.add_argument("--only", nargs="*", default=[], help="maps whose name contains one of these (default: all)")
+    ap.add_argument("--variants", type=int, default=0, help="also N variants of each generated map")
     args = ap.parse_args()
     specs = sorted(GENERATED)
     if args.ind_maps is not None:
         specs += [str(p) for p in sorted(args.ind_maps.glob("*/location*.osm"))]
     specs = [s for s in specs if not args.only or any(o in s for o in args.only)]
+    variants = tempfile.TemporaryDirectory()
+    for kind in sorted(GENERATED):
+        for v in range(args.variants):
+            osm = Path(variants.name) / f"{kind}-variant-{v}" / "location9.osm"
+            variant(kind, v).write(osm)
+            specs.append(str(osm))
     print(f"{args.minutes:g} simulated minutes per seed, seeds 0..{args.seeds - 1}, {args.demand:g}x default demand\n")
     print("| map | vehicles | overlapping pairs | states off the drivable lanelets | least walker gap (m) "
           "| longest gridlock (s) | CPU s |")
@@ -51,7 +63,7 @@ def main() -> None:
             rows = []
             for seed in range(args.seeds):
                 t = time.process_time()
-                cfg = default_config(spec)
+                cfg = default_config(Path(spec).parent.name.split('-variant-')[0] if '-variant-' in spec else spec)
                 cfg = replace(cfg, arrivals_per_minute=cfg.arrivals_per_minute * args.demand)
                 logs, _ = simulate_logs(lmap, args.minutes, cfg, seed, warn=lambda m: None)
                 rows.append((measure(logs, lmap), time.process_time() - t))
