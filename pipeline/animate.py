@@ -23,6 +23,7 @@ import numpy as np
 import polars as pl
 
 from pipeline.errors import InputError
+from pipeline.geometry import box_corners
 from pipeline.partitions import Partition, table_files
 from pipeline.store import atomic_path, sweep_dead_temporaries
 
@@ -83,15 +84,6 @@ def load_scene(data: Path, recording: str, first: int | None, last: int | None,
     if predictions is not None:
         predictions = predictions.filter(pl.col("recording") == name)
     return Scene(window, lanelets, polylines, predictions, steps, f"{dataset} {location} {name}")
-
-
-def box_corners(x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray
-                ) -> np.ndarray:
-    """(A, 4, 2) corners of oriented boxes centred on (x, y)."""
-    c, s = np.cos(heading), np.sin(heading)
-    half = np.stack([length, width], axis=-1)[:, None, :] / 2 * np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]])
-    return np.stack([x[:, None] + c[:, None] * half[..., 0] - s[:, None] * half[..., 1],
-                     y[:, None] + s[:, None] * half[..., 0] + c[:, None] * half[..., 1]], axis=-1)
 
 
 def agent_sizes(frame: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:

@@ -45,3 +45,12 @@ def signed_distance(xy: np.ndarray, p: np.ndarray) -> float:
     i = int(np.argmin(d))
     cross = ab[i, 0] * ap[i, 1] - ab[i, 1] * ap[i, 0]
     return float(d[i]) if cross >= 0 else -float(d[i])
+
+
+def box_corners(x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray
+                ) -> np.ndarray:
+    """(A, 4, 2) corners of oriented boxes centred on (x, y)."""
+    c, s = np.cos(heading), np.sin(heading)
+    half = np.stack([length, width], axis=-1)[:, None, :] / 2 * np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]])
+    return np.stack([x[:, None] + c[:, None] * half[..., 0] - s[:, None] * half[..., 1],
+                     y[:, None] + s[:, None] * half[..., 0] + c[:, None] * half[..., 1]], axis=-1)

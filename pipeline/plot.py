@@ -81,7 +81,8 @@ def draw_agent_boxes(ax, data: Path, row: dict, rows: int, place=lambda xy: xy) 
     sample does not store). ``place`` maps (P, 2) points of the sample's local frame."""
     from matplotlib.collections import PolyCollection
 
-    from pipeline.animate import CLASS_COLOURS, agent_sizes, box_corners
+    from pipeline.animate import CLASS_COLOURS, agent_sizes
+    from pipeline.geometry import box_corners
 
     dataset, location, recording = _parse(row["sample_id"])
     ids = [i for i in row["neighbour_ids"][:rows] if i >= 0]

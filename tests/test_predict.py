@@ -234,7 +234,7 @@ def test_export_gives_eagers_positions_and_probabilities(data: Path, trained: Pa
 
 
 def test_box_corners_turn_with_the_heading() -> None:
-    from pipeline.animate import box_corners
+    from pipeline.geometry import box_corners
 
     flat = box_corners(np.array([10.0]), np.array([5.0]), np.array([0.0]), np.array([4.0]), np.array([2.0]))[0]
     np.testing.assert_allclose(sorted(map(tuple, flat)), [(8, 4), (8, 6), (12, 4), (12, 6)])

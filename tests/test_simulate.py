@@ -229,7 +229,7 @@ def test_conflict_candidates_are_every_free_point_pair_within_reach(tmp_path: Pa
 
 def test_footprint_test_is_shapely_intersects() -> None:
     """The zones' footprint test (separating axes, one box size) against shapely's polygons."""
-    from pipeline.simulate.realism import _corners
+    from pipeline.geometry import box_corners
     from pipeline.simulate.routes import FOOTPRINT_MARGIN_M, LARGEST_CAR_M, LARGEST_TRUCK_M, _boxes_touch
 
     rng = np.random.default_rng(0)
@@ -238,7 +238,7 @@ def test_footprint_test_is_shapely_intersects() -> None:
         a = np.column_stack([rng.uniform(-6, 6, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
         b = np.column_stack([rng.uniform(-6, 6, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
         length, width = np.full(n, size[0] + 2 * FOOTPRINT_MARGIN_M), np.full(n, size[1] + 2 * FOOTPRINT_MARGIN_M)
-        boxes = [shapely.polygons(_corners(p[:, 0], p[:, 1], p[:, 2], length, width)) for p in (a, b)]
+        boxes = [shapely.polygons(box_corners(p[:, 0], p[:, 1], p[:, 2], length, width)) for p in (a, b)]
         reference = shapely.intersects(*boxes)
         assert 0.2 < reference.mean() < 0.8
         np.testing.assert_array_equal(_boxes_touch(a, b, size), reference)
@@ -627,3 +627,35 @@ def test_a_walker_appears_only_where_no_vehicle_blocks_its_start(ind_maps: Path,
     traffic._spawn_walkers(-1.0)
     assert len(traffic.walkers) == walkers + drawn + 1 and not traffic.arriving
     assert np.allclose(traffic.walkers[-1].xy, beside)
+
+
+def _overlaps_and_gridlock(spec: str, folder: Path, kind: str, minutes: float, seed: int) -> tuple[int, float]:
+    lmap = place_map(spec, folder).load()
+    logs, _ = simulate_logs(lmap, minutes, default_config(kind), seed, warn=lambda m: None)
+    result = measure(logs, lmap)
+    return result.overlapping_pairs, result.longest_gridlock_s
+
+
+@pytest.mark.parametrize("kind", sorted(GENERATED))
+def test_no_two_vehicles_overlap_on_map_variants_never_tuned_on(kind: str, tmp_path: Path) -> None:
+    """Collision-freedom is a property of the simulator, not of the maps it was tuned on: generated
+    maps with other radii, ring lanes, arm counts and entry angles, each with two seeds."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from pipeline.simulate.mapgen import variant
+
+    @settings(max_examples=3, deadline=None, derandomize=True, database=None)
+    @given(shape=st.integers(0, 10**6), seed=st.integers(0, 10**6))
+    def check(shape: int, seed: int) -> None:
+        osm = tmp_path / f"{kind}-{shape}" / "location9.osm"
+        variant(kind, shape).write(osm)
+        overlaps, gridlock = _overlaps_and_gridlock(str(osm), tmp_path / f"out-{kind}-{shape}-{seed}", kind, 2.0, seed)
+        assert overlaps == 0, f"variant {shape}, seed {seed}: {overlaps} overlapping pairs"
+        assert gridlock < 60.0, f"variant {shape}, seed {seed}: {gridlock:.0f} s gridlock"
+
+    check()
+    for shape, seed in ((0, 1),):  # a roundabout of five arms where an entering and a leaving car met
+        osm = tmp_path / f"{kind}-fixed-{shape}" / "location9.osm"
+        variant(kind, shape).write(osm)
+        assert _overlaps_and_gridlock(str(osm), tmp_path / f"fixed-{kind}", kind, 3.0, seed)[0] == 0

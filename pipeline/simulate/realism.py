@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from pipeline.geometry import box_corners
 from pipeline.lanelet_map import LaneletMap
 from pipeline.simulate.traffic import AgentLog
 
@@ -35,14 +36,6 @@ class Realism:
     longest_gridlock_s: float = 0.0
 
 
-def _corners(x, y, psi, length, width) -> np.ndarray:
-    c, s = np.cos(psi), np.sin(psi)
-    local = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
-    dx, dy = local[:, 0][None] * length[:, None], local[:, 1][None] * width[:, None]
-    return np.stack([x[:, None] + c[:, None] * dx - s[:, None] * dy,
-                     y[:, None] + s[:, None] * dx + c[:, None] * dy], axis=-1)
-
-
 def measure(logs: list[AgentLog], lmap: LaneletMap) -> Realism:
     cars = [g for g in logs if g.agent_class in ("car", "truck_bus") and len(g.x) >= 2]
     steps = np.concatenate([g.first_step + np.arange(len(g.x)) for g in cars])
@@ -52,7 +45,7 @@ def measure(logs: list[AgentLog], lmap: LaneletMap) -> Realism:
     psi = np.concatenate([g.psi for g in cars])
     length = np.array([g.length for g in cars])[owner]
     width = np.array([g.width for g in cars])[owner]
-    corners = _corners(x, y, psi, length, width)
+    corners = box_corners(x, y, psi, length, width)
     boxes = shapely.polygons(corners)
     pairs: set[tuple[int, int]] = set()
     order = np.argsort(steps, kind="stable")

@@ -17,7 +17,7 @@ import shapely
 
 from pipeline import kinematics
 from pipeline.config import DT
-from pipeline.geometry import cumulative_length, resample_at
+from pipeline.geometry import box_corners, cumulative_length, resample_at
 from pipeline.lanelet_map import LaneletMap
 from pipeline.simulate.routes import DS, LARGEST_CAR_M, LARGEST_TRUCK_M, Conflicts, Route
 
@@ -68,6 +68,12 @@ WALKER_KERB_M = 1.2
 #: A vehicle enters a junction box only if its leader is faster than this (m/s) or leaves it
 #: room past the box's exit (don't block the box).
 BOX_LEADER_SPEED = 3.0
+
+
+#: m, the least room kept between two vehicle bodies (Traffic._would_intrude).
+CLEARANCE_M = 0.3
+#: m, fronts this much equally near each other's bodies meet head on: both stop.
+HEAD_ON_M = 0.1
 
 
 def _clip(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
@@ -796,6 +802,47 @@ class Traffic:
         return np.where(blocked & (b_in - front < HORIZON), b_in - front - 1.0, np.inf)
 
     # ---------------------------------------------------------------- motion
+    def _would_intrude(self, acc: np.ndarray, steer: np.ndarray) -> np.ndarray:
+        """Vehicles that must stop now, or their body would come within CLEARANCE_M of another's.
+
+        The last line of safety, under every yield rule: whatever the junction logic decided, no
+        vehicle drives into a gap shorter than both bodies plus the clearance. A step moves a
+        vehicle at the speed it has (explicit Euler), so braking now shows two steps on: each
+        vehicle's pose two steps ahead under this step's plan is checked against the others'.
+        Of a pair whose gap would shrink below the clearance, one stops where that keeps the gap
+        (the one whose front is nearer the other's body first), else both; a pair already
+        touching is left to part.
+        """
+        veh = self.veh
+        n = len(veh)
+        if n < 2:
+            return np.zeros(n, dtype=bool)
+        half = veh.length / 2
+        one = kinematics.step(veh.x, veh.y, veh.psi, veh.v, acc, steer, half)  # the same if it stops now
+        x, y, psi, _ = kinematics.step(*one, np.zeros(n), steer, half)
+        reach = np.hypot(veh.length, veh.width) / 2 + CLEARANCE_M
+        d = np.hypot(x[:, None] - x[None], y[:, None] - y[None])
+        i, j = np.nonzero(np.triu(d < reach[:, None] + reach[None], 1))
+        stop = np.zeros(n, dtype=bool)
+        if not len(i):
+            return stop
+        two = shapely.polygons(box_corners(x, y, psi, veh.length, veh.width))
+        held = shapely.polygons(box_corners(one[0], one[1], one[2], veh.length, veh.width))  # stopped now
+        now = shapely.polygons(box_corners(veh.x, veh.y, veh.psi, veh.length, veh.width))
+        gap_two, gap_now = shapely.distance(two[i], two[j]), shapely.distance(now[i], now[j])
+        close = (gap_two < CLEARANCE_M) & (gap_two < gap_now) & (gap_now > 0)
+        for a, b, gap in zip(i[close].tolist(), j[close].tolist(), gap_now[close].tolist(), strict=True):
+            fronts = shapely.points([x[a] + half[a] * np.cos(psi[a]), x[b] + half[b] * np.cos(psi[b])],
+                                    [y[a] + half[a] * np.sin(psi[a]), y[b] + half[b] * np.sin(psi[b])])
+            first = (a, b) if shapely.distance(fronts[0], two[b]) <= shapely.distance(fronts[1], two[a]) else (b, a)
+            for stopper, other in (first, first[::-1]):
+                if shapely.distance(held[stopper], two[other]) >= min(CLEARANCE_M, gap):  # enough alone
+                    stop[stopper] = True
+                    break
+            else:
+                stop[a] = stop[b] = True
+        return stop
+
     def _steering(self) -> np.ndarray:
         """Steer so that this step's velocity direction (psi + beta) points along the path.
 
@@ -872,6 +919,7 @@ class Traffic:
             acc = self._accelerations()
             steer = self._steering()
             acc = np.maximum(acc, -veh.v / DT)  # never reverse
+            acc = np.where(self._would_intrude(acc, steer), -veh.v / DT, acc)
             veh.x, veh.y, veh.psi, veh.v = kinematics.step(veh.x, veh.y, veh.psi, veh.v, acc, steer, veh.length / 2)
             veh.psi = (veh.psi + np.pi) % (2 * np.pi) - np.pi
             self._advance_s()
