@@ -65,12 +65,12 @@ def evaluate_run_and_scenes(run: Path, data: Path, split: str, device: str = "cp
     """:func:`evaluate_run`, and for a single-agent model on a split sampled with ``--joint`` the
     scene metrics of its predictions, each scene's candidates predicted alone and joined by a
     common mode index (None without joint scenes; joint models: :func:`evaluate_joint_run`)."""
-    from model.predict import open_split, predict, sample_rows
+    from model.predict import open_run_split, predict, sample_rows
     from model.run import load_run
 
     path, arrays = _split_arrays(data, split)
     model, config = load_run(run, device)
-    ds = open_split(config.model, path)
+    ds = open_run_split(config.model, config.model_config, path, run)
     scenes = np.arange(len(ds))
     pred, _ = predict(model, ds, scenes, device=device, label=f"predict {Path(run).name} ({split})")
     rows = sample_rows(ds, scenes)
@@ -102,12 +102,12 @@ def evaluate_joint_run(run: Path, data: Path, split: str, device: str = "cpu", b
                        ) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
     """A joint run on every joint scene of a split, predicted once: the virtual egos' metrics
     (as :func:`evaluate_run`) and the scene metrics (model.metrics.joint_metrics)."""
-    from model.predict import predict_scenes
+    from model.predict import open_run_split, predict_scenes
     from model.run import load_run
 
     path, arrays = _split_arrays(data, split)
-    model, _ = load_run(run, device)
-    ds = JointStoreDataset(path)
+    model, config = load_run(run, device)
+    ds = open_run_split(config.model, config.model_config, path, run)
     out = predict_scenes(model, ds, np.arange(len(ds)), device=device, label=f"predict {Path(run).name} ({split})")
     ego = out.cand == 0
     per_agent = _grouped(path, arrays, out.pos[ego], out.row[ego], by=by)

@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from model.data import StoreDataset
+from model.predict import open_run_split
 from model.registry import JOINT
 from model.run import load_run
 from model.starnet import StarNet
@@ -69,7 +69,8 @@ def export_run(run: Path, out: Path, data: Path | None = None) -> Path:
     store = source / "store" / "val"
     if not (store / "meta.json").is_file():
         store = source / "store" / "train"
-    batch = StoreDataset(store).__getitems__(list(range(min(8, len(StoreDataset(store))))))
+    examples = open_run_split(config.model, config.model_config, store, Path(run))
+    batch = examples.__getitems__(list(range(min(8, len(examples)))))
     batch_dim = torch.export.Dim("batch", min=1, max=MAX_BATCH)
     with torch.no_grad():
         program = torch.export.export(exportable(model), tuple(batch[k] for k in INPUTS),

@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from model.data import JointStoreDataset, StoreDataset
-from model.predict import open_split, predict
+from model.predict import open_run_split, predict
 from model.run import load_run
 from pipeline.errors import InputError
 from pipeline.plot import draw_agent_boxes, draw_local, finish_axes, sample_row
@@ -43,7 +43,7 @@ def plot_prediction(run: Path, data: Path, sample_id: str, png: Path) -> None:
 
     store, row = find_sample(data, sample_id)
     model, config = load_run(run)
-    source = open_split(config.model, store)
+    source = open_run_split(config.model, config.model_config, store, run)
     ds = StoreDataset(store, joint_rows=isinstance(source, JointStoreDataset))  # draw what the model reads
     batch = ds.__getitems__([row])
     if isinstance(source, JointStoreDataset):  # the scene whose virtual ego this sample is

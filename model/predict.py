@@ -13,11 +13,13 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from model.config import ModelConfig
 from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset
 from model.finite import check_outputs
 from model.metrics import summarize
 from model.registry import JOINT
+from pipeline.errors import InputError
 from pipeline.progress import human_rate, progress_bar
 from pipeline.tensor_store import decoded, scalar
 
@@ -116,6 +118,18 @@ def sample_rows(ds: Dataset, indices: np.ndarray) -> np.ndarray:
 def open_split(model_name: str, path: Path) -> Dataset:
     """The dataset a model trains on: joint scenes for joint models, single samples otherwise."""
     return JointStoreDataset(path) if model_name in JOINT else StoreDataset(path)
+
+
+def open_run_split(model_name: str, model_config: ModelConfig, path: Path, run: Path) -> Dataset:
+    """:func:`open_split` for a trained run, refused in one line when the store was sampled with
+    windows other than the run's (its model reads a fixed number of past and future steps)."""
+    ds = open_split(model_name, path)
+    stored = (ds.rows_ds if isinstance(ds, JointStoreDataset) else ds).meta["config"]
+    for name in ("history", "future"):
+        if int(stored[name]) != getattr(model_config, name):
+            raise InputError(path, f"sampled with {name} = {stored[name]} steps, and the run {run} reads "
+                                   f"{getattr(model_config, name)}: use data sampled as the run's was")
+    return ds
 
 
 def validate(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, device: str) -> dict[str, float]:

@@ -164,3 +164,20 @@ def test_readers_see_the_weights_of_one_moment(trained: Path) -> None:
         assert not loaded  # still waiting for the writer
     reader.join(timeout=60)
     assert loaded[0].weights_sha256 == hashlib.sha256((trained / "best.pt").read_bytes()).hexdigest()
+
+
+def test_a_store_sampled_with_other_windows_is_named(sim_data: Path, trained: Path, tmp_path: Path) -> None:
+    from dataclasses import replace as with_
+
+    from pipeline.config import SampleConfig
+    from pipeline.sampler import sample
+
+    other = tmp_path / "staged"
+    shutil.copytree(sim_data, other, ignore=shutil.ignore_patterns("samples", "joint_samples", "store",
+                                                                   "_samples_manifest.json", "predictions"))
+    sample(other, joint=True, workers=1, cfg=with_(SampleConfig(), history=20))
+    sid = pq.read_table(other / "store" / "val" / "index.parquet")["sample_id"][0].as_py()
+    for args in (("evaluate", str(trained), "--data", str(other)),
+                 ("plot", str(trained), sid, "--data", str(other), "--png", str(tmp_path / "p.png")),
+                 ("export", str(trained), "--out", str(tmp_path / "m.pt2"), "--data", str(other))):
+        _one_line(_cli(*args), "sampled with history = 20 steps, and the run")
