@@ -217,3 +217,29 @@ def test_bad_numbers_are_refused_where_they_are_parsed(tmp_path: Path, command: 
     out = _one_line(_cli(command, *needs, f"{option}={value}"), option, code=2)
     assert "Invalid value" in out and f"'starnet {command} --help'" in out
     assert not any(tmp_path.iterdir())  # refused before any work
+
+
+def test_a_read_only_output_folder_is_one_line_for_every_command(sim_data: Path, tmp_path: Path) -> None:
+    read_only = tmp_path / "ro"
+    read_only.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(read_only)], capture_output=True)
+    if proc.returncode != 0:
+        pytest.skip(f"a read-only file system needs mounting one, which needs root here: {proc.stderr!r}")
+    try:
+        run = tmp_path / "run"
+        assert _cli("fit", "--data", str(sim_data), "--out", str(run), "--epochs", "1").returncode == 0
+        raw = tmp_path / "raw"
+        simulate(raw, "intersection", minutes=0.5, recordings=1, seed=1)
+        cases = [
+            ("prepare", "inD", "--raw", str(raw), "--out", str(read_only / "staged")),
+            ("fit", "--data", str(sim_data), "--out", str(read_only / "run"), "--epochs", "1"),
+            ("predict", str(run), "--data", str(sim_data), "--out", str(read_only / "p")),
+            ("simulate", "--out", str(read_only / "sim"), "--minutes", "0.5"),
+            ("animate", "--recording", "00", "--to", "20", "--out", str(read_only / "a.gif"), str(sim_data)),
+            ("query", "SELECT 1", "--data", str(sim_data), "--output", str(read_only / "x.csv")),
+            ("export", str(run), "--out", str(read_only / "m.pt2")),
+        ]
+        for args in cases:
+            _one_line(_cli(*args), "cannot write here (Read-only file system)")
+    finally:
+        subprocess.run(["umount", "-l", str(read_only)], check=False)
