@@ -71,7 +71,7 @@ BOX_LEADER_SPEED = 3.0
 
 
 #: m, the least room kept between two vehicle bodies (Traffic._would_intrude).
-CLEARANCE_M = 0.3
+CLEARANCE_M = 0.05
 #: m, fronts this much equally near each other's bodies meet head on: both stop.
 HEAD_ON_M = 0.1
 
