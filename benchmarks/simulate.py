@@ -57,7 +57,7 @@ def cli_run_seconds(repo: Path, map_spec: str, target: Path) -> float:
 
 def cli_seconds(map_spec: str, tmp: Path, repeats: int) -> list[float]:
     """``cli_run_seconds`` of this checkout, ``repeats`` times."""
-    return [cli_run_seconds(REPO, map_spec, tmp / f"cli-{k}") for k in range(repeats)]
+    return [cli_run_seconds(REPO, map_spec, tmp / f"cli-{Path(map_spec).stem}-{k}") for k in range(repeats)]
 
 
 def side_by_side(specs: list[str], other: Path, tmp: Path, repeats: int) -> None:
@@ -68,8 +68,8 @@ def side_by_side(specs: list[str], other: Path, tmp: Path, repeats: int) -> None
         for spec in specs:
             rounds = []
             for k in range(repeats):
-                a = pool.submit(cli_run_seconds, other, spec, tmp / f"a-{k}")
-                b = pool.submit(cli_run_seconds, REPO, spec, tmp / f"b-{k}")
+                a = pool.submit(cli_run_seconds, other, spec, tmp / f"a-{Path(spec).stem}-{k}")
+                b = pool.submit(cli_run_seconds, REPO, spec, tmp / f"b-{Path(spec).stem}-{k}")
                 rounds.append((a.result(), b.result()))
             ratio = statistics.median(b / a for a, b in rounds)
             print(f"starnet simulate --map {Path(spec).name}: A fastest {min(a for a, _ in rounds):.2f} s, "
