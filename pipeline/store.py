@@ -106,12 +106,17 @@ def sweep_dead_temporaries(target: Path) -> int:
     for p in target.parent.glob(f"{_TMP_PREFIX}*-{glob_escape(target.name)}*"):
         pid = p.name[len(_TMP_PREFIX):].split("-", 1)[0]
         if pid.isdigit() and not _pid_alive(int(pid)):
-            if p.is_dir():
-                shutil.rmtree(p, ignore_errors=True)
-            else:
-                p.unlink(missing_ok=True)
+            _remove(p)
             n += 1
     return n
+
+
+def _remove(path: Path) -> None:
+    """A temporary file or folder, gone."""
+    if path.is_dir():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
 
 
 def glob_escape(text: str) -> str:
@@ -148,10 +153,7 @@ def remove_stale_temporaries(root: Path) -> int:
     n = 0
     if root.is_dir():
         for p in sorted(root.rglob(f"{_TMP_PREFIX}*"), reverse=True):  # deepest first
-            if p.is_dir():
-                shutil.rmtree(p, ignore_errors=True)
-            else:
-                p.unlink(missing_ok=True)
+            _remove(p)
             n += 1
     return n
 
