@@ -659,3 +659,19 @@ def test_no_two_vehicles_overlap_on_map_variants_never_tuned_on(kind: str, tmp_p
         osm = tmp_path / f"{kind}-fixed-{shape}" / "location9.osm"
         variant(kind, shape).write(osm)
         assert _overlaps_and_gridlock(str(osm), tmp_path / f"fixed-{kind}", kind, 3.0, seed)[0] == 0
+
+
+@pytest.mark.parametrize("location", ["01_bendplatz", "02_frankenburg", "03_heckstrasse", "04_aseag"])
+def test_no_two_vehicles_overlap_on_the_real_maps(ind_maps: Path, tmp_path: Path, location: str) -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    osm = next((ind_maps / location).glob("location*.osm"))
+
+    @settings(max_examples=2, deadline=None, derandomize=True, database=None)
+    @given(seed=st.integers(0, 10**6))
+    def check(seed: int) -> None:
+        overlaps, gridlock = _overlaps_and_gridlock(str(osm), tmp_path / f"out-{seed}", str(osm), 2.0, seed)
+        assert overlaps == 0 and gridlock < 60.0, f"seed {seed}: {overlaps} overlaps, {gridlock:.0f} s gridlock"
+
+    check()
