@@ -748,7 +748,7 @@ RESUME_HINTS = {
     "prepare": "finished recordings are kept; rerun the same command to resume",
     "sample": "finished recordings are kept; rerun the same command to resume",
     "predict": "finished recordings are kept; rerun the same command to resume",
-    "demo": "finished stages are kept; rerun the same command to resume",
+    "demo": "the staged data is kept; rerun the same command to go on (training starts again)",
 }
 
 

@@ -32,7 +32,8 @@ def demo(out: Path, minutes: float = 4.0, train_minutes: float = 4.0, seed: int 
          ) -> str:
     out = Path(out)
     console.rule("1/5 simulate: 3 recordings on the generated intersection (inD format)")
-    simulate(out / "raw", "intersection", minutes=minutes, recordings=3, seed=seed)
+    # A rerun writes the same recordings again (the staged data then stays current) and trains anew.
+    simulate(out / "raw", "intersection", minutes=minutes, recordings=3, seed=seed, overwrite=True)
     console.rule("2/5 prepare inD")
     prepare("inD", out / "raw", out / "staged", workers=workers)
     console.rule("3/5 sample (single-agent and joint)")
@@ -44,7 +45,7 @@ def demo(out: Path, minutes: float = 4.0, train_minutes: float = 4.0, seed: int 
     threads = torch.get_num_threads()
     torch.set_num_threads(recipe.threads)
     try:
-        fit(out / "staged", out / "run", "starnet", model_cfg=recipe.model, train_cfg=cfg)
+        fit(out / "staged", out / "run", "starnet", model_cfg=recipe.model, train_cfg=cfg, overwrite=True)
     finally:
         torch.set_num_threads(threads)
     console.rule("5/5 evaluate against constant velocity, a picture and an animation")

@@ -181,3 +181,17 @@ def test_a_store_sampled_with_other_windows_is_named(sim_data: Path, trained: Pa
                  ("plot", str(trained), sid, "--data", str(other), "--png", str(tmp_path / "p.png")),
                  ("export", str(trained), "--out", str(tmp_path / "m.pt2"), "--data", str(other))):
         _one_line(_cli(*args), "sampled with history = 20 steps, and the run")
+
+
+def test_the_demo_runs_again_in_its_own_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A second `starnet demo` replaces its own recordings and run (the pictures are left out here:
+    they are the demo's slowest part and no folder rule concerns them)."""
+    import model.demo as demo
+
+    monkeypatch.setattr(demo, "plot_prediction", lambda *args: None)
+    monkeypatch.setattr(demo, "render", lambda scene, out: out)
+    first = demo.demo(tmp_path / "demo", minutes=1.0, train_minutes=0.02, workers=1)
+    config = (tmp_path / "demo" / "run" / "config.json").read_text()
+    second = demo.demo(tmp_path / "demo", minutes=1.0, train_minutes=0.02, workers=1)
+    assert "cv" in first and "cv" in second
+    assert (tmp_path / "demo" / "run" / "config.json").read_text() != config  # trained anew, not refused
