@@ -51,7 +51,7 @@ def simulate_all(root: Path, ind_maps: Path | None, minutes: float,
         raw, staged = root / f"{label}-raw", root / f"{label}-staged"
         safety: list[Realism] = []
         # What `starnet simulate --recordings 1` writes; the traffic is measured as it is simulated.
-        simulate(raw, spec, minutes, 1, seed + i,
+        simulate(raw, spec, minutes, 1, seed + i, overwrite=True,
                  observe=lambda _, logs, lmap, to=safety: to.append(measure(logs, lmap)))
         subprocess.run([sys.executable, str(REPO / "cli.py"), "prepare", "inD", "--raw", str(raw), "--out",
                         str(staged)], check=True, cwd=REPO, stdout=subprocess.DEVNULL)

@@ -111,8 +111,10 @@ def simulate_ind(maps: Path, data: Path, minutes: float, seed: int, recordings: 
     staged and sampled."""
     raw = data.with_name(data.name + "-raw")
     for i, osm in enumerate(sorted(maps.glob("*/location*.osm"))):
+        # The first map replaces what an earlier run wrote there; the others add after it.
         run("simulate", "--out", str(raw), "--map", str(osm), "--minutes", str(minutes), "--recordings",
-            str(recordings), "--first-recording", str(recordings * i), "--seed", str(seed + i))
+            str(recordings), "--first-recording", str(recordings * i), "--seed", str(seed + i),
+            *(["--overwrite"] if i == 0 else []))
     run("prepare", "inD", "--raw", str(raw), "--out", str(data))
     run("sample", "--data", str(data), "--joint")
 
