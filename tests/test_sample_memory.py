@@ -55,3 +55,34 @@ def test_many_one_frame_tracks_sample_in_bounded_memory(tmp_path: Path) -> None:
     counts = run_query(staged, "SELECT count(*) AS n, max(num_neighbours) AS most FROM samples")
     assert counts["n"][0] == len(range(0, 2400 - SampleConfig().window + 1, SampleConfig().stride))
     assert counts["most"][0] >= 1
+
+
+def test_tensor_stores_are_built_in_memory_that_does_not_grow_with_the_store(sim_data: Path, tmp_path: Path) -> None:
+    """The train store of 60 copies of the simulated recordings (about 320 MB) is built with the
+    peak memory of the store of one copy, give or take 150 MB: its arrays are written front to
+    back (through memory maps, whose written pages stay resident, it took 350 MB more)."""
+    import shutil
+
+    from benchmarks._measure import measure
+
+    def copies(n: int) -> Path:
+        data = tmp_path / f"x{n}"
+        for table in ("samples", "joint_samples"):
+            for shard in sorted((sim_data / table).rglob("split=train/*.parquet")):
+                for k in range(n):
+                    target = data / shard.relative_to(sim_data).with_name(f"{shard.stem}c{k}.parquet")
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copy(shard, target)
+        return data
+
+    script = "import sys; from pathlib import Path; from pipeline.config import SampleConfig; " \
+             "from pipeline.tensor_store import build_store; build_store(Path(sys.argv[1]), 'train', SampleConfig())"
+    peaks = {}
+    for n in (1, 60):
+        data = copies(n)
+        run = measure([sys.executable, "-c", script, str(data)], interval=0.01)
+        assert run.returncode == 0
+        peaks[n] = run.peak_rss_bytes
+    size = sum(p.stat().st_size for p in (tmp_path / "x60" / "store" / "train").glob("*.npy"))
+    assert size > 250 * 2**20
+    assert peaks[60] - peaks[1] < 150 * 2**20, f"{peaks[1] / 2**20:.0f} MB -> {peaks[60] / 2**20:.0f} MB"
