@@ -782,7 +782,9 @@ def main() -> None:
     except _ClickException as exc:  # a bad option or argument: one line, click's exit status (2)
         ctx = getattr(exc, "ctx", None)
         see = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
-        console.print(labelled("error:", "red", exc.format_message() + see))
+        message = " ".join(exc.format_message().split())  # click folds lists of choices over lines
+        if message:  # empty: the help was printed instead (no arguments given)
+            console.print(labelled("error:", "red", message + see))
         sys.exit(exc.exit_code)
     except InputError as exc:
         console.print(labelled("error:", "red", exc))  # user data in the message: printed literally
