@@ -489,29 +489,14 @@ def evaluate(
     """
     import json
 
-    from model.evaluate import evaluate_cv, evaluate_run, evaluate_table, format_table, table_markdown
+    from model.evaluate import evaluate_cv, evaluate_run, format_table
     from pipeline.errors import InputError as _InputError
 
     runs = runs or []
     for path, option in ((json_out, "--json"), (markdown, "--markdown"), (csv_out, "--csv")):
         _check_output_file(path, option)
     if table:
-        if not runs:
-            raise _InputError("--table", "name at least one RUN folder")
-        rows = evaluate_table(runs, split, data, device)
-        text = table_markdown(split, rows)
-        sys.stdout.write(text + "\n")
-        if markdown is not None:
-            markdown.write_text(text + "\n")
-        if csv_out is not None:
-            import csv
-
-            with csv_out.open("w", newline="") as fh:
-                writer = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
-                writer.writeheader()
-                writer.writerows(rows)
-        if json_out is not None:
-            json_out.write_text(json.dumps({"split": split, "table": rows}, indent=1))
+        _evaluate_table(runs, split, data, device, json_out, markdown, csv_out)
         return
     if len(runs) > 1:
         raise _InputError(" ".join(map(str, runs)), "several runs need --table")
@@ -527,6 +512,31 @@ def evaluate(
     sys.stdout.write(format_table(split, results) + "\n")
     if json_out is not None:
         json_out.write_text(json.dumps({"split": split, "results": results}, indent=1))
+
+
+def _evaluate_table(runs: list[Path], split: str, data: Path | None, device: str, json_out: Path | None,
+                    markdown: Path | None, csv_out: Path | None) -> None:
+    """`evaluate --table`: the paper's Table I over the runs, printed and written where asked."""
+    import json
+
+    from model.evaluate import evaluate_table, table_markdown
+
+    if not runs:
+        raise InputError("--table", "name at least one RUN folder")
+    rows = evaluate_table(runs, split, data, device)
+    text = table_markdown(split, rows)
+    sys.stdout.write(text + "\n")
+    if markdown is not None:
+        markdown.write_text(text + "\n")
+    if csv_out is not None:
+        import csv
+
+        with csv_out.open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
+            writer.writeheader()
+            writer.writerows(rows)
+    if json_out is not None:
+        json_out.write_text(json.dumps({"split": split, "table": rows}, indent=1))
 
 
 def _check_output_file(path: Path | None, option: str = "the output") -> None:

@@ -7,6 +7,7 @@ write anything derived from such numbers.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import torch
@@ -34,3 +35,24 @@ def check_outputs(source: str | Path, *outputs: torch.Tensor) -> None:
         if out.numel() and not bool(torch.isfinite(out).all()):
             raise InputError(source, "the model's outputs are not finite (NaN or inf): its numbers would be "
                                      "meaningless; train the run again (a lower --lr)")
+
+
+class NonFiniteTraining(InputError):
+    """Training met a NaN or an infinity: the run stops, its checkpoints keep the last finite epoch."""
+
+
+def check_step(model: torch.nn.Module, loss: float, epoch: int, step: int) -> None:
+    """Stop training at the first non-finite loss or gradient, before the optimiser spreads it
+    into the weights. The gradients' total norm is one fused pass over them (about 1 % of a step)."""
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    norm = float(torch.nn.utils.get_total_norm(grads)) if grads else 0.0
+    if math.isfinite(loss) and math.isfinite(norm):
+        return
+    what = "loss" if not math.isfinite(loss) else "gradient"
+    raise NonFiniteTraining(f"epoch {epoch + 1}, step {step}", f"the {what} is not finite: {stopped(epoch)}")
+
+
+def stopped(epoch: int) -> str:
+    """What a run stopped for a non-finite number in epoch ``epoch`` (0-based) keeps."""
+    kept = f"keeps epoch {epoch}'s checkpoints, the last finite ones" if epoch else "has no checkpoint yet"
+    return f"training stopped; the run folder {kept}; lower --lr and train again"

@@ -43,6 +43,17 @@ def load_checkpoint(path: Path, device: str = "cpu", remedy: str = "train the ru
     return state
 
 
+def load_weights(model: nn.Module, weights: dict, source: Path, fitting: str, remedy: str) -> None:
+    """``weights`` into ``model``, or one line naming ``source`` when they are another model's
+    (names or shapes); ``fitting`` names what they should fit."""
+    try:
+        model.load_state_dict(weights)
+    except RuntimeError as err:
+        lines = str(err).splitlines()
+        first = (lines[1] if len(lines) > 1 else lines[0]).strip()
+        raise InputError(source, f"does not fit {fitting} ({first}); {remedy}") from None
+
+
 def _settings(cls: type, values: object, what: str, source: Path) -> object:
     """A ModelConfig or TrainConfig from its config.json entry: JSON lists back to tuples, settings
     the entry lacks (a run of an older starnet) at their defaults, unknown ones refused."""
@@ -97,6 +108,33 @@ class RunConfig:
         return cls(**(raw | {"model_config": model_config, "train_config": train_config}))
 
 
+#: The files by which a folder holds a run (a fresh fit into it would replace them).
+RUN_FILES = ("config.json", "last.pt", "best.pt", "metrics.csv")
+
+
+def check_run_folder(out: Path, data: Path, model_name: str, resume: bool, overwrite: bool) -> None:
+    """A fresh fit never replaces a run unasked, and a resumed one continues what it was: the
+    same model on the same data (config.json's record of epoch 1 is never rewritten)."""
+    held = [name for name in RUN_FILES if (out / name).exists()]
+    if not held:
+        return
+    if resume and overwrite:
+        raise InputError("--resume --overwrite", "choose one: continue the run or replace it")
+    if not resume and not overwrite:
+        raise InputError(out, f"holds a run ({', '.join(held)}): --resume continues it, --overwrite replaces it "
+                              "(its files stay until the new run writes its own), or choose another --out")
+    if not resume or not (out / "last.pt").is_file() or not (out / "config.json").is_file():
+        return
+    config = RunConfig.load(out)
+    if config.model != model_name:
+        raise InputError(out, f"holds a {config.model} run; resume it with --model {config.model} "
+                              f"(not {model_name}), or --overwrite to train {model_name} there")
+    here = str(Path(data).resolve())
+    if config.data != here:
+        raise InputError(out, f"was trained on {config.data}; resume it with --data {config.data} (not {here}), "
+                              "or --overwrite to train on other data")
+
+
 @dataclass(frozen=True)
 class LoadedRun:
     """A run as loaded at one moment: its model (best weights, eval mode), its config and the
@@ -136,11 +174,7 @@ def load_run_weights(run: Path, device: str = "cpu") -> LoadedRun:
                                   f"says {config.run_id}): its figures would be another run's; use that run's folder")
     check_weights(state["model"], weights, "train the run again (a lower --lr)")
     model = model_from_config(config, run / "config.json").to(device)
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as err:  # names or shapes of another model
-        first = str(err).splitlines()[1].strip() if len(str(err).splitlines()) > 1 else str(err)
-        raise InputError(weights, f"does not fit the run's config.json ({first}); train the run again") from None
+    load_weights(model, state["model"], weights, "the run's config.json", "train the run again")
     model.eval()
     return LoadedRun(model, config, hashlib.sha256(raw).hexdigest())
 

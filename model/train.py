@@ -11,7 +11,6 @@ import contextlib
 import csv
 import dataclasses
 import math
-import os
 import time
 import uuid
 from dataclasses import dataclass
@@ -26,19 +25,19 @@ from model.config import ModelConfig, TrainConfig
 from model.curve import draw_training_curve
 from model.data import JointStoreDataset, NeighbourTargets, TargetOnlyDataset, identity_collate, without_context
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
-from model.finite import check_weights
+from model.finite import NonFiniteTraining, check_step, check_weights, stopped
 from model.frozen import FrozenJoint, FrozenScenes
 from model.losses import joint_wta_loss, wta_loss
 from model.neighbour_loss import WithNeighbours
 from model.predict import open_split, validate
 from model.registry import JOINT, build_model
-from model.run import RunConfig, load_checkpoint, save_checkpoint, warm_start
+from model.run import RunConfig, check_run_folder, load_checkpoint, load_weights, save_checkpoint, warm_start
 from model.starnet import StarNet
 from pipeline.errors import InputError
 from pipeline.lock import folder_lock, weights_lock
 from pipeline.ownership import check_output
 from pipeline.progress import console, labelled, progress_bar
-from pipeline.store import atomic_path, remove_stale_temporaries
+from pipeline.store import remove_stale_temporaries, written_atomically
 from pipeline.tensor_store import store_dir
 
 
@@ -135,7 +134,7 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
     try:
         # Rank 0 writes the run folder, so it alone holds the folder's lock.
         with folder_lock(out, "fit") if world.main else contextlib.nullcontext():
-            _check_run_folder(out, data, model_name, resume, overwrite)
+            check_run_folder(out, data, model_name, resume, overwrite)
             if world.main:
                 remove_stale_temporaries(out)  # a killed run's half-written checkpoints
             return _fit(data, out, model_name, model_cfg, train_cfg, device, resume, world, init)
@@ -161,19 +160,22 @@ class _Clock:
     def cpu_s(self) -> float:
         return self.cpu_spent + time.process_time() - self.cpu_start
 
-    def reached(self) -> str:
-        """Which budget ended the run, as a user set it."""
+    def _shares(self) -> tuple[float, float]:
+        """Shares of the wall and of the CPU budget used so far (0 for a budget not set)."""
         wall = self.wall_s() / self.budget if self.budget else 0.0
         cpu = self.cpu_s() / self.cpu_budget if self.cpu_budget else 0.0
+        return wall, cpu
+
+    def reached(self) -> str:
+        """Which budget ended the run, as a user set it."""
+        wall, cpu = self._shares()
         if cpu >= wall:
             return f"CPU budget reached ({self.cpu_s() / 60:.1f} of {self.cpu_budget / 60:g} CPU-minutes)"
         return f"time budget reached ({self.wall_s() / 60:.1f} of {self.budget / 60:g} minutes)"
 
     def used(self) -> float:
         """Share of the tighter of the wall and CPU budgets used so far (0 without budgets)."""
-        wall = self.wall_s() / self.budget if self.budget else 0.0
-        cpu = self.cpu_s() / self.cpu_budget if self.cpu_budget else 0.0
-        return max(wall, cpu)
+        return max(self._shares())
 
 
 @dataclass
@@ -203,33 +205,6 @@ class _Run:
         """What an epoch trains on, and the module that reads it: the frozen stage's cached
         features through the Joint MHA and decoder, or the store through the whole model."""
         return (self.frozen, FrozenJoint(self.model)) if self.frozen is not None else (self.train_ds, self.net)
-
-
-#: The files by which a folder holds a run (a fresh fit into it would replace them).
-RUN_FILES = ("config.json", "last.pt", "best.pt", "metrics.csv")
-
-
-def _check_run_folder(out: Path, data: Path, model_name: str, resume: bool, overwrite: bool) -> None:
-    """A fresh fit never replaces a run unasked, and a resumed one continues what it was: the
-    same model on the same data (config.json's record of epoch 1 is never rewritten)."""
-    held = [name for name in RUN_FILES if (out / name).exists()]
-    if not held:
-        return
-    if resume and overwrite:
-        raise InputError("--resume --overwrite", "choose one: continue the run or replace it")
-    if not resume and not overwrite:
-        raise InputError(out, f"holds a run ({', '.join(held)}): --resume continues it, --overwrite replaces it "
-                              "(its files stay until the new run writes its own), or choose another --out")
-    if not resume or not (out / "last.pt").is_file() or not (out / "config.json").is_file():
-        return
-    config = RunConfig.load(out)
-    if config.model != model_name:
-        raise InputError(out, f"holds a {config.model} run; resume it with --model {config.model} "
-                              f"(not {model_name}), or --overwrite to train {model_name} there")
-    here = str(Path(data).resolve())
-    if config.data != here:
-        raise InputError(out, f"was trained on {config.data}; resume it with --data {config.data} (not {here}), "
-                              "or --overwrite to train on other data")
 
 
 def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfig) -> None:
@@ -280,13 +255,9 @@ def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, in
         remedy = "start the run again with --overwrite (best.pt, if readable, still holds its best weights)"
         state = load_checkpoint(last, run.device, remedy)
         check_weights(state["model"], last, remedy)
-        try:
-            run.model.load_state_dict(state["model"])
-        except RuntimeError as err:  # another model's names or shapes (another store history, other sizes)
-            lines = str(err).splitlines()
-            first = (lines[1] if len(lines) > 1 else lines[0]).strip()
-            raise InputError(last, f"does not fit this run's model ({first}); resume with the options and data it "
-                                   "was started with") from None
+        # Another model's names or shapes (another store history, other sizes): one line.
+        load_weights(run.model, state["model"], last, "this run's model",
+                     "resume with the options and data it was started with")
         try:
             run.opt.load_state_dict(state["optimizer"])
         except ValueError as err:  # e.g. resumed with another --context-restart than it was trained with
@@ -365,7 +336,7 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
             loss, info = _batch_loss(run, net, batch)
             run.opt.zero_grad()
             loss.backward()
-            _stop_if_not_finite(run, info["loss"], epoch, steps + 1)
+            check_step(run.model, info["loss"], epoch, steps + 1)
             run.opt.step()
             steps += 1
             run.done_steps += 1
@@ -377,27 +348,6 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
             if any_rank(clock.used() > 1.0, run.world):
                 return steps, sums, True
     return steps, sums, False
-
-
-class NonFiniteTraining(InputError):
-    """Training met a NaN or an infinity: the run stops, its checkpoints keep the last finite epoch."""
-
-
-def _stop_if_not_finite(run: _Run, loss: float, epoch: int, step: int) -> None:
-    """Stop at the first non-finite loss or gradient, before the optimiser spreads it into the
-    weights. The gradients' total norm is one fused pass over them (about 1 % of a step)."""
-    grads = [p.grad for p in run.model.parameters() if p.grad is not None]
-    norm = float(torch.nn.utils.get_total_norm(grads)) if grads else 0.0
-    if math.isfinite(loss) and math.isfinite(norm):
-        return
-    what = "loss" if not math.isfinite(loss) else "gradient"
-    raise NonFiniteTraining(f"epoch {epoch + 1}, step {step}", f"the {what} is not finite: {_stopped(epoch)}")
-
-
-def _stopped(epoch: int) -> str:
-    """What a run stopped for a non-finite number in epoch ``epoch`` (0-based) keeps."""
-    kept = f"keeps epoch {epoch}'s checkpoints, the last finite ones" if epoch else "has no checkpoint yet"
-    return f"training stopped; the run folder {kept}; lower --lr and train again"
 
 
 def _batch_loss(run: _Run, net: torch.nn.Module, batch: dict[str, torch.Tensor]
@@ -475,8 +425,8 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
                best: _Best, clock: _Clock, board) -> None:
     """Fresh BatchNorm statistics, validation, the plateau rule, best.pt and last.pt, the log row."""
     cfg = run.cfg
-    stopped = _stopped(epoch)
-    check_weights(run.model.state_dict(), f"epoch {epoch + 1}", stopped)
+    kept = stopped(epoch)
+    check_weights(run.model.state_dict(), f"epoch {epoch + 1}", kept)
     module, train_ds, val_ds = _end_of_epoch_sets(run, val_ds)
     refresh_batchnorm(module, train_ds, max(cfg.batch_size, 32), seed=cfg.seed * 1000 + epoch)
     # Every rank validates the same subset with the same weights, so plateau decisions agree.
@@ -485,7 +435,7 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
         try:
             val = validate(run.model, val_ds, val_idx, run.device)
         except InputError:  # the model's answers are not finite
-            raise NonFiniteTraining(f"epoch {epoch + 1}", f"validation is not finite: {stopped}") from None
+            raise NonFiniteTraining(f"epoch {epoch + 1}", f"validation is not finite: {kept}") from None
         row |= {f"val_{k}": v for k, v in val.items()}
         if cfg.schedule == "plateau":
             run.sched.step(val["minFDE"])
@@ -578,15 +528,10 @@ def _tensorboard(out: Path):
 def _append_csv(path: Path, row: dict, fresh: bool = False) -> None:
     """One row appended; ``fresh`` (or no file yet): a new file with its header, atomically."""
     if fresh or not path.is_file():
-        tmp = atomic_path(path)
-        try:
-            with tmp.open("w", newline="") as fh:
-                writer = csv.DictWriter(fh, fieldnames=list(row))
-                writer.writeheader()
-                writer.writerow(row)
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        with written_atomically(path) as tmp, tmp.open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(row))
+            writer.writeheader()
+            writer.writerow(row)
         return
     with path.open("a", newline="") as fh:
         csv.DictWriter(fh, fieldnames=list(row)).writerow(row)

@@ -189,6 +189,24 @@ def _arc(radius: float, a0: float, a1: float, spacing: float = 2.0) -> np.ndarra
     return np.column_stack([radius * np.cos(a), radius * np.sin(a)])
 
 
+def _ring_connectors(b: MapBuilder, arm: _Arm, entry_nodes: list[int], entry_cut: float, exit_nodes: list[int],
+                     exit_cut: float, outer: bool) -> tuple[int, int]:
+    """The lanelets from an arm into one ring lane (its (left, right) nodes at ``entry_cut``) and
+    out of it back to the arm (at ``exit_cut``); the outer lane's right bounds are curbs."""
+    curb = CURB if outer else VIRTUAL
+    tan_e = np.array([-np.sin(entry_cut), np.cos(entry_cut)])
+    tan_x = np.array([-np.sin(exit_cut), np.cos(exit_cut)])
+    lnode, rnode = entry_nodes
+    left = b.polyline(bezier(b.xy(b.last(arm.centre)), -arm.u, b.xy(lnode), tan_e), VIRTUAL, b.last(arm.centre), lnode)
+    right = b.polyline(bezier(b.xy(b.last(arm.curb_in)), -arm.u, b.xy(rnode), tan_e), curb, b.last(arm.curb_in), rnode)
+    entry = b.lanelet(left, right)
+    lnode, rnode = exit_nodes
+    left = b.polyline(bezier(b.xy(lnode), tan_x, b.xy(b.last(arm.centre)), arm.u), VIRTUAL, lnode, b.last(arm.centre))
+    right = b.polyline(bezier(b.xy(rnode), tan_x, b.xy(b.last(arm.curb_out)), arm.u), curb, rnode,
+                       b.last(arm.curb_out))
+    return entry, b.lanelet(left, right)
+
+
 def roundabout(r_island: float = 12.5, n_arms: int = 4, spread_deg: float = 24.0, length: float = 70.0,
                lanes: int = 2, jitter_deg: tuple[float, ...] = ()) -> MapBuilder:
     """A roundabout of ``lanes`` ring lanes (counter-clockwise) with single-lane two-way arms, the
@@ -224,25 +242,13 @@ def roundabout(r_island: float = 12.5, n_arms: int = 4, spread_deg: float = 24.0
     entries, exits, inner_exits, ring_priority = [], [], [], []
     for k, arm in enumerate(arms):
         ie, ix = index[round(entry_of[k], 9)], index[round(exit_of[k], 9)]
-        ce, cx = cuts[ie], cuts[ix]
-        tan_e = np.array([-np.sin(ce), np.cos(ce)])
-        tan_x = np.array([-np.sin(cx), np.cos(cx)])
         for lane in reversed(range(lanes)):  # outer lane first: its right bound is the physical curb
-            curb = CURB if lane == lanes - 1 else VIRTUAL
-            lnode, rnode = cut_nodes[ie][lane], cut_nodes[ie][lane + 1]
-            left = b.polyline(bezier(b.xy(b.last(arm.centre)), -arm.u, b.xy(lnode), tan_e), VIRTUAL,
-                              b.last(arm.centre), lnode)
-            right = b.polyline(bezier(b.xy(b.last(arm.curb_in)), -arm.u, b.xy(rnode), tan_e), curb,
-                               b.last(arm.curb_in), rnode)
-            entries.append(b.lanelet(left, right))
-            lnode, rnode = cut_nodes[ix][lane], cut_nodes[ix][lane + 1]
-            left = b.polyline(bezier(b.xy(lnode), tan_x, b.xy(b.last(arm.centre)), arm.u), VIRTUAL,
-                              lnode, b.last(arm.centre))
-            right = b.polyline(bezier(b.xy(rnode), tan_x, b.xy(b.last(arm.curb_out)), arm.u), curb,
-                               rnode, b.last(arm.curb_out))
-            exits.append(b.lanelet(left, right))
+            entry, leave = _ring_connectors(b, arm, cut_nodes[ie][lane:lane + 2], cuts[ie],
+                                            cut_nodes[ix][lane:lane + 2], cuts[ix], lane == lanes - 1)
+            entries.append(entry)
+            exits.append(leave)
             if lane < lanes - 1:
-                inner_exits.append(exits[-1])
+                inner_exits.append(leave)
         before = (ie - 1) % len(cuts)
         ring_priority += [ring[(before, lane)] for lane in range(lanes)] + [ring[(ie, lane)] for lane in range(lanes)]
     # Entering traffic yields to the ring and to leaving traffic; leaving an inner lane yields to
