@@ -236,164 +236,95 @@ def sample_show(
     console.print(f"wrote {png}")
 
 
-#: fit's options for the levers that are not in the paper (benchmarks/README.md, issues 14 and
-#: 15), declared apart so that fit's signature stays a readable list.
-_FIT_DECODER_STATE = typer.Option(None, "--decoder-state/--no-decoder-state",
-                                  help="Not in the paper: feed the target's v0 and length "
-                                  "to the decoder (recipe cpu: on, paper: off).")
-_FIT_MAP_CHUNKS = typer.Option(None, "--map-chunks", min=0, help="StarNet reads the nearest N stored map chunks "
-                               "(0: all).")
-_FIT_CONTEXT_WARMUP = typer.Option(None, "--context-warmup", min=0, max=0.99, callback=_finite,
-                                   help="Share of the run (epochs or "
-                                   "budget) that trains with map and neighbours masked, at a fraction "
-                                   "of the CPU (not joint models).")
-_FIT_CONTEXT_WARMUP_EPOCHS = typer.Option(None, "--context-warmup-epochs", min=0, callback=_finite,
-                                          help="End the context "
-                                          "warm-up after this many epochs at most (0: no cap).")
-_FIT_CONTEXT_RESTART = typer.Option(None, "--context-restart/--no-context-restart", help="Not in the paper: "
-                                    "after the context warm-up, the star graph and the MHA (untrained until "
-                                    "then) run the cosine schedule afresh from --lr over the rest of the run.")
-_FIT_NEIGHBOUR_LOSS = typer.Option(None, "--neighbour-loss", min=0, max=100, callback=_finite,
-                                   help="Not in the paper: StarNet also decodes "
-                                   "the other targets in each sample's context (needs sample --joint) and adds "
-                                   "their loss with this weight (0: off).")
-_FIT_GRU_HIDDEN = typer.Option(None, "--gru-hidden", min=1, max=8192, help="Width of the decoder's GRU (recipe cpu: "
-                               "256, paper: 512).")
-_FIT_DECODER_HEAD = typer.Option(None, "--decoder-head", help="The action decoder's head: gru (the paper's, "
-                                 "one GRU step per mode) or linear (not in the paper: every mode's actions from "
-                                 "one linear layer; both go through the kinematic layer).")
-_FIT_TRACK_ENCODER = typer.Option(None, "--track-encoder", help="actornet (the paper's 1D CNN) or mlp "
-                                  "(not in the paper: a fraction of the CPU per track).")
-_FIT_TARGET_ENCODER = typer.Option(None, "--target-encoder", help="StarNet's target encoder: shared "
-                                   "(the paper: the other agents' track encoder) or mlp (not in the "
-                                   "paper: the mlp baseline's wider body over its track and actions).")
-_FIT_CONTEXT_RESIDUAL = typer.Option(None, "--context-residual/--no-context-residual",
-                                     help="Not in the paper: StarNet's decoder reads the "
-                                     "target's embedding plus the map-dependent MHA's reading of the rest "
-                                     "(recipe cpu: on, paper: off).")
-_FIT_NEIGHBOURS = typer.Option(None, "--neighbours", min=0, help="StarNet reads the nearest N other agents "
-                               "(0: all; joint candidates are always kept).")
-_FIT_STAR_EDGES = typer.Option(None, "--star-edges", help="StarNet's star graph edges: undirected "
-                               "(centre <-> vectors; recipe paper) or directed (vectors -> centre, the "
-                               "paper's; recipe cpu).")
-_FIT_SCENE_WTA = typer.Option(None, "--scene-wta", min=0, max=1, callback=_finite,
-                              help="Not in the paper: joint models learn this share "
-                              "of their loss with one mode per scene (the index of least summed ADE over its "
-                              "agents, as minJointADE chooses) instead of each agent's own (0: the paper's; "
-                              "recipe cpu: 0.5, paper: 0).")
-_FIT_FROZEN_EPOCHS = typer.Option(None, "--frozen-epochs", min=0, help="Not in the paper: with --init, a joint model "
-                                  "first trains only its Joint MHA and decoder for this many epochs, on the "
-                                  "init run's local features computed once (a fifth of a step's CPU), then "
-                                  "the whole model (0: end to end from the start).")
-_FIT_JOINT_RESIDUAL = typer.Option(None, "--joint-residual/--no-joint-residual",
-                                   help="Not in the paper: joint-StarNet adds the Joint MHA's "
-                                   "output to z^k_k, starting as the identity (for --init from StarNet).")
+_DATA, _BUDGET, _MODEL, _ABLATIONS = "Data and output", "Budget", "Model and recipe", "Ablations (Table I)"
 
 
 @app.command()
 def fit(
-    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder with tensor stores (train, val)."),
-    model: str = typer.Option("starnet", "--model", help="starnet, joint-starnet, joint-starnet-no-mask, vectornet, "
-                              "ffw-asp, mlp or mlp-xy (joint models train on joint scenes: sample with --joint; mlp: "
-                              "the map-less baseline, mlp-xy its direct position head)."),
-    out: Path = typer.Option(..., "--out", help="Run folder (config, checkpoints, metrics.csv)."),
-    recipe: str = typer.Option("cpu", "--recipe", help="cpu (the best CPU-budget recipe measured: fast sizes, decoder "
-                               "state, batch 64, cosine, 1 thread) or paper (the paper's sizes and schedule exactly). "
-                               "Every option below replaces one setting of it."),
-    epochs: int | None = typer.Option(None, "--epochs", min=1, help="Epochs at most (recipe cpu: 20, or "
-                                    "no cap when a budget is given; paper: 10)."),
-    batch_size: int | None = typer.Option(None, "--batch-size", min=1, help="Samples (or joint scenes) per step "
-                                          "(recipe cpu: 64, paper: 8)."),
-    lr: float | None = typer.Option(None, "--lr", max=1, callback=_positive,
-                                    help="Adam learning rate (recipe cpu: 7e-4, paper: 1e-4)."),
-    time_budget: float = typer.Option(0.0, "--time-budget", min=0, callback=_finite,
-                                      help="Stop after this many minutes (0: no limit)."),
-    cpu_budget: float = typer.Option(0.0, "--cpu-budget", min=0, callback=_finite,
-                                     help="Stop after this many CPU minutes of the process, all threads (0: none)."),
-    seed: int = typer.Option(0, "--seed", help="Initial weights, batch order and validation subset."),
-    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
-    resume: bool = typer.Option(False, "--resume", help="Continue from RUN/last.pt (same model and data)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace the run RUN holds (its files stay until "
-                                   "the new run's first epoch writes its own)."),
-    max_val_samples: int | None = typer.Option(None, "--max-val-samples", min=0, help="Validate each epoch on a fixed "
-                                               "random subset (0: the whole split; recipe cpu: 3000, paper: 0)."),
-    no_map: bool = typer.Option(False, "--no-map", help="Ablation: mask the map out."),
-    no_neighbours: bool = typer.Option(False, "--no-neighbours",
-                                       help="Ablation: mask the other agents out."),
-    schedule: str | None = typer.Option(None, "--schedule", help="plateau (the paper's x0.2 after two epochs without "
-                                        "improvement) or cosine (anneal over epochs / budget; recipe cpu: cosine)."),
-    size: str | None = typer.Option(None, "--size", help="Model sizes: paper (the paper's widths) or fast (half "
-                                    "widths) (recipe cpu: fast)."),
-    threads: int | None = typer.Option(None, "--threads", min=0,
-                                       help="CPU threads of torch, its BLAS and the data loading "
-                                       "(0: one per core; recipe cpu: 1, paper: 0)."),
-    decoder_state: bool | None = _FIT_DECODER_STATE,
-    map_chunks: int | None = _FIT_MAP_CHUNKS,
-    context_warmup: float | None = _FIT_CONTEXT_WARMUP,
-    context_warmup_epochs: float | None = _FIT_CONTEXT_WARMUP_EPOCHS,
-    context_restart: bool | None = _FIT_CONTEXT_RESTART,
-    neighbour_loss: float | None = _FIT_NEIGHBOUR_LOSS,
-    gru_hidden: int | None = _FIT_GRU_HIDDEN,
-    decoder_head: str | None = _FIT_DECODER_HEAD,
-    track_encoder: str | None = _FIT_TRACK_ENCODER,
-    target_encoder: str | None = _FIT_TARGET_ENCODER,
-    context_residual: bool | None = _FIT_CONTEXT_RESIDUAL,
-    neighbours: int | None = _FIT_NEIGHBOURS,
-    star_edges: str | None = _FIT_STAR_EDGES,
-    init: Path | None = typer.Option(None, "--init", help="Start from another run's best weights: every tensor "
-                                     "whose name and shape match (joint-StarNet from a StarNet run gets all but "
-                                     "the Joint MHA)."),
-    joint_residual: bool | None = _FIT_JOINT_RESIDUAL,
-    scene_wta: float | None = _FIT_SCENE_WTA,
-    frozen_epochs: int | None = _FIT_FROZEN_EPOCHS,
+    data: Path = typer.Option(Path("staged"), "--data", rich_help_panel=_DATA,
+                              help="Staged data with tensor stores (`starnet sample`)."),
+    out: Path = typer.Option(..., "--out", rich_help_panel=_DATA, help="Run folder to write."),
+    resume: bool = typer.Option(False, "--resume", rich_help_panel=_DATA, help="Continue the run OUT holds."),
+    overwrite: bool = typer.Option(False, "--overwrite", rich_help_panel=_DATA, help="Replace the run OUT holds."),
+    init: Path | None = typer.Option(None, "--init", metavar="RUN", rich_help_panel=_DATA,
+                                     help="Start from RUN's best weights."),
+    cpu_budget: float = typer.Option(0.0, "--cpu-budget", min=0, callback=_finite, metavar="MIN",
+                                     show_default=False, rich_help_panel=_BUDGET,
+                                     help="Stop after MIN CPU-minutes (0: no limit)."),
+    time_budget: float = typer.Option(0.0, "--time-budget", min=0, callback=_finite, metavar="MIN",
+                                      show_default=False, rich_help_panel=_BUDGET,
+                                      help="Stop after MIN wall-minutes (0: no limit)."),
+    epochs: int | None = typer.Option(None, "--epochs", min=1, metavar="N", rich_help_panel=_BUDGET,
+                                      help="Epochs at most (cpu: 20, or the budget's; paper: 10)."),
+    threads: int | None = typer.Option(None, "--threads", min=0, metavar="N", rich_help_panel=_BUDGET,
+                                       help="Torch CPU threads, 0: all cores (cpu: 1; paper: 0)."),
+    device: str = typer.Option("cpu", "--device", rich_help_panel=_BUDGET, help="cpu or cuda."),
+    seed: int = typer.Option(0, "--seed", metavar="N", rich_help_panel=_BUDGET,
+                             help="Weights, batch order, validation subset."),
+    model: str = typer.Option("starnet", "--model", metavar="NAME", rich_help_panel=_MODEL,
+                              help="starnet, joint-starnet, joint-starnet-no-mask, vectornet, ffw-asp, "
+                              "mlp or mlp-xy."),
+    recipe: str = typer.Option("cpu", "--recipe", rich_help_panel=_MODEL,
+                               help="cpu (best on a CPU budget) or paper."),
+    batch_size: int | None = typer.Option(None, "--batch-size", min=1, metavar="N", rich_help_panel=_MODEL,
+                                          help="Samples (joint: scenes) per step (cpu: 64; paper: 8)."),
+    lr: float | None = typer.Option(None, "--lr", max=1, callback=_positive, metavar="LR", rich_help_panel=_MODEL,
+                                    help="Adam's learning rate (cpu: 7e-4; paper: 1e-4)."),
+    settings: list[str] | None = typer.Option(None, "--set", metavar="KEY=VALUE", rich_help_panel=_MODEL,
+                                              help="Any other setting (repeatable; `--set help`)."),
+    no_map: bool = typer.Option(False, "--no-map", rich_help_panel=_ABLATIONS, help="Mask the map out."),
+    no_neighbours: bool = typer.Option(False, "--no-neighbours", rich_help_panel=_ABLATIONS,
+                                       help="Mask the other agents out."),
 ) -> None:
-    """Train a model under a CPU (or wall) budget: Adam, validation every epoch, checkpoints.
+    """Train a model; validate each epoch; checkpoints, metrics.csv and config.json in OUT.
 
     Examples:
 
-      starnet fit --data staged --model starnet --out runs/starnet --cpu-budget 120
+      starnet fit --out runs/starnet --cpu-budget 120
 
-      starnet fit --data staged --model mlp --out runs/mlp --cpu-budget 10
+      starnet fit --model joint-starnet --init runs/starnet --out runs/joint --cpu-budget 60
 
-      starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint --cpu-budget 60
+      starnet fit --out runs/paper --recipe paper --device cuda
 
-      starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint-agent-loss --scene-wta 0
-
-      starnet fit --data staged --model joint-starnet --init runs/starnet --out runs/joint-frozen --frozen-epochs 8
-
-      starnet fit --data staged --out runs/paper --recipe paper --device cuda
-
-      starnet fit --data staged --out runs/starnet --resume
+      starnet fit --out runs/starnet --set map_chunks=32 --set star_edges=undirected
     """
-    chosen = _fit_recipe(recipe, model, size, threads, locals())
+    if settings and "help" in settings:
+        from model.config import RECIPES, lever_table
+
+        sys.stdout.write(lever_table(RECIPES) + "\n")
+        return
+    chosen = _fit_recipe(recipe, model, threads, locals())
     from model.train import fit as run
 
     report = run(data, out, model, chosen.model, chosen.train, device, resume, init, overwrite)
-    best = ", ".join(f"{k} {v:.4g}" for k, v in report.best_val.items() if k.startswith("val_"))
+    console.print(fit_summary(report, out, data))
+
+
+def fit_summary(report: object, out: Path, data: Path) -> str:
+    """fit's last lines: why it stopped, the best epoch's figures, where the run is and what next."""
+    best = ", ".join(f"{k[4:]} {v:.4g}" for k, v in report.best_val.items() if k.startswith("val_"))
     best = f"best epoch {report.best_epoch}: {best}" if best else "no val split: best.pt is the last epoch"
-    console.print(f"{report.epochs_run} epochs, {best}; {report.samples_per_s:.0f} samples/s -> {out}")
+    data_option = "" if Path(data) == Path("staged") else f" --data {data}"
+    return (f"{report.stop_reason}; {report.epochs_run} epochs at {report.samples_per_s:.0f} samples/s\n"
+            f"{best}\nrun: {out}\nnext: starnet evaluate {out}  |  starnet plot {out} SAMPLE_ID  |  "
+            f"starnet predict {out}{data_option}")
 
 
-#: `fit` options that set one ModelConfig / TrainConfig field (option parameter -> field);
-#: the ablation flags --no-map / --no-neighbours set use_map / use_neighbours to their negation.
-FIT_MODEL_OPTIONS = {name: name for name in ("decoder_state", "map_chunks", "neighbours", "track_encoder",
-                                             "joint_residual", "star_edges", "target_encoder", "context_residual",
-                                             "gru_hidden", "decoder_head")}
-FIT_TRAIN_OPTIONS = {name: name for name in ("epochs", "batch_size", "lr", "schedule", "seed", "max_val_samples",
-                                             "context_warmup", "context_warmup_epochs", "context_restart",
-                                             "neighbour_loss", "scene_wta", "frozen_epochs")}
-FIT_TRAIN_OPTIONS |= {"time_budget": "time_budget_min", "cpu_budget": "cpu_budget_min"}
+#: `fit` options that set one TrainConfig field (option parameter -> field); --no-map and
+#: --no-neighbours set ModelConfig's use_map / use_neighbours to their negation.
+FIT_TRAIN_OPTIONS = {"epochs": "epochs", "batch_size": "batch_size", "lr": "lr", "seed": "seed",
+                     "time_budget": "time_budget_min", "cpu_budget": "cpu_budget_min"}
 
 
-def _fit_recipe(recipe: str, model: str, size: str | None, threads: int | None, options: dict) -> Recipe:
+def _fit_recipe(recipe: str, model: str, threads: int | None, options: dict) -> Recipe:
     """The named recipe as it applies to ``model``, every given `fit` option (``options``: the
-    command's parameters; None: not given) replacing one setting; sets the recipe's threads
-    before torch loads."""
-    from model.config import RECIPES, apply_recipe
+    command's parameters; None: not given) and every ``--set`` replacing one setting; sets the
+    recipe's threads before torch loads."""
+    from model.config import RECIPES, apply_recipe, parse_levers
 
-    model_settings = {field: options[name] for name, field in FIT_MODEL_OPTIONS.items()}
+    size, model_settings, train_settings = parse_levers(options["settings"] or [])
     model_settings |= {"use_map": not options["no_map"], "use_neighbours": not options["no_neighbours"]}
-    train_settings = {field: options[name] for name, field in FIT_TRAIN_OPTIONS.items()}
+    train_settings |= {field: options[name] for name, field in FIT_TRAIN_OPTIONS.items()}
 
     if recipe not in RECIPES:
         raise InputError("--recipe", f"unknown recipe {recipe!r}: one of {', '.join(RECIPES)}")
@@ -782,12 +713,67 @@ def _os_error_line(err: OSError) -> str:
     return f"{where}: {err.strerror or err}"
 
 
+#: fit's options of the previous release that are ``--set`` keys now (flag pairs: key=true/false).
+OLD_FIT_OPTIONS = {"--map-chunks": "map_chunks", "--neighbours": "neighbours", "--star-edges": "star_edges",
+                   "--track-encoder": "track_encoder", "--gru-hidden": "gru_hidden", "--schedule": "schedule",
+                   "--size": "size", "--max-val-samples": "max_val_samples", "--context-warmup": "context_warmup",
+                   "--context-warmup-epochs": "context_warmup_epochs", "--scene-wta": "scene_wta"}
+OLD_FIT_FLAGS = {f"--{prefix}{name}": (name.replace("-", "_"), not prefix) for name in
+                 ("decoder-state", "context-restart", "context-residual", "joint-residual") for prefix in ("", "no-")}
+#: fit's options of levers measured and not adopted: their off value is accepted, with a note.
+REMOVED_FIT_OPTIONS = {"--neighbour-loss": "0", "--frozen-epochs": "0", "--decoder-head": "gru",
+                       "--target-encoder": "shared"}
+
+
+def old_fit_spellings(args: list[str]) -> list[str]:
+    """``starnet fit``'s arguments with the previous release's option spellings rewritten as
+    ``--set KEY=VALUE``, each with a one-line deprecation note; a removed lever's option is
+    dropped where it asks for the lever off, else refused in one line."""
+    if "fit" not in args or any(not a.startswith("-") for a in args[:args.index("fit")]):
+        return args
+    cut = args.index("fit") + 1
+    head, rest, out = args[:cut], args[cut:], []
+    while rest:
+        arg = rest.pop(0)
+        name, eq, inline = arg.partition("=")
+        if name in OLD_FIT_OPTIONS or name in REMOVED_FIT_OPTIONS:
+            value = inline if eq else (rest.pop(0) if rest else "")
+            if name in REMOVED_FIT_OPTIONS:
+                if _same_number(value, REMOVED_FIT_OPTIONS[name]):
+                    _note(f"{name} is gone (measured and not adopted); {name} {value} was its default: ignored")
+                    continue
+                raise InputError(name, "was measured and not adopted, and is gone (benchmarks/README.md, "
+                                 "'Tried and not kept')")
+            setting = f"{OLD_FIT_OPTIONS[name]}={value}"
+        elif arg in OLD_FIT_FLAGS:
+            key, on = OLD_FIT_FLAGS[arg]
+            setting = f"{key}={'true' if on else 'false'}"
+        else:
+            out.append(arg)
+            continue
+        _note(f"{name} is deprecated and goes in the next release: use --set {setting}")
+        out += ["--set", setting]
+    return head + out
+
+
+def _same_number(value: str, default: str) -> bool:
+    try:
+        return float(value) == float(default)
+    except ValueError:
+        return value == default
+
+
+def _note(text: str) -> None:
+    console.print(labelled("note:", "yellow", text))
+
+
 def main() -> None:
     """Console-script entry: one line per bad-input error, exit status 1; Ctrl-C: one line, 130."""
     import signal
 
     signal.signal(signal.SIGINT, _interrupt)
     try:
+        sys.argv[1:] = old_fit_spellings(sys.argv[1:])
         code = app(prog_name="starnet", standalone_mode=False)
     except _ClickException as exc:  # a bad option or argument: one line, click's exit status (2)
         ctx = getattr(exc, "ctx", None)

@@ -3,10 +3,22 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import Literal, get_args
+from dataclasses import dataclass, fields, replace
+from typing import Literal, get_args, get_origin, get_type_hints
 
 from pipeline.errors import InputError
+
+#: StarNet's star graph edges (``ModelConfig.star_edges``).
+StarEdges = Literal["directed", "undirected"]
+#: The track encoder of the other agents (``ModelConfig.track_encoder``).
+TrackEncoder = Literal["actornet", "mlp"]
+
+
+def _check_choice(name: str, value: object, choices: object) -> None:
+    """A category setting is one of its Literal's values (checked once, where configs are built)."""
+    allowed = get_args(choices)
+    if value not in allowed:
+        raise InputError(f"--set {name}", f"unknown value {value!r}: one of {', '.join(allowed)}")
 
 
 @dataclass(frozen=True)
@@ -20,10 +32,6 @@ class ModelConfig:
     decoder_widths: tuple[int, int] = (512, 256)
     gru_hidden: int = 512
     gru_layers: int = 2
-    #: The decoder's head: "gru" (the paper: a GRU iterated once per mode) or "linear" (not in
-    #: the paper: one linear layer from the decoder MLP's features to every mode's action track
-    #: and score at once). Both feed the kinematic layer, so both stay kinematically feasible.
-    decoder_head: str = "gru"
     modes: int = 3  # m
     future: int = 30
     max_accel: float = 8.0  # m/s^2, bound of predicted accelerations
@@ -31,9 +39,9 @@ class ModelConfig:
     use_map: bool = True  # ablations: False masks the polylines out
     use_neighbours: bool = True  # False masks the other agents out
     joint_mask: bool = True  # joint-StarNet: False is the no-mask ablation
-    #: Star graph edges: "undirected" (DESIGN 8: centre <-> vectors) or "directed" (the paper:
-    #: vectors -> centre only).
-    star_edges: str = "undirected"
+    #: Star graph edges: "directed" (the paper: vectors -> centre only) or "undirected" (centre
+    #: <-> vectors, the other reading of docs/design.md §8; it measured 2-2.5 % worse).
+    star_edges: StarEdges = "directed"
     #: Not in the paper (off: the paper's form; on in the cpu recipe, where it measured better
     #: warm-started, benchmarks/README.md): joint-StarNet adds the Joint MHA's output to z^k_k,
     #: with the output projection zero-initialised, so a Joint MHA warm-started on a trained
@@ -56,22 +64,20 @@ class ModelConfig:
     history: int = 25
     #: "actornet" (the paper's 1D CNN) or "mlp" (not in the paper: one hidden layer of twice the
     #: widest track channel over the flattened track; a fraction of the CPU per track).
-    track_encoder: str = "actornet"
-    #: "shared" (the paper: the target's track through the same track encoder as every other
-    #: agent, its actions through their own) or "mlp" (not in the paper: the target's track and
-    #: actions together through the map-less ``mlp`` baseline's body, ``mlp_widths`` wide; one
-    #: per sample, so a wide encoder costs little, while the other agents keep the small one).
-    target_encoder: str = "shared"
+    track_encoder: TrackEncoder = "actornet"
     #: Not in the paper (off: the paper's form): the decoder reads the target's own embedding plus
     #: the map-dependent MHA's reading of the rest (its other tokens only; 0 where there is none,
     #: and everywhere at initialisation), so the context adds to what the target's past says
     #: instead of replacing it, and a context warm-up step skips the map and the MHA altogether.
     context_residual: bool = False
 
+    def __post_init__(self) -> None:
+        _check_choice("star_edges", self.star_edges, StarEdges)
+        _check_choice("track_encoder", self.track_encoder, TrackEncoder)
+
 
 #: The learning-rate rules of ``TrainConfig.schedule``.
 Schedule = Literal["plateau", "cosine"]
-SCHEDULES: tuple[str, ...] = get_args(Schedule)
 
 
 @dataclass(frozen=True)
@@ -104,30 +110,20 @@ class TrainConfig:
     #: the context uses (untrained when the warm-up ends) run the cosine afresh from ``lr`` over
     #: the rest of the run, while the rest keep the run's schedule.
     context_restart: bool = False
-    #: Not in the paper: StarNet also decodes the other targets in each sample's context (its joint
-    #: co-candidates, so the data needs `sample --joint`) and adds their loss with this weight
-    #: (model/neighbour_loss.py; 0: the target alone).
-    neighbour_loss: float = 0.0
     #: Not in the paper: joint models learn this share of their loss with one mode per scene (the
     #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
     #: each agent's own best (model/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
     scene_wta: float = 0.0
-    #: Not in the paper: a joint model ``--init`` from a StarNet first trains only its Joint MHA
-    #: and decoder for this many epochs, on local features computed once (model/frozen.py), then
-    #: the whole model (0: end to end from the first step).
-    frozen_epochs: int = 0
 
     def __post_init__(self) -> None:
-        if self.schedule not in SCHEDULES:
-            raise InputError("--schedule", f"unknown schedule {self.schedule!r}: {' or '.join(SCHEDULES)}")
+        _check_choice("schedule", self.schedule, Schedule)
+        if not 0 <= self.context_warmup < 1:
+            raise InputError("--set context_warmup", f"must be at least 0 and below 1, not {self.context_warmup}")
         if self.context_warmup_epochs < 0:
-            raise InputError("--context-warmup-epochs", f"must be 0 (no cap) or more, not {self.context_warmup_epochs}")
-        if self.neighbour_loss < 0:
-            raise InputError("--neighbour-loss", f"must be 0 (off) or more, not {self.neighbour_loss}")
-        if self.frozen_epochs < 0:
-            raise InputError("--frozen-epochs", f"must be 0 (off) or more, not {self.frozen_epochs}")
+            raise InputError("--set context_warmup_epochs",
+                             f"must be 0 (no cap) or more, not {self.context_warmup_epochs}")
         if not 0 <= self.scene_wta <= 1:
-            raise InputError("--scene-wta", f"must be between 0 (the paper's loss) and 1, not {self.scene_wta}")
+            raise InputError("--set scene_wta", f"must be between 0 (the paper's loss) and 1, not {self.scene_wta}")
 
     def warming_up(self, progress: float, epochs_done: float) -> bool:
         """Whether a step at ``progress`` (0..1 of the run) after ``epochs_done`` epochs (fractional)
@@ -196,3 +192,130 @@ def apply_recipe(recipe: Recipe, size: str | None = None, threads: int | None = 
         # A budget given and no --epochs: the budget alone ends the run (and the cosine anneals over it).
         tc = replace(tc, epochs=BUDGET_EPOCHS)
     return replace(recipe, model=mc, train=tc, threads=recipe.threads if threads is None else threads)
+
+
+#: Settings of levers measured and not adopted, whose code is gone (benchmarks/README.md, "Tried
+#: and not kept"): a run's config.json that holds one at its off value still loads.
+RETIRED_SETTINGS: dict[str, object] = {"decoder_head": "gru", "target_encoder": "shared", "neighbour_loss": 0.0,
+                                       "frozen_epochs": 0}
+
+
+@dataclass(frozen=True)
+class Lever:
+    """One setting ``starnet fit --set KEY=VALUE`` changes: a field of ModelConfig or TrainConfig."""
+
+    key: str
+    help: str
+
+
+#: What ``--set`` reaches (``--set help`` lists it with each recipe's value). The settings with an
+#: option of their own (--epochs, --lr, --no-map, ...) and those the data fixes (history, future)
+#: are not here.
+LEVERS = (
+    Lever("size", "model widths: paper or fast (half widths, one GRU layer)"),
+    Lever("schedule", "plateau (the paper's x0.2 after two epochs without gain) or cosine"),
+    Lever("max_val_samples", "validate each epoch on a fixed random subset of this size (0: all)"),
+    Lever("map_chunks", "StarNet reads the nearest N map chunks (0: all)"),
+    Lever("neighbours", "StarNet reads the nearest N other agents (0: all; candidates are kept)"),
+    Lever("star_edges", "directed (vectors -> centre, the paper's) or undirected"),
+    Lever("track_encoder", "the agents' track encoder: actornet (the paper's) or mlp"),
+    Lever("decoder_state", "the decoder also reads the target's speed and length"),
+    Lever("context_residual", "the decoder reads the target's embedding plus the context's reading"),
+    Lever("joint_residual", "joint-StarNet adds the Joint MHA's output to z^k_k (identity at start)"),
+    Lever("gru_hidden", "width of the decoder's GRU"),
+    Lever("gru_layers", "layers of the decoder's GRU"),
+    Lever("modes", "predicted modes m"),
+    Lever("context_warmup", "share of the run trained on the target's own past alone (StarNet)"),
+    Lever("context_warmup_epochs", "end that warm-up after this many epochs at most (0: no cap)"),
+    Lever("context_restart", "after the warm-up, the context's parameters restart the cosine"),
+    Lever("scene_wta", "joint models: share of the loss with one mode per scene"),
+    Lever("beta", "weight of the mode classification loss"),
+    Lever("lr_factor", "plateau schedule: the lr's factor after `patience` epochs without gain"),
+    Lever("patience", "plateau schedule: epochs without gain before the lr drops"),
+)
+
+
+def parse_levers(pairs: list[str]) -> tuple[str | None, dict[str, object], dict[str, object]]:
+    """``--set KEY=VALUE`` pairs -> (size, ModelConfig settings, TrainConfig settings), every value
+    parsed as its field's type; an unknown key or a value of the wrong type is one line."""
+    known = {lever.key for lever in LEVERS}
+    model_types, train_types = get_type_hints(ModelConfig), get_type_hints(TrainConfig)
+    size, model, train = None, {}, {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise InputError("--set", f"{pair!r} is not KEY=VALUE (`--set help` lists the keys)")
+        if key not in known:
+            hint = f"; {key!r} was measured and not adopted (benchmarks/README.md)" if key in RETIRED_SETTINGS else ""
+            raise InputError("--set", f"unknown key {key!r} (`--set help` lists the keys){hint}")
+        if key == "size":
+            if text not in SIZES:
+                raise InputError("--set size", f"unknown size {text!r}: one of {', '.join(SIZES)}")
+            size = text
+        elif key in model_types:
+            model[key] = _parse_value(key, text, model_types[key])
+        else:
+            train[key] = _parse_value(key, text, train_types[key])
+    if not 0 < train.get("lr_factor", 0.5) <= 1:
+        raise InputError("--set lr_factor", f"must be above 0 and at most 1, not {train['lr_factor']}")
+    return size, model, train
+
+
+_TRUE, _FALSE = ("true", "on", "yes", "1"), ("false", "off", "no", "0")
+
+
+def _parse_value(key: str, text: str, kind: object) -> object:
+    """``text`` as a value of the field type ``kind`` (bool, int, float, a Literal, a tuple of ints)."""
+    where = f"--set {key}"
+    text = text.strip()
+    if kind is bool:
+        if text.lower() not in _TRUE + _FALSE:
+            raise InputError(where, f"{text!r} is not true or false")
+        return text.lower() in _TRUE
+    if get_origin(kind) is Literal:
+        _check_choice(key, text, kind)
+        return text
+    try:
+        if kind is int:
+            return _at_least_zero(where, int(text))
+        if kind is float:
+            value = float(text)
+            if not math.isfinite(value):
+                raise ValueError
+            return _at_least_zero(where, value)
+        if get_origin(kind) is tuple:
+            return tuple(_at_least_zero(where, int(part)) for part in text.split(","))
+    except ValueError:
+        raise InputError(where, f"{text!r} is not a finite {getattr(kind, '__name__', kind)}") from None
+    raise InputError(where, f"cannot be set from the command line ({kind})")
+
+
+#: Settings that count something there must be at least one of.
+_AT_LEAST_ONE = ("gru_hidden", "gru_layers", "modes", "patience", "d_track", "d_action", "heads", "gat_layers",
+                 "track_widths", "decoder_widths", "mlp_widths")
+
+
+def _at_least_zero(where: str, value: float) -> float:
+    least = 1 if where.removeprefix("--set ") in _AT_LEAST_ONE else 0
+    if value < least:
+        raise InputError(where, f"must be {least} or more, not {value}")
+    return value
+
+
+def lever_table(recipes: dict[str, Recipe]) -> str:
+    """``starnet fit --set help``: each key, its type and its value in every recipe."""
+    rows = [("key", *recipes, "what it sets")]
+    for lever in LEVERS:
+        values = []
+        for recipe in recipes.values():
+            if lever.key == "size":
+                values.append(next((n for n, c in SIZES.items() if c.d_track == recipe.model.d_track), "?"))
+                continue
+            config = recipe.model if lever.key in {f.name for f in fields(ModelConfig)} else recipe.train
+            value = getattr(config, lever.key)
+            values.append(str(value).lower() if isinstance(value, bool) else str(value))
+        rows.append((lever.key, *values, lever.help))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]
+    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=False)) + "  " + row[-1]
+                     for row in rows)

@@ -85,60 +85,11 @@ class StoreDataset(Dataset):
         }
 
 
-class NeighbourTargets(StoreDataset):
-    """Samples as :class:`StoreDataset` gives them, plus the futures of the other agents in each
-    sample's context that are targets themselves (``TrainConfig.neighbour_loss``).
-
-    Those agents are the sample's joint co-candidates (the store's joint index maps each target
-    to its scene, the scene to its candidates' own rows and to their slots in the target's
-    context): a co-candidate whose slot lies inside the single-agent context, within the first
-    ``max_slot`` rows a model reads (0: all), adds its own row, slot, past actions, scalars and
-    future (in its own frame) to the batch: ``nb_row`` (-1: padding), ``nb_slot``, ``nb_mask``
-    (B, M), ``nb_actions`` (B, M, H-1, 2), ``nb_scalars`` (B, M, S), ``nb_future`` (B, M, F, 2).
-    Inputs stay what a single-agent model reads (the context at t0); the candidates' selection,
-    which saw the future, only decides which of those agents' outputs are scored.
-    """
-
-    def __init__(self, path: Path, max_slot: int = 0) -> None:
-        super().__init__(path)
-        rows, context = open_joint(path)
-        self.cand_rows, self.cand_slots = rows[:, 1:], context[:, 0, 1:]
-        self.scene_of = np.empty(len(rows), dtype=np.int64)
-        self.scene_of[rows[:, 0]] = np.arange(len(rows))  # every target is the ego of one scene
-        self.max_slot = max_slot
-
-    def __getitems__(self, indices: list[int]) -> Batch:
-        batch = super().__getitems__(indices)
-        idx = np.asarray(indices, dtype=np.int64)
-        scene = self.scene_of[idx]
-        rows, slots = self.cand_rows[scene].astype(np.int64), self.cand_slots[scene].astype(np.int64)
-        usable = (rows >= 0) & (slots < self.arrays["context_rows"][idx, None])
-        if self.max_slot:
-            usable &= slots <= self.max_slot
-        order = np.argsort(~usable, axis=1, kind="stable")  # usable ones first, in candidate order
-        m = max(int(usable.sum(axis=1).max()), 1)
-        rows, slots, usable = (np.take_along_axis(a, order, axis=1)[:, :m] for a in (rows, slots, usable))
-        take = np.where(usable, rows, idx[:, None])  # padding: the sample's own row, masked out
-        flat = take.ravel()
-        scale = store_scale("future")
-        return batch | {
-            "nb_row": torch.from_numpy(np.where(usable, rows, -1)),  # the neighbour's own sample row
-            "nb_slot": torch.from_numpy(np.where(usable, slots, 0)),
-            "nb_mask": torch.from_numpy(usable),
-            "nb_actions": torch.from_numpy(self.arrays["actions"][flat].astype(np.float32).reshape(*take.shape, -1, 2)),
-            "nb_scalars": torch.from_numpy(np.asarray(self.arrays["scalars"][flat]).reshape(*take.shape, -1)),
-            "nb_future": torch.from_numpy(self.arrays["future"][flat].astype(np.float32).reshape(*take.shape, -1, 2)
-                                          * scale),
-        }
-
-
 def without_context(batch: Batch) -> Batch:
     """The batch cut to the target's own past: its track alone and one empty map chunk, so a
     model costs a fraction of a step (``TrainConfig.context_warmup``). Models are invariant to
-    padding, so this equals masking every other agent and map vector out. The neighbours'
-    targets (:class:`NeighbourTargets`) go too: with no neighbour left, nothing decodes them."""
+    padding, so this equals masking every other agent and map vector out."""
     map_mask = batch["map_mask"][:, :1]
-    batch = {k: v for k, v in batch.items() if not k.startswith("nb_")}
     return batch | {"tracks": batch["tracks"][:, :1], "agent_mask": batch["agent_mask"][:, :1],
                     "map": batch["map"][:, :1], "map_mask": torch.zeros_like(map_mask)}
 

@@ -1,7 +1,6 @@
 """Multi-modal action decoder: concat(z, w) -> Linear 512 (BN, tanh) -> Linear 256 (BN, tanh)
 -> a 2-layer GRU iterated once per mode, each step giving one mode's action track and score.
-With ``ModelConfig.decoder_state`` the concat also holds the target's v0 and length; with
-``decoder_head="linear"`` one linear layer gives every mode's actions and score at once."""
+With ``ModelConfig.decoder_state`` the concat also holds the target's v0 and length."""
 
 from __future__ import annotations
 
@@ -10,11 +9,9 @@ from torch import nn
 
 from model.config import ModelConfig
 from model.kinematics import bound_actions, rollout
-from pipeline.errors import InputError
 from pipeline.tensor_store import SCALAR_INDEX
 
 V0, LENGTH = SCALAR_INDEX["v0"], SCALAR_INDEX["length"]
-DECODER_HEADS = ("gru", "linear")
 #: v0 (m/s) and length (m) -> O(1) decoder inputs.
 STATE_SCALE = (0.1, 0.2)
 
@@ -22,19 +19,14 @@ STATE_SCALE = (0.1, 0.2)
 class ActionDecoder(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
-        if cfg.decoder_head not in DECODER_HEADS:
-            raise InputError("--decoder-head", f"unknown decoder head {cfg.decoder_head!r}: gru or linear")
         self.cfg = cfg
         w1, w2 = cfg.decoder_widths
         self.mlp = nn.Sequential(
             nn.Linear(cfg.d_track + cfg.d_action + 2 * cfg.decoder_state, w1), nn.BatchNorm1d(w1), nn.Tanh(),
             nn.Linear(w1, w2), nn.BatchNorm1d(w2), nn.Tanh(),
         )
-        if cfg.decoder_head == "gru":
-            self.gru = nn.GRU(w2, cfg.gru_hidden, num_layers=cfg.gru_layers, batch_first=True)
-            self.head = nn.Linear(cfg.gru_hidden, cfg.future * 2 + 1)
-        else:  # the GRU's three small sequential steps are most of a target-only step's CPU
-            self.head = nn.Linear(w2, cfg.modes * (cfg.future * 2 + 1))
+        self.gru = nn.GRU(w2, cfg.gru_hidden, num_layers=cfg.gru_layers, batch_first=True)
+        self.head = nn.Linear(cfg.gru_hidden, cfg.future * 2 + 1)
 
     def forward(self, z: torch.Tensor, w: torch.Tensor, scalars: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -43,11 +35,8 @@ class ActionDecoder(nn.Module):
         if self.cfg.decoder_state:
             parts.append(scalars[:, [V0, LENGTH]] * scalars.new_tensor(STATE_SCALE))
         feat = self.mlp(torch.cat(parts, dim=-1))
-        if self.cfg.decoder_head == "gru":
-            out, _ = self.gru(feat[:, None, :].expand(-1, self.cfg.modes, -1).contiguous())
-            raw = self.head(out)  # (B, m, 2F + 1)
-        else:
-            raw = self.head(feat).reshape(len(feat), self.cfg.modes, -1)
+        out, _ = self.gru(feat[:, None, :].expand(-1, self.cfg.modes, -1).contiguous())
+        raw = self.head(out)  # (B, m, 2F + 1)
         actions = raw[..., :-1].reshape(*raw.shape[:2], self.cfg.future, 2)
         return bound_actions(actions, self.cfg.max_accel, self.cfg.max_steer), raw[..., -1]
 

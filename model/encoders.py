@@ -10,7 +10,6 @@ from torch import nn
 from torch.nn import functional as F
 
 from model.config import ModelConfig
-from pipeline.errors import InputError
 
 
 class Res1d(nn.Module):
@@ -68,8 +67,7 @@ class FlatTrackEncoder(nn.Module):
 class PastEncoder(nn.Module):
     """The target's own past -> (z (B, d_z), w (B, d_w)): one MLP over its flattened track
     features (B, 5, H) and past actions (B, H - 1, 2) together, two hidden layers of
-    ``ModelConfig.mlp_widths`` with LayerNorm. The map-less ``mlp`` baseline's body, and StarNet's
-    target encoder with ``ModelConfig.target_encoder = "mlp"``."""
+    ``ModelConfig.mlp_widths`` with LayerNorm: the map-less ``mlp`` baseline's body."""
 
     def __init__(self, cfg: ModelConfig, d_z: int, d_w: int) -> None:
         super().__init__()
@@ -89,6 +87,4 @@ def track_encoder(cfg: ModelConfig, c_in: int, steps: int, d_out: int) -> nn.Mod
     """The track encoder ``cfg.track_encoder`` names, for ``c_in`` channels over ``steps`` steps."""
     if cfg.track_encoder == "mlp":
         return FlatTrackEncoder(c_in, steps, d_out, cfg.track_widths[-1] * 2)
-    if cfg.track_encoder != "actornet":
-        raise InputError("--track-encoder", f"unknown track encoder {cfg.track_encoder!r}: actornet or mlp")
     return TrackEncoder(c_in, d_out, cfg.track_widths)

@@ -59,12 +59,6 @@ class JointStarNet(StarNet):
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         z, w = self.encode(batch, batch["context"].clamp(min=0))  # (R, K', D): z^k_j of row r's frame k
-        return self.from_features(z, w, batch)
-
-    def from_features(self, z: torch.Tensor, w: torch.Tensor, batch: dict[str, torch.Tensor]
-                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The Joint MHA and the decoder over the rows' local features z (R, K', D) and action
-        embeddings w (R, d_action): what the frozen stage trains alone (model/frozen.py)."""
         return self.decode(self.mix(z, batch), w, batch)
 
     def mix(self, z: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:

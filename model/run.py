@@ -12,7 +12,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from model.config import ModelConfig, TrainConfig
+from model.config import RETIRED_SETTINGS, ModelConfig, TrainConfig
 from model.finite import check_weights
 from model.registry import build_model
 from pipeline.errors import InputError
@@ -59,6 +59,12 @@ def _settings(cls: type, values: object, what: str, source: Path) -> object:
     the entry lacks (a run of an older starnet) at their defaults, unknown ones refused."""
     if not isinstance(values, dict):
         raise InputError(source, f"not a 'starnet fit' config (no {what})")
+    for key, off in RETIRED_SETTINGS.items():
+        if key in values and values[key] == off:  # a lever whose code is gone, left off: nothing to build
+            values = {k: v for k, v in values.items() if k != key}
+        elif key in values:
+            raise InputError(source, f"trained with {key}={values[key]!r}, a lever this starnet no longer has "
+                             "(measured and not adopted, benchmarks/README.md); train it again")
     unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)})
     if unknown:
         kind = what.split("_")[0]

@@ -8,9 +8,8 @@ from torch import nn
 
 from model.config import ModelConfig
 from model.decoder import ActionDecoder
-from model.encoders import PastEncoder, track_encoder
+from model.encoders import track_encoder
 from model.stargraph import StarGraph
-from pipeline.errors import InputError
 
 #: Metres -> network units for absolute coordinates (tracks reach ~40 m, map vectors 50 m):
 #: keeps first-layer pre-activations O(1) next to the 0/1 flags and one-hot types.
@@ -55,15 +54,8 @@ class StarNet(nn.Module):
     def __init__(self, cfg: ModelConfig, vector_dim: int = 6) -> None:
         super().__init__()
         self.cfg = cfg
-        if cfg.star_edges not in ("undirected", "directed"):
-            raise InputError("--star-edges", f"unknown star graph edges {cfg.star_edges!r}: undirected or directed")
-        if cfg.target_encoder not in ("shared", "mlp"):
-            raise InputError("--target-encoder", f"unknown target encoder {cfg.target_encoder!r}: shared or mlp")
         self.tracks = track_encoder(cfg, 5, cfg.history, cfg.d_track)
-        if cfg.target_encoder == "mlp":
-            self.target = PastEncoder(cfg, cfg.d_track, cfg.d_action)
-        else:
-            self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
+        self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
         self.star = StarGraph(vector_dim, cfg.d_track, cfg.heads, cfg.gat_layers, cfg.star_edges == "directed")
         self.mha = nn.MultiheadAttention(cfg.d_track, cfg.heads, batch_first=True)
         if cfg.context_residual:
@@ -133,18 +125,8 @@ class StarNet(nn.Module):
         b, n = agents.shape
         if self.dense:
             z = self.tracks(track_features(tracks.flatten(0, 1))).view(b, n, -1) * agents[..., None]
-            if self.cfg.target_encoder == "mlp":
-                z0, w = self.target(track_features(tracks[:, 0]), actions)
-                return torch.cat([z0[:, None], z[:, 1:]], dim=1), w
             return z, self.actions(actions.transpose(1, 2))
         z = tracks.new_zeros(b, n, self.cfg.d_track)
-        if self.cfg.target_encoder == "mlp":
-            z0, w = self.target(track_features(tracks[:, 0]), actions)
-            others = agents.clone()
-            others[:, 0] = False
-            z[others] = self.tracks(track_features(tracks[others])).to(z.dtype)
-            z[:, 0] = z0
-            return z, w
         z[agents] = self.tracks(track_features(tracks[agents])).to(z.dtype)
         return z, self.actions(actions.transpose(1, 2))
 

@@ -21,14 +21,12 @@ import torch
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 
-from model.config import ModelConfig, TrainConfig
+from model.config import BUDGET_EPOCHS, ModelConfig, TrainConfig
 from model.curve import draw_training_curve
-from model.data import JointStoreDataset, NeighbourTargets, TargetOnlyDataset, identity_collate, without_context
+from model.data import JointStoreDataset, TargetOnlyDataset, identity_collate, without_context
 from model.distributed import World, any_rank, barrier, epoch_batches, join, leave
 from model.finite import NonFiniteTraining, check_step, check_weights, stopped
-from model.frozen import FrozenJoint, FrozenScenes
 from model.losses import joint_wta_loss, wta_loss
-from model.neighbour_loss import WithNeighbours
 from model.predict import open_split, validate
 from model.registry import JOINT, build_model
 from model.run import RunConfig, check_run_folder, load_checkpoint, load_weights, save_checkpoint, warm_start
@@ -48,6 +46,7 @@ class FitReport:
     best_val: dict[str, float]
     samples_per_s: float
     stopped_by_budget: bool
+    stop_reason: str = ""  # why training stopped, as a user reads it
 
 
 def refresh_batchnorm(model: torch.nn.Module, ds: Dataset, batch_size: int, batches: int = 100, seed: int = 0
@@ -197,14 +196,8 @@ class _Run:
     done_steps: int = 0
     seen: int = 0
     context_start: float | None = None  # the run's progress (0..1) at its first step with context
-    frozen: FrozenScenes | None = None  # while the frozen stage lasts (TrainConfig.frozen_epochs)
     first_epoch: int = 0  # this process's first epoch (0: a fresh run)
     record: RunConfig | None = None  # config.json, written with the checkpoints
-
-    def epoch_data(self) -> tuple[Dataset, torch.nn.Module]:
-        """What an epoch trains on, and the module that reads it: the frozen stage's cached
-        features through the Joint MHA and decoder, or the store through the whole model."""
-        return (self.frozen, FrozenJoint(self.model)) if self.frozen is not None else (self.train_ds, self.net)
 
 
 def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfig) -> None:
@@ -214,38 +207,6 @@ def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfi
         raise InputError("--context-warmup", "joint models need their context (candidates) from the first step")
     if train_cfg.scene_wta > 0 and model_name not in JOINT:
         raise InputError("--scene-wta", f"only joint models predict scenes, not {model_name}")
-    if train_cfg.frozen_epochs and model_name not in JOINT:
-        raise InputError("--frozen-epochs", f"only joint models have a Joint MHA to train alone, not {model_name}")
-
-
-def _check_frozen(train_cfg: TrainConfig, world: World, warm: bool) -> None:
-    """``TrainConfig.frozen_epochs``'s needs; ``warm``: the run starts from --init (or resumes one)."""
-    if not train_cfg.frozen_epochs:
-        return
-    if not warm:
-        raise InputError("--frozen-epochs", "needs --init: the local features of a trained StarNet run")
-    if world.distributed:
-        raise InputError("--frozen-epochs", "runs in one process (its features are not split across ranks)")
-
-
-def _enter_stage(run: _Run, epoch: int) -> None:
-    """Start the frozen stage (its features computed with the weights as they are) at its first
-    epoch, or a resumed run inside it; end it after ``TrainConfig.frozen_epochs``."""
-    if epoch >= run.cfg.frozen_epochs:
-        run.frozen = None
-    elif run.frozen is None:
-        run.frozen = FrozenScenes(run.train_ds, run.model, run.device, show_progress=run.world.main)
-
-
-def _check_neighbour_loss(model_name: str, model_cfg: ModelConfig) -> None:
-    """``TrainConfig.neighbour_loss``'s needs (model/neighbour_loss.py), before any data loads."""
-    if model_name != "starnet":
-        raise InputError("--neighbour-loss", f"only the single-agent starnet decodes its neighbours, not {model_name}")
-    if not model_cfg.use_neighbours:
-        raise InputError("--neighbour-loss", "needs the neighbours (drop --no-neighbours)")
-    if model_cfg.target_encoder != "shared":
-        raise InputError("--neighbour-loss", "needs --target-encoder shared (the neighbours' past "
-                                             "actions go through the shared action encoder)")
 
 
 def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, int, _Clock]:
@@ -315,7 +276,7 @@ def _set_learning_rates(run: _Run, progress: float) -> None:
 def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, float], bool]:
     """One epoch (or until the budget ends): (steps, summed losses, stopped by the budget)."""
     cfg = run.cfg
-    train_ds, net = run.epoch_data()
+    train_ds, net = run.train_ds, run.net
     sampler = epoch_batches(train_ds, cfg.batch_size, cfg.seed, epoch, run.world)
     loader = DataLoader(train_ds, batch_sampler=sampler, collate_fn=identity_collate)
     run.model.train()
@@ -323,8 +284,8 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
     steps = 0
     t_epoch = time.perf_counter()
     with progress_bar(disable=not run.world.main) as bar:
-        stage = " (frozen stage)" if run.frozen is not None else ""
-        task = bar.add_task(f"epoch {epoch + 1}/{cfg.epochs}{stage}", total=len(sampler), rate="")
+        of = "" if cfg.epochs >= BUDGET_EPOCHS else f"/{cfg.epochs}"
+        task = bar.add_task(f"epoch {epoch + 1}{of}", total=len(sampler), rate="")
         for batch in loader:
             batch = {k: v.to(run.device) for k, v in batch.items()}
             progress = max(run.done_steps / run.total_steps, clock.used())
@@ -352,10 +313,8 @@ def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, f
 
 def _batch_loss(run: _Run, net: torch.nn.Module, batch: dict[str, torch.Tensor]
                 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """The training loss of a batch through ``net``: the target's, plus its neighbours' with
-    ``neighbour_loss`` (then ``net`` is the objective module, model/neighbour_loss.py)."""
-    if run.cfg.neighbour_loss:
-        return net(batch)
+    """The training loss of a batch through ``net``: each target's best mode, or with
+    ``scene_wta`` partly the scene's."""
     pred, logits, _ = net(batch)
     if run.cfg.scene_wta:
         return joint_wta_loss(pred, logits, batch["future"], batch["scene"], run.cfg.beta, run.cfg.scene_wta)
@@ -371,7 +330,16 @@ def _log_epoch(out: Path, row: dict, board, fresh: bool = False) -> None:
             if k != "epoch":
                 board.add_scalar(k, v, row["epoch"])
         board.flush()
-    console.print("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+    console.print(epoch_line(row))
+
+
+def epoch_line(row: dict) -> str:
+    """One epoch as one console line of at most 100 columns (metrics.csv keeps every column)."""
+    parts = [f"epoch {row['epoch']:>3}", f"loss {row['train_loss']:.4f}"]
+    if "val_minFDE" in row:
+        parts.append(f"val minADE {row['val_minADE']:.3f} minFDE {row['val_minFDE']:.3f} MR {row['val_MR']:.3f}")
+    parts += [f"lr {row['lr']:.1e}", f"{row['cpu_s']:.0f} CPU-s"]
+    return "  ".join(parts)
 
 
 @dataclass
@@ -385,11 +353,7 @@ class _Best:
 def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: TrainConfig, device: str,
            world: World) -> tuple[_Run, Dataset | None]:
     """The model, its optimiser and schedule, and the train and val datasets (val: None without one)."""
-    if train_cfg.neighbour_loss:
-        _check_neighbour_loss(model_name, model_cfg)
-        train_ds = NeighbourTargets(store_dir(data, "train"), max_slot=model_cfg.neighbours)
-    else:
-        train_ds = open_split(model_name, store_dir(data, "train"))
+    train_ds = open_split(model_name, store_dir(data, "train"))
     val_path = store_dir(data, "val")
     val_ds = open_split(model_name, val_path) if (val_path / "meta.json").is_file() else None
     _check(train_ds, data, model_name, train_cfg)
@@ -397,10 +361,9 @@ def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: Train
     model_cfg = dataclasses.replace(model_cfg, history=int(store_meta(train_ds)["config"]["history"]))
     torch.manual_seed(train_cfg.seed)  # the same initial weights on every rank
     model = build_model(model_name, model_cfg).to(device)
-    trained = WithNeighbours(model, train_cfg.neighbour_loss, train_cfg.beta) if train_cfg.neighbour_loss else model
     # --no-map leaves the star graph unused, which DDP must be told about.
-    net = DistributedDataParallel(trained, find_unused_parameters=not model_cfg.use_map) if world.distributed \
-        else trained
+    net = DistributedDataParallel(model, find_unused_parameters=not model_cfg.use_map) if world.distributed \
+        else model
     opt = make_optimizer(model, train_cfg.lr, train_cfg.context_restart and train_cfg.context_warmup > 0)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=train_cfg.lr_factor,
                                                        patience=train_cfg.patience - 1, threshold=1e-3)
@@ -460,15 +423,12 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
 
 def _end_of_epoch_sets(run: _Run, val_ds: Dataset | None) -> tuple[torch.nn.Module, Dataset, Dataset | None]:
     """The module whose BatchNorm is refreshed, on which train dataset, and the val dataset, at an
-    epoch's end. In the frozen stage its cached features give the decoder's BatchNorm the same
-    inputs as a whole forward.
+    epoch's end.
 
     While the context warm-up of a StarNet with ``context_residual`` lasts (no step with context
     yet), its context adds exactly 0, so target-only batches give the same statistics and the
     same predictions at a fraction of the cost (benchmarks/step_cost.py --epoch-end).
     """
-    if run.frozen is not None:
-        return FrozenJoint(run.model), run.frozen, val_ds
     warming = run.context_start is None and run.cfg.context_warmup > 0
     if not (warming and run.model_cfg.context_residual and isinstance(run.model, StarNet)):
         return run.model, run.train_ds, val_ds
@@ -479,7 +439,6 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
          resume: bool, world: World, init: Path | None) -> FitReport:
     """Build, start or resume, then one epoch after another until the epochs or the budget end."""
     run, val_ds = _build(data, model_name, model_cfg, train_cfg, device, world)
-    _check_frozen(train_cfg, world, init is not None or (resume and (out / "last.pt").is_file()))
     if val_ds is None and world.main:
         console.print(labelled("warning:", "yellow", f"{store_dir(data, 'val')}: no val split in this data (no "
                                "recording fell into it); training without validation, best.pt is the last epoch"))
@@ -497,7 +456,6 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
     spent_already = start_epoch > 0 and clock.used() >= 1.0
     train_time, by_budget, epoch = 0.0, spent_already, start_epoch - 1
     for epoch in range(start_epoch, start_epoch if spent_already else train_cfg.epochs):
-        _enter_stage(run, epoch)
         t_epoch = time.perf_counter()
         steps, sums, by_budget = _train_epoch(run, epoch, clock)
         train_time += time.perf_counter() - t_epoch
@@ -506,14 +464,13 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
                **{f"train_{k}": v / max(steps, 1) for k, v in sums.items()}}
         _end_epoch(run, out, epoch, row, val_ds, val_idx, best, clock, board)
         if by_budget:
-            if world.main:
-                console.print(clock.reached())
             break
+    reason = clock.reached() if by_budget else f"all {train_cfg.epochs} epochs done"
     if world.main and (out / "metrics.csv").is_file():
         draw_training_curve(out / "metrics.csv", out / "curve.png")
     barrier(world)  # rank 0's files are complete before any rank returns
     return FitReport(epoch + 1, best.epoch, _best_row(out / "metrics.csv", best.epoch),
-                     run.seen / max(train_time, 1e-9), by_budget)
+                     run.seen / max(train_time, 1e-9), by_budget, reason)
 
 
 def _tensorboard(out: Path):

@@ -3,6 +3,7 @@ one command inside another's folder, a simulate folder of other recordings, dead
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -197,9 +198,8 @@ def test_no_command_writes_inside_another_commands_folder(sim_data: Path, tmp_pa
 
 BAD_NUMBERS = [
     ("fit", "--batch-size", "0"), ("fit", "--batch-size", "-1"), ("fit", "--lr", "-1"), ("fit", "--lr", "nan"),
-    ("fit", "--gru-hidden", "0"), ("fit", "--neighbours", "-2"), ("fit", "--cpu-budget", "-1"),
-    ("fit", "--cpu-budget", "nan"), ("fit", "--time-budget", "-1"), ("fit", "--max-val-samples", "-5"),
-    ("fit", "--context-warmup", "2"), ("fit", "--threads", "-1"), ("fit", "--epochs", "0"), ("fit", "--epochs", "-1"),
+    ("fit", "--cpu-budget", "-1"), ("fit", "--cpu-budget", "nan"), ("fit", "--time-budget", "-1"),
+    ("fit", "--threads", "-1"), ("fit", "--epochs", "0"), ("fit", "--epochs", "-1"),
     ("prepare", "--workers", "-1"), ("sample", "--workers", "-1"), ("simulate", "--minutes", "nan"),
     ("simulate", "--minutes", "inf"), ("simulate", "--minutes", "0"), ("simulate", "--first-recording", "-1"),
     ("simulate", "--rate", "-5"), ("simulate", "--trucks", "2"), ("simulate", "--pedestrians", "-3"),
@@ -217,6 +217,33 @@ def test_bad_numbers_are_refused_where_they_are_parsed(tmp_path: Path, command: 
     out = _one_line(_cli(command, *needs, f"{option}={value}"), option, code=2)
     assert "Invalid value" in out and f"'starnet {command} --help'" in out
     assert not any(tmp_path.iterdir())  # refused before any work
+
+
+BAD_SETTINGS = [("gru_hidden=0", "--set gru_hidden"), ("neighbours=-2", "--set neighbours"),
+                ("max_val_samples=-5", "--set max_val_samples"), ("context_warmup=2", "--set context_warmup"),
+                ("lr_factor=nan", "--set lr_factor"), ("decoder_state=2", "--set decoder_state"),
+                ("star_edges=both", "--set star_edges: unknown value 'both': one of directed, undirected"),
+                ("map_chunks", "--set: 'map_chunks' is not KEY=VALUE"), ("epochs=3", "--set: unknown key 'epochs'"),
+                ("decoder_head=linear", "was measured and not adopted")]
+
+
+@pytest.mark.parametrize("setting, needle", BAD_SETTINGS, ids=[s for s, _ in BAD_SETTINGS])
+def test_bad_fit_settings_are_one_line_before_any_work(tmp_path: Path, setting: str, needle: str) -> None:
+    _one_line(_cli("fit", "--out", str(tmp_path / "run"), "--set", setting), needle)
+    assert not any(tmp_path.iterdir())
+
+
+def test_fit_takes_the_previous_releases_options_with_a_note(sim_data: Path, tmp_path: Path) -> None:
+    proc = _cli("fit", "--data", str(sim_data), "--out", str(tmp_path / "run"), "--epochs", "1", "--map-chunks", "4",
+                "--no-context-residual", "--frozen-epochs=0")
+    out = " ".join((proc.stdout + proc.stderr).split())
+    assert proc.returncode == 0, out
+    assert "note: --map-chunks is deprecated and goes in the next release: use --set map_chunks=4" in out
+    assert "use --set context_residual=false" in out and "--frozen-epochs is gone" in out
+    config = json.loads((tmp_path / "run" / "config.json").read_text())["model_config"]
+    assert (config["map_chunks"], config["context_residual"]) == (4, False)
+    _one_line(_cli("fit", "--out", str(tmp_path / "x"), "--neighbour-loss", "1"), "--neighbour-loss: was measured")
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_read_only_output_folder_is_one_line_for_every_command(sim_data: Path, tmp_path: Path) -> None:

@@ -41,7 +41,7 @@ def test_paper_recipe_is_the_paper_and_options_replace_single_settings() -> None
     assert not paper.model.decoder_state and paper.model.map_chunks == 0 and paper.model.neighbours == 0
     cpu = apply_recipe(RECIPES["cpu"])
     assert cpu.threads == 1 and cpu.train.schedule == "cosine" and cpu.model.d_track == SIZES["fast"].d_track
-    assert (cpu.model.star_edges, paper.model.star_edges) == ("directed", "undirected")  # DESIGN 8: undirected
+    assert (cpu.model.star_edges, paper.model.star_edges) == ("directed", "directed")  # the paper's graph
     assert (cpu.train.context_warmup, cpu.train.context_warmup_epochs) == (0.5, 20)  # capped for long budgets
     assert cpu.train.context_restart and not RECIPES["paper"].train.context_restart
     # --size replaces the sizes only: the recipe's switches stay; None options leave the recipe's value.
@@ -84,7 +84,7 @@ def test_cli_fit_recipe_errors_and_threads(sim_data: Path, tmp_path: Path) -> No
     run = tmp_path / "mlp"
     two = os.environ | {"OMP_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"}
     proc = subprocess.run([*cli, "--out", str(run), "--model", "mlp", "--epochs", "1", "--batch-size", "16",
-                           "--gru-hidden", "48", "--context-warmup-epochs", "3"],
+                           "--set", "gru_hidden=48", "--set", "context_warmup_epochs=3"],
                           capture_output=True, text=True, cwd=REPO, timeout=600, env=two)
     assert proc.returncode == 0, proc.stderr
     config = json.loads((run / "config.json").read_text())
@@ -98,7 +98,7 @@ def test_cli_fit_recipe_errors_and_threads(sim_data: Path, tmp_path: Path) -> No
     # joint-StarNet under the default recipe: the StarNet encoder and caps, no context warm-up.
     run = tmp_path / "joint"
     proc = subprocess.run([*cli, "--out", str(run), "--model", "joint-starnet", "--epochs", "1", "--batch-size", "8",
-                           "--max-val-samples", "40"], capture_output=True, text=True, cwd=REPO, timeout=600)
+                           "--set", "max_val_samples=40"], capture_output=True, text=True, cwd=REPO, timeout=600)
     assert proc.returncode == 0, proc.stderr
     config = json.loads((run / "config.json").read_text())
     assert config["train_config"]["context_warmup"] == 0.0 and config["model_config"]["track_encoder"] == "mlp"
@@ -127,12 +127,12 @@ def test_mlp_reads_the_targets_own_past_only(sim_data: Path, name: str) -> None:
     assert actions.shape[2] == (0 if name == "mlp-xy" else SMALL.future)
 
 
-@pytest.mark.parametrize("name, head", [("mlp", "gru"), ("mlp", "linear"), ("mlp-xy", "gru")])
-def test_mlp_learns_real_samples(sampled_interaction: Path, name: str, head: str) -> None:
+@pytest.mark.parametrize("name", ["mlp", "mlp-xy"])
+def test_mlp_learns_real_samples(sampled_interaction: Path, name: str) -> None:
     torch.manual_seed(0)
     ds = StoreDataset(sampled_interaction / "store" / "train")
     batch = ds.__getitems__(list(range(0, 64 * 997, 997)))
-    ade = fit_batch(build_model(name, replace(SMALL, decoder_head=head)), batch, 300)
+    ade = fit_batch(build_model(name, SMALL), batch, 300)
     assert ade < 0.5, ade  # constant velocity on these samples: over 1 m
 
 
@@ -357,11 +357,10 @@ def _trained_like(model: torch.nn.Module) -> torch.nn.Module:
     return model
 
 
-@pytest.mark.parametrize("target_encoder", ["shared", "mlp"])
-def test_context_residual_adds_context_and_nothing_without_it(sim_data: Path, target_encoder: str) -> None:
+def test_context_residual_adds_context_and_nothing_without_it(sim_data: Path) -> None:
     """--context-residual: the context's reading starts at exactly 0; a sample with no context gets
     exactly the warm-up (no-context) prediction inside a full batch; context changes the rest."""
-    cfg = replace(SMALL, context_residual=True, target_encoder=target_encoder)
+    cfg = replace(SMALL, context_residual=True)
     torch.manual_seed(0)
     fresh = StarNet(cfg).eval()
     batch = _batch(sim_data)
@@ -375,87 +374,5 @@ def test_context_residual_adds_context_and_nothing_without_it(sim_data: Path, ta
         full, alone = model(lonely)[0], model(without_context(lonely))[0]
         torch.testing.assert_close(full[0], alone[0])
         assert (full[1:] - alone[1:]).abs().amax(dim=(1, 2, 3)).min() > 1e-4  # every other sample reads context
-    if target_encoder == "mlp":
-        assert not hasattr(model, "actions") and sum(p.numel() for p in model.target.parameters()) > 0
-    with pytest.raises(InputError, match="target encoder"):
-        StarNet(replace(SMALL, target_encoder="lstm"))
-
-
-
-def test_neighbour_targets_are_the_in_context_agents_they_name(sim_data: Path) -> None:
-    """Each decoded neighbour is the agent of its slot: its t0 position in the target's frame,
-    mapped to the map frame, is its own sample's origin; its future, actions and scalars are its
-    own sample's; it lies inside the single-agent context and the model's cap."""
-    from model.data import NeighbourTargets
-    from pipeline.frames import to_global
-    from pipeline.tensor_store import open_joint
-
-    capped = NeighbourTargets(sim_data / "store" / "train", max_slot=2)
-    ds = NeighbourTargets(sim_data / "store" / "train")
-    idx = list(range(len(ds)))
-    batch, few = ds.__getitems__(idx), capped.__getitems__(idx)
-    mask, rows, slots = batch["nb_mask"].numpy(), batch["nb_row"].numpy(), batch["nb_slot"].numpy()
-    assert mask.sum() > len(idx) // 2  # the simulated traffic has co-targets in most contexts
-    assert 0 < few["nb_mask"].sum() < mask.sum() and few["nb_slot"][few["nb_mask"]].max() <= 2
-    context_rows = ds.arrays["context_rows"][idx].astype(int)
-    b, j = np.nonzero(mask)
-    assert (slots[b, j] >= 1).all() and (slots[b, j] < context_rows[b]).all()
-    assert (rows[~mask] == -1).all()
-    origin = np.asarray(ds.arrays["origin"])
-    at_t0 = batch["tracks"][b, slots[b, j], :2, -1].numpy()  # (R, 2), the target's frame
-    np.testing.assert_allclose(to_global(at_t0[:, None], origin[b, :2], origin[b, 2])[:, 0],
-                               origin[rows[b, j], :2], atol=0.02)
-    own = ds.__getitems__(rows[b, j].tolist())
-    for key, nb_key in (("future", "nb_future"), ("actions", "nb_actions"), ("scalars", "nb_scalars")):
-        torch.testing.assert_close(batch[nb_key][b, j], own[key])
-    # Every in-context co-candidate is decoded: the joint index's candidates inside the context.
-    joint_rows, context = open_joint(sim_data / "store" / "train")
-    scene = {int(r): s for s, r in enumerate(joint_rows[:, 0])}
-    expected = sum(int(((joint_rows[scene[i], 1:] >= 0) & (context[scene[i], 0, 1:] < context_rows[i])).sum())
-                   for i in idx)
-    assert mask.sum() == expected
-
-
-def test_neighbour_loss_adds_the_neighbours_and_trains(sim_data: Path, tmp_path: Path) -> None:
-    from model.data import NeighbourTargets
-    from model.losses import wta_loss
-    from model.neighbour_loss import WithNeighbours
-
-    torch.manual_seed(0)
-    model = StarNet(CHEAP).eval()
-    batch = NeighbourTargets(sim_data / "store" / "train", max_slot=CHEAP.neighbours).__getitems__(list(range(48)))
-    with torch.no_grad():
-        pred, logits, _ = model(batch)
-        alone, _ = wta_loss(pred, logits, batch["future"])
-        off, _ = WithNeighbours(model, 0.0)(batch)
-        on, _ = WithNeighbours(model, 1.0)(batch)
-        # The neighbours' part: their own futures, decoded from their rows of the context.
-        moved = batch | {"nb_future": batch["nb_future"] + 1.0}
-        shifted, _ = WithNeighbours(model, 1.0)(moved)
-    torch.testing.assert_close(off, alone)  # the target's outputs are forward's
-    assert on > alone and shifted != on
-    # A warm-up batch (no neighbours left) is scored on the target alone.
-    with torch.no_grad():
-        warm, _ = WithNeighbours(model, 1.0)(without_context(batch))
-    torch.testing.assert_close(warm, wta_loss(*model(without_context(batch))[:2], batch["future"])[0])
-    report = fit(sim_data, tmp_path / "nb", "starnet", CHEAP,
-                 TrainConfig(epochs=2, batch_size=32, lr=1e-3, neighbour_loss=1.0, context_warmup=0.5))
-    assert report.epochs_run == 2
-    assert json.loads((tmp_path / "nb" / "config.json").read_text())["train_config"]["neighbour_loss"] == 1.0
-
-
-def test_neighbour_loss_refusals_are_one_line(sim_data: Path, tmp_path: Path) -> None:
-    cfg = TrainConfig(epochs=1, batch_size=32, neighbour_loss=1.0)
-    for model, model_cfg, needle in (
-            ("vectornet", CHEAP, "only the single-agent starnet decodes its neighbours, not vectornet"),
-            ("starnet", replace(CHEAP, use_neighbours=False), "needs the neighbours"),
-            ("starnet", replace(CHEAP, target_encoder="mlp"), "needs --target-encoder shared")):
-        with pytest.raises(InputError, match=needle):
-            fit(sim_data, tmp_path / model, model, model_cfg, cfg)
-        assert not (tmp_path / model).exists()
-    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "fit", "--data", str(sim_data), "--out",
-                           str(tmp_path / "x"), "--neighbour-loss", "1", "--no-neighbours"],
-                          capture_output=True, text=True, cwd=REPO, timeout=300)
-    out = (proc.stdout + proc.stderr).strip()
-    assert proc.returncode == 1 and len(out.splitlines()) == 1 and "--neighbour-loss: needs the neighbours" in out
-    assert not (tmp_path / "x").exists()
+    with pytest.raises(InputError, match="--set star_edges: unknown value 'both'"):
+        StarNet(replace(SMALL, star_edges="both"))

@@ -147,20 +147,16 @@ def test_directed_star_vectors_ignore_the_centre_and_bad_names_are_refused() -> 
         with torch.no_grad():
             change = (gat(moved, valid)[:, 1:] - gat(x, valid)[:, 1:]).abs().max()
         assert (change == 0) == directed
-    with pytest.raises(InputError, match="star graph edges"):
+    with pytest.raises(InputError, match="--set star_edges"):
         StarNet(replace(SMALL, star_edges="both"))
 
 
-def test_linear_decoder_head_gives_each_mode_its_own_feasible_actions() -> None:
-    """``decoder_head="linear"``: no GRU; every mode's actions and score come from one linear layer,
-    stay inside the action bounds, and go through the same kinematic layer as the GRU head's
-    (positions == rollout of the actions). Unknown heads are refused with the option's name."""
-    from pipeline.errors import InputError
-
+def test_decoder_gives_each_mode_its_own_feasible_actions() -> None:
+    """Every mode's actions stay inside the action bounds, differ between modes, and go through
+    the kinematic layer (positions == rollout of the actions), with the target's state read."""
     torch.manual_seed(0)
-    cfg = replace(SMALL, decoder_head="linear", decoder_state=True)
+    cfg = replace(SMALL, decoder_state=True)
     dec = ActionDecoder(cfg).eval()
-    assert not hasattr(dec, "gru") and dec.head.out_features == cfg.modes * (2 * cfg.future + 1)
     z, w = torch.randn(5, cfg.d_track) * 20, torch.randn(5, cfg.d_action) * 20
     scalars = torch.rand(5, len(SCALARS)) * 10
     with torch.no_grad():
@@ -170,5 +166,3 @@ def test_linear_decoder_head_gives_each_mode_its_own_feasible_actions() -> None:
     assert (actions[:, 0] - actions[:, 1]).abs().min(-1).values.max() > 0  # modes differ
     lr = (scalars[:, LENGTH] / 2).clamp(min=0.5)[:, None]
     torch.testing.assert_close(pos, rollout(scalars[:, V0][:, None], actions, lr))
-    with pytest.raises(InputError, match="--decoder-head"):
-        ActionDecoder(replace(SMALL, decoder_head="lstm"))

@@ -140,8 +140,8 @@ def test_a_resumed_fit_continues_the_same_model_on_the_same_data(sim_data: Path,
     _one_line(_cli("fit", "--data", str(other), "--out", str(run), "--resume", "--epochs", "2"), "was trained on")
     _one_line(_cli("fit", "--data", str(sim_data), "--out", str(run), "--resume", "--epochs", "2", "--model", "mlp"),
               "resume it with --model starnet")
-    _one_line(_cli("fit", "--data", str(sim_data), "--out", str(run), "--resume", "--epochs", "2", "--size",
-                   "paper"), "last.pt: does not fit this run's model")
+    _one_line(_cli("fit", "--data", str(sim_data), "--out", str(run), "--resume", "--epochs", "2", "--set",
+                   "size=paper"), "last.pt: does not fit this run's model")
     assert (run / "config.json").read_bytes() == config
 
 
