@@ -357,19 +357,20 @@ def _use_threads(threads: int) -> None:
 def plot(
     run: Path = typer.Argument(..., help="A `starnet fit` run folder."),
     sample_id: str = typer.Argument(..., help="A sample_id from any split's tensor store."),
-    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder."),
+    data: Path | None = typer.Option(None, "--data", help="Sampled data folder (default: the run's own)."),
     png: Path = typer.Option(Path("prediction.png"), "--png", help="Picture to write."),
 ) -> None:
     """Draw a run's predicted modes (with probabilities) over the map, with the ground truth.
 
     Examples:
 
-      starnet plot runs/starnet inD:05_intersection:01:340:12 --data staged --png p.png
+      starnet plot runs/starnet inD:05_intersection:01:340:12 --png p.png
     """
     _check_output_file(png, "--png")
     from model.plot import plot_prediction
+    from model.run import run_data
 
-    plot_prediction(run, data, sample_id, png)
+    plot_prediction(run, run_data(run, data), sample_id, png)
     console.print(f"wrote {png}")
 
 
@@ -378,28 +379,31 @@ def demo(
     out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for everything the demo makes."),
     minutes: float = typer.Option(4.0, "--minutes", max=1440, callback=_positive,
                                   help="Simulated minutes per recording (3 recordings)."),
-    train_minutes: float = typer.Option(4.0, "--train-minutes", callback=_positive,
-                                        help="CPU-minutes of StarNet training."),
+    epochs: int = typer.Option(50, "--epochs", min=1, max=10_000,
+                               help="Epochs of StarNet (about a CPU-minute; the same figures every time)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulation, the sampling order and the training."),
+    train_minutes: float | None = typer.Option(None, "--train-minutes", callback=_positive, hidden=True),
 ) -> None:
-    """The whole tool on simulated data: simulate, prepare, sample, fit StarNet, evaluate vs cv, picture.
+    """The whole tool on simulated data: simulate, prepare, sample, fit StarNet, evaluate vs cv, pictures.
 
     Examples:
 
       starnet demo
 
-      starnet demo --out /tmp/demo --train-minutes 2
+      starnet demo --out /tmp/demo --epochs 20
     """
     from model.demo import demo as run
 
-    sys.stdout.write(run(out, minutes, train_minutes, seed) + "\n")
+    if train_minutes is not None:
+        _note("--train-minutes is deprecated and ignored: the demo trains --epochs, so that its figures repeat")
+    sys.stdout.write(run(out, minutes, epochs, seed) + "\n")
 
 
 @app.command()
 def evaluate(
     runs: list[Path] | None = typer.Argument(None, help="`starnet fit` run folder(s); none: only the cv baseline."),
-    data: Path | None = typer.Option(None, "--data", help="Staged data folder (default: staged; with --table "
-                                     "each run's own training data)."),
+    data: Path | None = typer.Option(None, "--data", help="Sampled data folder (default: each run's own; "
+                                     "without RUN: staged)."),
     split: str = typer.Option("val", "--split", help="Split to evaluate."),
     model: str = typer.Option("cv", "--model", help="Without RUN: the baseline to evaluate (cv)."),
     table: bool = typer.Option(False, "--table", help="The paper's Table I over every RUN, cv included."),
@@ -414,7 +418,7 @@ def evaluate(
 
       starnet evaluate --model cv --data staged --split val
 
-      starnet evaluate runs/starnet --data staged --json starnet.json
+      starnet evaluate runs/starnet --json starnet.json
 
       starnet evaluate --table runs/starnet runs/joint runs/vectornet --markdown table1.md --csv table1.csv
     """
@@ -433,11 +437,11 @@ def evaluate(
         raise _InputError(" ".join(map(str, runs)), "several runs need --table")
     if runs == [] and model != "cv":
         raise _InputError(model, "unknown baseline (cv); trained models are evaluated by their RUN folder")
-    data = data or Path("staged")
+    from model.run import RunConfig, run_data
+
+    data = run_data(runs[0], data) if runs else data or Path("staged")
     results = {}
     for run in runs:
-        from model.run import RunConfig
-
         results[f"{RunConfig.load(run).model} ({run.name})"] = evaluate_run(run, data, split, device)
     results["cv"] = evaluate_cv(data, split)
     sys.stdout.write(format_table(split, results) + "\n")
@@ -487,9 +491,9 @@ def _check_output_file(path: Path | None, option: str = "the output") -> None:
 @app.command()
 def predict(
     run: Path = typer.Argument(..., help="A `starnet fit` run folder."),
-    data: Path = typer.Option(Path("staged"), "--data", help="Staged data folder (`starnet prepare`)."),
-    out: Path | None = typer.Option(None, "--out", help="Predictions folder (default: DATA/predictions; the "
-                                    "run's name is its run= partition)."),
+    data: Path | None = typer.Option(None, "--data", help="Staged data folder (default: the run's own)."),
+    out: Path | None = typer.Option(None, "--out", help="Predictions folder (default: DATA/predictions, which "
+                                    "`starnet query` reads; the run's name is its run= partition)."),
     split: str = typer.Option("val", "--split", help="Recordings of this split (all: every split)."),
     recording: str | None = typer.Option(None, "--recording", help="Only this recording (any split)."),
     every: int = typer.Option(0, "--every", min=0, help="Steps between t0s (0: the sampling stride, 15 = 1.5 s)."),
@@ -510,7 +514,7 @@ def predict(
 
     Examples:
 
-      starnet predict runs/starnet --data staged
+      starnet predict runs/starnet
 
       starnet predict runs/joint --data staged --recording 004 --every 5
 
@@ -518,13 +522,17 @@ def predict(
     """
     _use_threads(threads)
     from model.predictions import PredictSettings, predict_recordings
+    from model.run import run_data
 
+    data = run_data(run, data)
     settings = PredictSettings(None if split == "all" else split, recording, every, batch_size, device, workers)
     report = predict_recordings(run, data, out, settings)
     rate = report.targets / report.seconds if report.seconds else 0.0
     removed = f", {len(report.removed)} of recordings no longer staged removed" if report.removed else ""
     console.print(f"{report.recordings} recordings predicted ({report.current} already current{removed}): "
                   f"{report.targets} targets, {report.rows} rows, {rate:.0f} targets/s -> {report.out}")
+    elsewhere = "" if out is None else f" --predictions {out}"
+    console.print(f'query them: starnet query "SELECT * FROM predictions LIMIT 5" --data {data}{elsewhere}')
 
 
 @app.command()
@@ -555,7 +563,9 @@ def export(
 
 @app.command()
 def animate(
-    data: Path = typer.Argument(..., help="Staged data folder (`starnet prepare`)."),
+    old_data: Path | None = typer.Argument(None, hidden=True, metavar="[DATA]"),
+    data: Path | None = typer.Option(None, "--data", help="Staged data folder (default: the --run's own, "
+                                     "else staged)."),
     recording: str = typer.Option(..., "--recording", help="RECORDING, or LOCATION/RECORDING where the name is "
                                   "not unique (INTERACTION numbers its recordings per scenario)."),
     first: int | None = typer.Option(None, "--from", min=0, help="First 10 Hz step (default: the recording's first)."),
@@ -566,18 +576,29 @@ def animate(
                              "player) or FILE.mp4 (needs ffmpeg)."),
     every: int = typer.Option(0, "--every", min=0, help="With --run: steps between t0s (0: the sampling stride)."),
     threads: int = typer.Option(1, "--threads", min=0, help="With --run: CPU threads of torch."),
+    follow: str | None = typer.Option(None, "--follow", metavar="TRACK", help="Keep this track_id in the "
+                                      "middle (default: the view frames where the agents are)."),
 ) -> None:
     """A recording as a moving picture: map, agents as oriented boxes with ids and trails, predictions.
 
     Examples:
 
-      starnet animate staged --recording 01 --out scene.gif
+      starnet animate --recording 01 --out scene.gif
 
-      starnet animate staged --recording DR_USA_Roundabout_FT/004 --run runs/starnet --out ft.html
+      starnet animate --recording DR_USA_Roundabout_FT/004 --run runs/starnet --out ft.html
 
-      starnet animate staged --recording 01 --from 300 --to 500 --run runs/starnet --out turn.mp4
+      starnet animate --recording 01 --from 300 --to 500 --run runs/starnet --follow 12 --out turn.mp4
     """
     _check_output_file(out, "--out")
+    if old_data is not None:
+        if data is not None:
+            raise InputError(old_data, "give the data folder once, as --data")
+        _note(f"`starnet animate DATA` is deprecated and goes in the next release: use --data {old_data}")
+        data = old_data
+    if data is None:
+        from model.run import run_data
+
+        data = run_data(run, None) if run is not None else Path("staged")
     from pipeline.animate import find_recording, load_scene, render
 
     predictions = None
@@ -603,6 +624,8 @@ def query(
                              help="With --format table: show at most this many rows (the rest is counted)."),
     memory_limit: str | None = typer.Option(None, "--memory-limit", help="DuckDB's memory limit, e.g. 4GB "
                                             "(default: a quarter of this machine's memory)."),
+    predictions: Path | None = typer.Option(None, "--predictions", help="The predictions view's folder "
+                                            "(default: DATA/predictions; name the one `predict --out` wrote)."),
 ) -> None:
     """Run SQL (DuckDB) over every staged table.
 
@@ -618,6 +641,8 @@ def query(
       starnet query "SELECT * FROM tracks LIMIT 5" --format csv --output head.csv
 
       starnet query "SELECT * FROM tracks" --format csv --output /tmp/tracks.csv --memory-limit 2GB
+
+      starnet query "SELECT run, count(*) FROM predictions GROUP BY run" --predictions /tmp/preds
     """
     from pipeline.query import head, open_query, write_result
 
@@ -625,8 +650,8 @@ def query(
     if output is not None:
         from pipeline.ownership import check_output
 
-        check_output(output, "--output", inputs=(data,))
-    result = open_query(data, sql, unsafe, memory_limit)
+        check_output(output, "--output", inputs=(data,) + ((predictions,) if predictions else ()))
+    result = open_query(data, sql, unsafe, memory_limit, predictions)
     if fmt is OutputFormat.table:
         first = head(result, rows, data)
         text = _terminal_table(first.rows)

@@ -1,5 +1,5 @@
 """Benchmark: CPU latency of an exported run (`starnet export`, torch.export .pt2) next to eager
-PyTorch, at batch 1 and 64, on real batches of a store, in the same process (issue 18).
+PyTorch, at batch 1 and 64, on real batches of a store, in the same process.
 
 Eager runs as `starnet evaluate` / `predict` run it (model.cpu_kernels' kernels for the batch
 size); the exported module as a user runs the file (`torch.export.load(FILE).module()`).

@@ -1,4 +1,4 @@
-"""Inference latency per sample against batch size on 1 and 2 torch threads (issue 14).
+"""Inference latency per sample against batch size on 1 and 2 torch threads.
 
 Why: torch's intra-op threads pay for large batches and cost at small ones, where each of the
 model's ~1,100 small operators waits for the second thread; with the other core busy (a

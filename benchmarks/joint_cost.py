@@ -1,15 +1,13 @@
-"""Benchmark: cost of joint-StarNet per scene as K grows from 1 to 8 (issues 6 and 15).
+"""Benchmark: cost of joint-StarNet per scene as K grows from 1 to 8.
 
-For one real scene of each K: inference time of the whole model at batch 1 (issue 15's target:
-under 20 ms at K = 8), split into the single-agent part (track encoders, star graphs and MHA of the
+For one real scene of each K: inference time of the whole model at batch 1 (target: under
+20 ms at K = 8), split into the single-agent part (track encoders, star graphs and MHA of the
 K frames, linear in K) and the Joint MHA over K^2 tokens (quadratic), and the activation memory a
 training step keeps for backward (bytes of the tensors autograd saves), split the same way. Then
 training throughput per CPU-second of this process: joint-StarNet's agent rows against StarNet's
-samples, same recipe and threads, interleaved (issue 15's target: joint at least StarNet's); and the same
+samples, same recipe and threads, interleaved (target: joint at least StarNet's); and the same
 joint training with the paper's full K^2 x K^2 Joint MHA (``model.joint.full_mix``) against the
-decoded rows z^k_k only (``JointStarNet.mix``), interleaved in one process; and the frozen stage
-(``--frozen-epochs``, model/frozen.py): the CPU per row of computing the local features once, and
-its training steps (Joint MHA and decoder on the cached features) against whole steps, interleaved.
+decoded rows z^k_k only (``JointStarNet.mix``), interleaved in one process.
 
     python benchmarks/joint_cost.py --data STAGED [--threads 1] [--recipe cpu|paper]
 """
@@ -32,7 +30,6 @@ import torch
 from model.config import RECIPES
 from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset
-from model.frozen import FrozenJoint, FrozenScenes
 from model.joint import JointStarNet, full_mix
 from model.losses import wta_loss
 from model.registry import build_model, recipe_for
@@ -94,11 +91,6 @@ def main() -> None:
                                      args.train_steps)
         print(f"train joint-starnet, the paper's full K^2 x K^2 Joint MHA against the decoded rows z^k_k only "
               f"(interleaved): {full:.0f} against {fast:.0f} agent rows per CPU-second")
-        encode, whole, frozen = frozen_stage(ds, recipe_for(RECIPES[args.recipe], "joint-starnet").model, batch,
-                                             args.train_steps)
-        print(f"frozen stage: local features of the {args.split} split's {int(ds.k.sum())} rows once, "
-              f"{encode * 1e3:.3f} CPU ms per row; training steps, whole model against the frozen stage "
-              f"(interleaved): {whole:.0f} against {frozen:.0f} agent rows per CPU-second")
 
 
 @dataclass
@@ -166,35 +158,6 @@ def joint_mha_forms(ds: JointStoreDataset, cfg, batch: int, steps: int) -> tuple
                 spent[full] += time.process_time() - t0
                 rows[full] += sum(len(b["future"]) for b in batches)
     return rows[True] / spent[True], rows[False] / spent[False]
-
-
-def frozen_stage(ds: JointStoreDataset, cfg, batch: int, steps: int) -> tuple[float, float, float]:
-    """(CPU seconds per row of computing the split's local features, agent rows per CPU-second of
-    whole joint training steps, of frozen-stage steps), the two kinds of step alternating on the
-    same scenes and model (round 0: warm-up)."""
-    torch.manual_seed(0)
-    model = JointStarNet(cfg)
-    t0 = time.process_time()
-    frozen = FrozenScenes(ds, model, show_progress=False)
-    encode = (time.process_time() - t0) / len(frozen.w)
-    model.train()
-    opt = torch.optim.Adam(model.parameters(), 1e-4)
-    rng = np.random.default_rng(0)
-    scenes = [rng.integers(0, len(ds), batch).tolist() for _ in range(2)]
-    spent, rows = {"whole": 0.0, "frozen": 0.0}, {"whole": 0, "frozen": 0}
-    for round_ in range(max(steps // 4, 1) + 1):
-        for form, data, net in (("whole", ds, model), ("frozen", frozen, FrozenJoint(model))):
-            t0 = time.process_time()
-            for ids in scenes:
-                b = data.__getitems__(ids)
-                pred, logits, _ = net(b)
-                loss, _ = wta_loss(pred, logits, b["future"])
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-                rows[form] += len(b["future"]) if round_ else 0
-            spent[form] += time.process_time() - t0 if round_ else 0.0
-    return encode, rows["whole"] / spent["whole"], rows["frozen"] / spent["frozen"]
 
 
 def measure(model: JointStarNet, b: dict[str, torch.Tensor], reps: int) -> tuple[float, ...]:

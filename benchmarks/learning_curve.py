@@ -8,7 +8,7 @@ CPU seconds, so sharing the machine only stretches wall time. Interrupted curves
 finished runs and evaluations are kept (`fit --resume`, RUN.val.json beside RUN). Prints the machine's
 fp32 matmul rate, the figure every CPU budget depends on, and writes RUNS/curve.md, curve.csv
 and the picture. ``--no-train`` only tabulates and draws the runs already evaluated (a curve put
-together from runs of several sessions, linked into one RUNS folder).
+together from runs made separately, linked into one RUNS folder).
 
     python benchmarks/learning_curve.py --data STAGED --runs runs/curve --budgets 5 10 30 120 --jobs 2 \\
         --png docs/learning_curve.png

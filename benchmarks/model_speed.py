@@ -1,8 +1,8 @@
 """Benchmark: StarNet training throughput, inference latency and peak memory on this CPU.
 
-Targets (issues 5 and 14): training samples/s of the default (cpu) recipe's model, the paper's
+Targets: training samples/s of the default (cpu) recipe's model, the paper's
 sizes and the fast size with the paper's encoders; inference ms per sample at batch 1 (with the
-kernels of model.cpu_kernels); samples/s at batch 256; peak memory of training. Issue 6: training
+kernels of model.cpu_kernels); samples/s at batch 256; peak memory of training; training
 throughput of all five models side by side in the same run (joint models per scene and per
 agent row). Runs on any tensor store sampled with --joint
 (default: a fresh simulated one; --data for real data).

@@ -1,4 +1,4 @@
-"""Benchmark: `starnet predict` against `starnet evaluate` on the same run and split (issue 18).
+"""Benchmark: `starnet predict` against `starnet evaluate` on the same run and split.
 
 Target: all val windows of the shared INTERACTION data predicted (cut from the staged tables,
 encoded, run through the model, written as the predictions table) faster than `starnet

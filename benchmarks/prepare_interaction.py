@@ -1,6 +1,6 @@
 """Benchmark: `starnet prepare interaction` on all shared INTERACTION recordings.
 
-Target (issue 2): under 20 s wall on 2 cores, peak memory under 4 GB, both cores used.
+Target: under 20 s wall on 2 cores, peak memory under 4 GB, both cores used.
 Runs the real CLI from a fresh output folder, once with all cores and once with one worker,
 and prints wall time, rows/s, CPU use and peak RSS of the whole process tree.
 

@@ -1,4 +1,4 @@
-"""Simulated traffic against real traffic (issue 19): the figures of pipeline.traffic_stats, side by side.
+"""Simulated traffic against real traffic: the figures of pipeline.traffic_stats, side by side.
 
 Every staged data folder given is measured over the sampler's own windows, per map type
 (intersection, roundabout, merge); ``--simulate`` first simulates, stages and measures each
@@ -80,7 +80,7 @@ def table(columns: list[tuple[str, TrafficStats, Realism | None]]) -> str:
     return "\n".join(lines)
 
 
-#: Issue 19's goal: every figure within this share of the real one of its map type.
+#: The goal: every figure within this share of the real one of its map type.
 GOAL_SHARE = 0.25
 
 

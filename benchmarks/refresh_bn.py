@@ -1,7 +1,7 @@
-"""Give a run folder trained before the precise-BN fix fresh BatchNorm statistics.
+"""Give a run folder trained without precise BN fresh BatchNorm statistics.
 
-`starnet fit` now re-estimates BatchNorm statistics before every validation and checkpoint
-(model.train.refresh_batchnorm). Runs started earlier validated with stale running averages and
+`starnet fit` re-estimates BatchNorm statistics before every validation and checkpoint
+(model.train.refresh_batchnorm). Runs trained without it validated with stale running averages and
 picked best.pt by those numbers; training itself (batch statistics) was unaffected. This applies
 the same refresh to RUN/last.pt and writes it as RUN/best.pt (the old one is kept as
 best-stale-bn.pt), so that `starnet evaluate RUN` measures the final weights properly.

@@ -1,4 +1,4 @@
-"""Collision-free on every map, for several seeds (issue 19): overlaps, off-road states and the
+"""Collision-free on every map, for several seeds: overlaps, off-road states and the
 least walker-vehicle distance of simulated traffic, per map and seed.
 
 Each generated map and each real inD map given is simulated for ``--minutes`` at default demand

@@ -1,6 +1,6 @@
 """Benchmark: `starnet sample --joint` on all shared INTERACTION recordings, and the tensor store.
 
-Targets (issue 4): all single-agent and joint samples (133,339 targets) in under 60 s on this
+Targets: all single-agent and joint samples (133,339 targets) in under 60 s on this
 2-core machine, peak memory under 4 GB; the tensor store serves shuffled batches of 64 at
 >= 20,000 samples/s from a fresh process, at least 10x faster than the same samples read from
 the Parquet shards (both measured here, in one run).

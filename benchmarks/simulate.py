@@ -1,6 +1,6 @@
 """Benchmark: `starnet simulate` speed (one core) and the realism of its traffic.
 
-Targets (issues 3 and 19): 60 simulated minutes of a busy intersection (~30 vehicles at once)
+Targets: 60 simulated minutes of a busy intersection (~30 vehicles at once)
 in under 60 s on one core; a 2-minute recording in under 3 s, as a user runs it (`starnet
 simulate`, the import included: the fastest and the median of ``--repeats`` runs per map, on
 every generated map and the real inD maps when ../shared has them). Also prints the realism

@@ -49,7 +49,7 @@ VARIANTS = {
     "MLP track encoders, map and neighbours masked": (
         "starnet", replace(BASE, track_encoder="mlp", use_map=False, use_neighbours=False), None),
     "mlp (the map-less baseline)": ("mlp", BASE, None),
-    # The decoder's share (issue 14): the cpu recipe's model on target-only batches, the GRU halved,
+    # The decoder's share: the cpu recipe's model on target-only batches, the GRU halved,
     # and the baseline with a direct position head instead of the decoder and kinematic layer.
     "cpu recipe, warm-up step (target only)": ("starnet", RECIPES["cpu"].model, without_context),
     "cpu recipe, warm-up step, decoder GRU 128": ("starnet", replace(RECIPES["cpu"].model, gru_hidden=128),
@@ -57,10 +57,6 @@ VARIANTS = {
     "mlp, decoder GRU 128": ("mlp", replace(BASE, gru_hidden=128), None),
     "mlp, decoder 128/64, GRU 128": ("mlp", replace(BASE, decoder_widths=(128, 64), gru_hidden=128), None),
     "mlp-xy (direct position head)": ("mlp-xy", BASE, None),
-    "mlp, linear action head": ("mlp", replace(BASE, decoder_head="linear"), None),
-    "cpu recipe, warm-up step, linear action head": ("starnet", replace(RECIPES["cpu"].model, decoder_head="linear"),
-                                                     without_context),
-    "cpu recipe, linear action head": ("starnet", replace(RECIPES["cpu"].model, decoder_head="linear"), None),
     "cpu recipe": ("starnet", RECIPES["cpu"].model, None),
 }
 

@@ -2,7 +2,7 @@
 then evaluate them.
 
 Every row gets the same CPU-minutes (`starnet fit ... --cpu-budget`, the default `--recipe cpu`
-unless told otherwise), whatever else shares the machine (issue 15's protocol):
+unless told otherwise), whatever else shares the machine:
 - starnet, vectornet, ffw-asp, mlp: the whole budget each, from scratch;
 - joint-starnet and joint-starnet-no-mask: `--init` from a StarNet run trained for the first half
   of the budget (RUNS/starnet-half, also a row of the table), then the second half each.
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: The rows: the paper's five models and the map-less `mlp` (issue 14: what a user would pick
+#: The rows: the paper's five models and the map-less `mlp` (what a user would pick
 #: instead when the map does not pay).
 MODELS = ("starnet", "joint-starnet", "joint-starnet-no-mask", "vectornet", "ffw-asp", "mlp")
 JOINT = {"joint-starnet", "joint-starnet-no-mask"}

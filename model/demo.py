@@ -27,9 +27,15 @@ from pipeline.sampler import sample
 from pipeline.simulate.run import simulate
 from pipeline.tensor_store import decoded, open_store, scalar
 
+#: Epochs of the demo's StarNet: about a CPU-minute on a laptop core, and the same figures every time.
+DEMO_EPOCHS = 50
 
-def demo(out: Path, minutes: float = 4.0, train_minutes: float = 4.0, seed: int = 0, workers: int | None = None
+
+def demo(out: Path, minutes: float = 4.0, epochs: int = DEMO_EPOCHS, seed: int = 0, workers: int | None = None
          ) -> str:
+    """Run the whole tool into ``out``; returns what it prints at the end: the table, the files and
+    the next commands. StarNet trains a number of epochs (not a CPU budget, which ends at another
+    step on a busier machine), so the same command gives the same figures."""
     out = Path(out)
     console.rule("1/5 simulate: 3 recordings on the generated intersection (inD format)")
     # A rerun writes the same recordings again (the staged data then stays current) and trains anew.
@@ -38,16 +44,16 @@ def demo(out: Path, minutes: float = 4.0, train_minutes: float = 4.0, seed: int 
     prepare("inD", out / "raw", out / "staged", workers=workers)
     console.rule("3/5 sample (single-agent and joint)")
     sample(out / "staged", joint=True, workers=workers)
-    console.rule(f"4/5 fit StarNet ({train_minutes:g} CPU-minutes, one thread)")
-    # `starnet fit`'s default recipe on a CPU budget: the same result however busy the machine is.
-    recipe = RECIPES["cpu"]
-    cfg = replace(recipe.train, epochs=50, cpu_budget_min=train_minutes, seed=seed)
+    console.rule(f"4/5 fit StarNet ({epochs} epochs, one thread)")
+    recipe = RECIPES["cpu"]  # `starnet fit`'s default recipe
+    cfg = replace(recipe.train, epochs=epochs, seed=seed)
     threads = torch.get_num_threads()
     torch.set_num_threads(recipe.threads)
     try:
-        fit(out / "staged", out / "run", "starnet", model_cfg=recipe.model, train_cfg=cfg, overwrite=True)
+        report = fit(out / "staged", out / "run", "starnet", model_cfg=recipe.model, train_cfg=cfg, overwrite=True)
     finally:
         torch.set_num_threads(threads)
+    console.print(report.stop_reason)
     console.rule("5/5 evaluate against constant velocity, a picture and an animation")
     results = {"starnet": evaluate_run(out / "run", out / "staged", "val"), "cv": evaluate_cv(out / "staged", "val")}
     table = format_table("val", results)
@@ -57,8 +63,15 @@ def demo(out: Path, minutes: float = 4.0, train_minutes: float = 4.0, seed: int 
     predictions = predict_recording(out / "run", out / "staged", dataset, location, recording)
     movie = render(load_scene(out / "staged", f"{location}/{recording}", None, None, predictions),
                    out / "animation.gif")
-    return table + (f"\npicture of {pick} (the val sample constant velocity misses most): {out / 'prediction.png'}"
-                    f"\nanimation of recording {recording}'s first minute with StarNet's predictions: {movie}")
+    return "\n".join([
+        table,
+        f"picture:   {out / 'prediction.png'} (val sample {pick})",
+        f"animation: {movie} (recording {recording}, its first minute)",
+        f"run:       {out / 'run'} (config.json, best.pt, metrics.csv, curve.png)",
+        f"next:      starnet evaluate {out / 'run'}",
+        f"           starnet predict {out / 'run'}",
+        f"           starnet query \"SELECT count(*) FROM samples\" --data {out / 'staged'}",
+    ])
 
 
 def hardest_for_cv(data: Path) -> str:

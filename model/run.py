@@ -228,3 +228,15 @@ def warm_start(model: nn.Module, init: Path) -> WarmStart:
     model.load_state_dict(own | {k: state[k] for k in loaded})
     return WarmStart(str(Path(init).resolve()), hashlib.sha256(raw).hexdigest()[:16], loaded,
                      tuple(k for k in own if k not in state))
+
+
+def run_data(run: Path, data: Path | None) -> Path:
+    """``data``, or where ``run`` was trained (its config.json's data): what evaluate, plot, predict
+    and export read when --data is not given."""
+    if data is not None:
+        return Path(data)
+    trained_on = Path(RunConfig.load(run).data)
+    if not trained_on.is_dir():
+        raise InputError(Path(run) / "config.json", f"trained on {trained_on}, which is not there now; "
+                         "name the data with --data")
+    return trained_on

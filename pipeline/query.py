@@ -51,28 +51,35 @@ def default_memory_limit() -> str:
     return f"{max(total // 4 // 2**20, 256)}MB"
 
 
-def connect(data: Path, unsafe: bool = False, memory_limit: str | None = None) -> duckdb.DuckDBPyConnection:
+def connect(data: Path, unsafe: bool = False, memory_limit: str | None = None, predictions: Path | None = None
+            ) -> duckdb.DuckDBPyConnection:
     """An in-memory DuckDB with a view for every table present under ``data``, using at most
-    ``memory_limit`` (DuckDB's spelling, "4GB"; default: :func:`default_memory_limit`). Unless
-    ``unsafe``, the connection reads files under ``data`` only, installs and loads no extensions,
-    and its settings are locked (a query cannot lift them)."""
+    ``memory_limit`` (DuckDB's spelling, "4GB"; default: :func:`default_memory_limit`);
+    ``predictions``: where `starnet predict --out` wrote (default: DATA/predictions). Unless
+    ``unsafe``, the connection reads files under those folders only, installs and loads no
+    extensions, and its settings are locked (a query cannot lift them)."""
     shown = data
     data = Path(data).resolve()
     if not data.is_dir():
         raise InputError(shown, "data folder not found")
+    if predictions is not None and not Path(predictions).is_dir():
+        raise InputError(predictions, "predictions folder not found (`starnet predict --out` writes one)")
+    folders = {view: data / folder for view, (folder, _) in TABLES.items()}
+    if predictions is not None:
+        folders["predictions"] = Path(predictions).resolve()
     con = duckdb.connect()
     try:
         con.execute(f"SET memory_limit = '{_quoted(memory_limit or default_memory_limit())}'")
     except duckdb.Error as exc:
         raise InputError("--memory-limit", _one_line(exc)) from None
     found = 0
-    for view, (folder, per_location) in TABLES.items():
-        files = sorted((data / folder).rglob("*.parquet")) if (data / folder).is_dir() else []
-        if not files:
+    for view, (_, per_location) in TABLES.items():
+        folder = folders[view]
+        if not (folder.is_dir() and next(folder.rglob("*.parquet"), None)):
             continue
         found += 1
         # The folder is data, not a pattern: its glob characters escaped, its quotes doubled.
-        pattern = _quoted(glob_escape((data / folder).as_posix()) + "/**/*.parquet")
+        pattern = _quoted(glob_escape(folder.as_posix()) + "/**/*.parquet")
         extra = ", NULL::VARCHAR AS recording" if per_location else ""
         con.execute(
             f"CREATE VIEW {view} AS SELECT *{extra} FROM read_parquet('{pattern}', "
@@ -81,9 +88,10 @@ def connect(data: Path, unsafe: bool = False, memory_limit: str | None = None) -
     if not found:
         raise InputError(shown, "no staged tables here (run 'starnet prepare' first)")
     if not unsafe:
-        root = data.as_posix().rstrip("/") + "/"
+        roots = [data.as_posix().rstrip("/") + "/", folders["predictions"].as_posix().rstrip("/") + "/"]
         # The views' patterns name the folder with its glob characters escaped: allow both spellings.
-        allowed = ", ".join(f"'{_quoted(r)}'" for r in dict.fromkeys((root, glob_escape(root))))
+        spellings = [spelling for root in roots for spelling in (root, glob_escape(root))]
+        allowed = ", ".join(f"'{_quoted(r)}'" for r in dict.fromkeys(spellings))
         for setting in (f"allowed_directories = [{allowed}]", "enable_external_access = false",
                         "autoinstall_known_extensions = false", "autoload_known_extensions = false",
                         "lock_configuration = true"):
@@ -111,12 +119,12 @@ def _explained(exc: duckdb.Error, data: Path) -> InputError:
     return InputError("query", _one_line(exc))
 
 
-def open_query(data: Path, sql: str, unsafe: bool = False, memory_limit: str | None = None
-               ) -> duckdb.DuckDBPyRelation | None:
+def open_query(data: Path, sql: str, unsafe: bool = False, memory_limit: str | None = None,
+               predictions: Path | None = None) -> duckdb.DuckDBPyRelation | None:
     """The result of ``sql`` over the views of ``data``, not yet fetched (None for a statement
     without one), to read in bounded pieces. Unless ``unsafe``, only SELECT (and EXPLAIN)
     statements run: no COPY, ATTACH, INSTALL, SET, CREATE, INSERT, ..."""
-    con = connect(data, unsafe, memory_limit)
+    con = connect(data, unsafe, memory_limit, predictions)
     try:
         if not unsafe:
             for statement in duckdb.extract_statements(sql):
@@ -130,7 +138,8 @@ def open_query(data: Path, sql: str, unsafe: bool = False, memory_limit: str | N
         raise _explained(exc, data) from None
 
 
-def run_query(data: Path, sql: str, unsafe: bool = False, memory_limit: str | None = None) -> pl.DataFrame:
+def run_query(data: Path, sql: str, unsafe: bool = False, memory_limit: str | None = None,
+              predictions: Path | None = None) -> pl.DataFrame:
     """The whole result of ``sql`` over the views of ``data`` (empty for a statement without
     one), as :func:`open_query` reads it. Every DuckDB error, at planning or while the rows are
     read, is one line.
@@ -139,7 +148,7 @@ def run_query(data: Path, sql: str, unsafe: bool = False, memory_limit: str | No
     >>> df["split"].to_list()
     ['train', 'val']
     """
-    result = open_query(data, sql, unsafe, memory_limit)
+    result = open_query(data, sql, unsafe, memory_limit, predictions)
     try:
         return result.pl() if result is not None else pl.DataFrame()
     except duckdb.Error as exc:

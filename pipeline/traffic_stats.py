@@ -1,4 +1,4 @@
-"""How hard a dataset's traffic is to predict (issue 19): figures over the sampler's own windows.
+"""How hard a dataset's traffic is to predict: figures over the sampler's own windows.
 
 Every figure is taken over the targets of ``sample``'s training windows (vehicles present on all
 55 steps, stride 15; pipeline.windows), from the staged tracks, so real and simulated data go

@@ -204,7 +204,7 @@ BAD_NUMBERS = [
     ("simulate", "--minutes", "inf"), ("simulate", "--minutes", "0"), ("simulate", "--first-recording", "-1"),
     ("simulate", "--rate", "-5"), ("simulate", "--trucks", "2"), ("simulate", "--pedestrians", "-3"),
     ("simulate", "--recordings", "0"), ("predict", "--batch-size", "0"), ("predict", "--every", "-1"),
-    ("predict", "--workers", "-1"), ("animate", "--from", "-1"), ("demo", "--train-minutes", "0"),
+    ("predict", "--workers", "-1"), ("animate", "--from", "-1"), ("demo", "--epochs", "0"),
 ]
 
 

@@ -1,4 +1,4 @@
-"""Issue 16: the staged data stays true under edits, moves, failures and kills. Each test mutates a
+"""The staged data stays true under edits, moves, failures and kills. Each test mutates a
 small release after a clean run and compares the staged folder (hashes, tables, stores) with
 what the current inputs say."""
 

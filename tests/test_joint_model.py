@@ -234,7 +234,7 @@ def test_warm_start_from_a_starnet_run(sim_data: Path, tmp_path: Path) -> None:
 
 
 def test_table1_protocol_warm_starts_the_joint_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """benchmarks/table1.py (issue 15): every row the same CPU-minutes, the joint rows half of them
+    """benchmarks/table1.py: every row the same CPU-minutes, the joint rows half of them
     after a half-budget StarNet they start from, and no joint run before that StarNet has finished."""
     import argparse
 

@@ -1,4 +1,4 @@
-"""Issue 14: the fit recipes, the map-less mlp baseline, the nearest-context caps and the
+"""The fit recipes, the map-less mlp baseline, the nearest-context caps and the
 context warm-up (the levers that trade context for CPU)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue 15.3: the metrics, the loss's choice of mode and the point of joint-StarNet's mask, on
+"""The metrics, the loss's choice of mode and the point of joint-StarNet's mask, on
 hand-built inputs with known answers."""
 
 from __future__ import annotations

@@ -195,7 +195,7 @@ class _Foreign:
 
 
 def test_foreign_checkpoints_and_corrupt_run_folders_are_one_line(sim_data: Path, tmp_path: Path) -> None:
-    """Issue 16.13: every way a run folder can be wrong ends in one line naming the file, never a
+    """Every way a run folder can be wrong ends in one line naming the file, never a
     traceback nor an invitation to load with weights_only=False."""
     run = tmp_path / "run"
     _fit(sim_data, run)
@@ -227,7 +227,7 @@ def test_foreign_checkpoints_and_corrupt_run_folders_are_one_line(sim_data: Path
 
 
 def test_data_without_a_val_split(sim_data: Path, tmp_path: Path) -> None:
-    """Issue 17: fit says once that it trains without validation and still writes best.pt;
+    """Fit says once that it trains without validation and still writes best.pt;
     evaluate names the missing split and the ones there are."""
     import shutil
 

@@ -1,4 +1,4 @@
-"""Issue 18: `starnet predict` (inference windows, the predictions table, resume, errors)."""
+"""`starnet predict` (inference windows, the predictions table, resume, errors)."""
 
 from __future__ import annotations
 

@@ -43,7 +43,7 @@ def test_rerun_is_noop_touch_is_noop_and_an_edit_redoes_one(tmp_path: Path) -> N
     st = csv.stat()
     os.utime(csv, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     touched = prepare("interaction", raw, out, workers=1)
-    assert touched.staged == [] and _snapshot(out) == before  # same content: current (issue 16.4)
+    assert touched.staged == [] and _snapshot(out) == before  # same content: current
     lines = csv.read_text().splitlines()
     csv.write_text("\n".join([lines[0], *lines[1:-1]]) + "\n")  # the last row gone
     edited = prepare("interaction", raw, out, workers=1)

@@ -91,7 +91,7 @@ def _commands() -> list[list[str]]:
 
 
 def test_every_command_has_examples_help_on_every_option_and_flags_as_flags() -> None:
-    """Issue 17: ``--help`` of every command has examples and help on each option; boolean flags
+    """``--help`` of every command has examples and help on each option; boolean flags
     (``--help`` too) show no ``<bool>`` value placeholder."""
     from typer.testing import CliRunner
 
@@ -123,7 +123,7 @@ def _one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
 
 
 def test_query_is_a_read_only_window(staged: Path, tmp_path: Path) -> None:
-    """Issue 16.10: no statement writes, attaches, installs or reconfigures; no file outside the
+    """No statement writes, attaches, installs or reconfigures; no file outside the
     data folder is read; runtime SQL errors are one line; --unsafe lifts the rules."""
     shard = sorted((staged / "tracks").rglob("*.parquet"))[0]
     before = shard.read_bytes()

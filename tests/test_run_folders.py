@@ -4,6 +4,7 @@ other data unasked, and readers see the weights of one moment, written by that r
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 import subprocess
 import sys
@@ -183,15 +184,22 @@ def test_a_store_sampled_with_other_windows_is_named(sim_data: Path, trained: Pa
         _one_line(_cli(*args), "sampled with history = 20 steps, and the run")
 
 
-def test_the_demo_runs_again_in_its_own_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A second `starnet demo` replaces its own recordings and run (the pictures are left out here:
-    they are the demo's slowest part and no folder rule concerns them)."""
+def test_the_demo_runs_again_in_its_own_folder_with_the_same_figures(tmp_path: Path,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """A second `starnet demo` replaces its own recordings and run, and prints the same figures
+    (the pictures are left out here: they are the demo's slowest part and no rule concerns them)."""
     import model.demo as demo
 
     monkeypatch.setattr(demo, "plot_prediction", lambda *args: None)
     monkeypatch.setattr(demo, "render", lambda scene, out: out)
-    first = demo.demo(tmp_path / "demo", minutes=1.0, train_minutes=0.02, workers=1)
-    config = (tmp_path / "demo" / "run" / "config.json").read_text()
-    second = demo.demo(tmp_path / "demo", minutes=1.0, train_minutes=0.02, workers=1)
-    assert "cv" in first and "cv" in second
-    assert (tmp_path / "demo" / "run" / "config.json").read_text() != config  # trained anew, not refused
+    first = demo.demo(tmp_path / "demo", minutes=1.0, epochs=3, workers=1)
+    config = json.loads((tmp_path / "demo" / "run" / "config.json").read_text())
+    metrics = (tmp_path / "demo" / "run" / "metrics.csv").read_text()
+    second = demo.demo(tmp_path / "demo", minutes=1.0, epochs=3, workers=1)
+    assert "starnet" in first and "cv" in first and f"run:       {tmp_path / 'demo' / 'run'}" in first
+    assert second == first  # the same figures, table and files
+    again = json.loads((tmp_path / "demo" / "run" / "config.json").read_text())
+    assert again["run_id"] != config["run_id"]  # trained anew, not refused
+    rerun = (tmp_path / "demo" / "run" / "metrics.csv").read_text()
+    val = [line.split(",")[-3:] for line in metrics.splitlines()]  # minADE, minFDE, MR of every epoch
+    assert val == [line.split(",")[-3:] for line in rerun.splitlines()]

@@ -246,9 +246,9 @@ def test_footprint_test_is_shapely_intersects() -> None:
 
 def test_a_truck_swinging_into_the_oncoming_lane_has_a_zone(ind_maps: Path, tmp_path: Path,
                                                             monkeypatch: pytest.MonkeyPatch) -> None:
-    """On Bendplatz a truck leaving a tight right turn (radius 5-8 m) swept its corner over a car
-    standing in the oncoming lane, whose centreline is 3.3 m from its own: no zone had them
-    meet. Drawn from the path the truck drives, their wide zones cover those points."""
+    """On Bendplatz a truck leaving a tight right turn (radius 5-8 m) sweeps its corner over a car
+    standing in the oncoming lane, whose centreline is 3.3 m from its own: drawn from the path
+    the truck drives (not its centreline), their wide zones cover those points."""
     osm = str(ind_maps / "01_bendplatz" / "location1.osm")
     lmap = place_map(osm, tmp_path).load()
     traffic = build_traffic(lmap, default_config(osm), 0, warn=lambda m: None)
@@ -332,10 +332,10 @@ def test_arrivals_keep_their_rate_and_come_in_platoons() -> None:
 
 
 def test_generated_roundabout_does_not_lock_up(tmp_path: Path) -> None:
-    """Seed 1 gridlocked the ring (99 % of the targets standing): a vehicle in the ring waited for
-    one queued behind it on the same lanelets, and entering vehicles with priority waited at
-    the entry for minor ones that had stopped at their own give-way lines. With decisions taken
-    50 m ahead and kept, 17-42 % of the states stood; gap acceptance re-decided every step
+    """The ring must not gridlock (99 % of the targets standing, seed 1) from a vehicle in the ring
+    waiting for one queued behind it on the same lanelets, or entering vehicles with priority
+    waiting at the entry for minor ones stopped at their own give-way lines. With decisions taken
+    50 m ahead and kept, 17-42 % of the states stand; gap acceptance re-decided every step
     takes the entries' gaps in the ring (9-25 %)."""
     lmap = place_map("roundabout", tmp_path).load()
     shares = []
@@ -446,11 +446,11 @@ def test_a_merging_car_goes_when_it_is_ahead_where_the_lanes_join(tmp_path: Path
 @pytest.mark.parametrize(("spec", "rate", "seed"), [("roundabout", 6.0, 1), ("01_bendplatz", 5.0, 0)])
 def test_cycles_of_waits_are_broken_at_any_demand(spec: str, rate: float, seed: int, tmp_path: Path,
                                                   request: pytest.FixtureRequest) -> None:
-    """At several times the default demand a cycle of waits gridlocked the map for minutes (182 s
-    on the generated roundabout, 186 s on Bendplatz): a vehicle at its line waited for one that
-    queued right behind it (held by car following or the box rule), or four vehicles each waited
-    for the next at a zone, round to the first, where the pairwise deadlock breaker sees only
-    cycles of two. Those cycles now resolve within seconds."""
+    """At several times the default demand, cycles of waits resolve within seconds; unbroken they
+    gridlock the map for minutes (182 s on the generated roundabout, 186 s on Bendplatz): a
+    vehicle at its line waiting for one queued right behind it (held by car following or the box
+    rule), or four vehicles each waiting for the next at a zone, round to the first, where the
+    pairwise deadlock breaker sees only cycles of two."""
     real = spec not in GENERATED
     osm = str(next((request.getfixturevalue("ind_maps") / spec).glob("location*.osm"))) if real else spec
     lmap = place_map(osm, tmp_path).load()
@@ -459,10 +459,10 @@ def test_cycles_of_waits_are_broken_at_any_demand(spec: str, rate: float, seed: 
 
 
 def test_a_car_drives_past_one_standing_in_its_zone_where_its_path_is_clear(ind_maps: Path, tmp_path: Path) -> None:
-    """On Frankenburg three cars stood, each in the zone of the next (its near-parallel lanes make
-    long zones), round a cycle: every vehicle on the map stood for 41 s (seed 3, 10 minutes).
-    The cycle breaker now lets one of them drive on where its path keeps clear of the body of
-    the car it waits for, which stays where it stands until the other has passed."""
+    """On Frankenburg three cars can stand, each in the zone of the next (its near-parallel lanes
+    make long zones), round a cycle, holding every vehicle on the map (41 s, seed 3, 10 minutes).
+    The cycle breaker lets one of them drive on where its path keeps clear of the body of the
+    car it waits for, which stays where it stands until the other has passed."""
     osm = str(ind_maps / "02_frankenburg" / "location2.osm")
     lmap = place_map(osm, tmp_path).load()
     logs, _ = simulate_logs(lmap, 10.0, default_config(osm), seed=3, warn=lambda m: None)
@@ -472,10 +472,11 @@ def test_a_car_drives_past_one_standing_in_its_zone_where_its_path_is_clear(ind_
 
 
 def test_a_truck_passes_a_standing_car_only_where_its_driven_path_is_clear(ind_maps: Path, tmp_path: Path) -> None:
-    """The cycle breaker let a 6.9 m truck turning off Bendplatz's southern approach drive past a
-    car standing at its stop line, whose body the truck's centre line kept 3.3 m clear of (0.6 m
-    more than both half-widths); its steering lags the turn, it ran 0.85 m beside its centre
-    line and swept the car (3x demand, seed 1). The test now reads the lone truck's path."""
+    """The cycle breaker judges a truck's clearance on the path it drives, not its centre line: a
+    6.9 m truck turning off Bendplatz's southern approach past a car standing at its stop line
+    keeps its centre line 3.3 m clear of the car's body (0.6 m more than both half-widths), but
+    its steering lags the turn, so it runs 0.85 m beside its centre line and would sweep the car
+    (3x demand, seed 1). The test reads the lone truck's path."""
     osm = str(ind_maps / "01_bendplatz" / "location1.osm")
     traffic = build_traffic(place_map(osm, tmp_path).load(), default_config(osm), 0)
     route = {tuple(r.lanelets[:10]): k for k, r in enumerate(traffic.routes)}
@@ -494,9 +495,9 @@ def test_a_truck_passes_a_standing_car_only_where_its_driven_path_is_clear(ind_m
 
 @pytest.mark.parametrize("folder", ["01_bendplatz", "02_frankenburg", "03_heckstrasse", "04_aseag"])
 def test_no_collisions_on_the_real_ind_maps(ind_maps: Path, folder: str, tmp_path: Path) -> None:
-    """The short version of issue 19's check (benchmarks/realism.py reports 10 minutes per map):
-    no two footprints overlap and vehicles stay on the drivable lanelets (on Heckstrasse 1.8 %
-    of states were off them before its two impossible routes were dropped)."""
+    """The short version of the benchmark's check (benchmarks/realism.py reports 10 minutes per map):
+    no two footprints overlap and vehicles stay on the drivable lanelets (routes no car can drive
+    are dropped: Heckstrasse's two would put 1.8 % of its states off them)."""
     osm = str(next((ind_maps / folder).glob("location*.osm")))
     lmap = place_map(osm, tmp_path).load()
     logs, _ = simulate_logs(lmap, 3.0, default_config(osm), seed=1, warn=lambda m: None)
@@ -605,10 +606,10 @@ def test_walkers_and_vehicles_keep_apart_on_a_real_map(ind_maps: Path, tmp_path:
 
 
 def test_a_walker_appears_only_where_no_vehicle_blocks_its_start(ind_maps: Path, tmp_path: Path) -> None:
-    """On Frankenburg (recording 0 of seed 4, default demand) a pedestrian appeared at the start of
-    its walk 0.02 m from a car's front corner, in the path of a car that could no longer stop: the
-    car stood and the walker walked through it (0.00 m). An arrival now waits until its start is
-    clear, in the order drawn."""
+    """An arrival waits until its start is clear, in the order drawn: otherwise on Frankenburg
+    (recording 0 of seed 4, default demand) a pedestrian appears at the start of its walk 0.02 m
+    from a car's front corner, in the path of a car that can no longer stop, and the walker walks
+    through the standing car (0.00 m)."""
     osm = str(ind_maps / "02_frankenburg" / "location2.osm")
     lmap = place_map(osm, tmp_path).load()
     traffic = plan_traffic(lmap, default_config(osm), lambda m: None).traffic(4)

@@ -1,4 +1,4 @@
-"""Issue 19: the traffic figures (pipeline.traffic_stats) on made-up motion with known answers,
+"""The traffic figures (pipeline.traffic_stats) on made-up motion with known answers,
 and on the real shared INTERACTION recordings against the data README's reference figures."""
 
 from __future__ import annotations

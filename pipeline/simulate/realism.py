@@ -1,4 +1,4 @@
-"""Measures that say whether simulated traffic is worth learning from (issue 3's acceptance).
+"""Measures that say whether simulated traffic is worth learning from.
 
 Computed from the simulator's own 10 Hz states, so tests and the benchmark report the same
 figures: footprint overlaps, positions on drivable lanelets, lateral acceleration, speeding,

@@ -243,7 +243,7 @@ class SimulateReport:
 
 #: Vehicles per minute per entry lanelet that keep each generated map busy but flowing: the
 #: real recordings' intersections and roundabouts have 3-10 % of their targets standing for a
-#: whole window, and demand near a map's capacity makes queues of most of them (issue 19).
+#: whole window, and demand near a map's capacity makes queues of most of them.
 DEFAULT_ARRIVALS = {"intersection": 2.5, "roundabout": 1.5, "merge": 3.0}
 #: The same for any other map (a real one): per entry lanelet, of which real maps have many.
 OTHER_MAP_ARRIVALS = 2.0

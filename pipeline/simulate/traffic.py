@@ -607,8 +607,8 @@ class Traffic:
         """Whether vehicle i, driving on until its rear has left its zone with j, keeps its side
         WALKER_CLEARANCE_M clear of j's body where j stands now (along i's path, every metre).
         A truck's path is where the lone truck drove (its steering lags tight turns: turning off
-        Bendplatz's southern approach a truck ran 0.85 m beside its centre line and swept a car
-        that stood 0.6 m clear of it), and on a curve the corners swing out of the band by about
+        Bendplatz's southern approach a truck runs 0.85 m beside its centre line, over a car
+        standing 0.6 m clear of it), and on a curve the corners swing out of the band by about
         half-length^2 * curvature / 2."""
         veh = self.veh
         route = veh.route[i]
