@@ -97,9 +97,15 @@ def _main_options(
     """StarNet: drone recordings (inD, INTERACTION) -> staged tables -> samples -> trained predictors."""
 
 
-class DatasetName(str, Enum):
-    interaction = "interaction"
-    inD = "inD"
+#: prepare's DATASET, spelled as the datasets spell themselves (any case is accepted).
+DATASET_NAMES = ("interaction", "inD")
+
+
+def _dataset_name(value: str) -> str:
+    for name in DATASET_NAMES:
+        if value.lower() == name.lower():
+            return name
+    raise typer.BadParameter(f"{value!r} is not one of {', '.join(DATASET_NAMES)}")
 
 
 class OutputFormat(str, Enum):
@@ -110,7 +116,8 @@ class OutputFormat(str, Enum):
 
 @app.command()
 def prepare(
-    dataset: DatasetName = typer.Argument(..., help="Raw layout: 'interaction' or 'inD'.", case_sensitive=False),
+    dataset: str = typer.Argument(..., metavar="DATASET", callback=_dataset_name,
+                                  help="The raw release's layout: interaction or inD."),
     raw: Path = typer.Option(..., "--raw", help="Folder of the raw release (official layout)."),
     out: Path = typer.Option(Path("staged"), "--out", help="Staged data folder (shared by all datasets)."),
     workers: int = typer.Option(0, "--workers", min=0, help="Worker processes; 0 = all cores."),
@@ -128,7 +135,7 @@ def prepare(
     """
     from pipeline.prepare import prepare as run
 
-    report = run(dataset.value, raw, out, workers or None, skip_bad)
+    report = run(dataset, raw, out, workers or None, skip_bad)
     console.print(
         f"staged {len(report.staged)} outputs ({report.rows:,} track rows"
         f"{f', {len(report.resumed)} resumed' if report.resumed else ''}), {len(report.current)} current, "
@@ -792,6 +799,21 @@ def _note(text: str) -> None:
     console.print(labelled("note:", "yellow", text))
 
 
+#: The folder every command reads or writes when --data (prepare: --out) is not given.
+DEFAULT_DATA = Path("staged")
+
+
+def _default_named(exc: InputError, args: list[str]) -> str:
+    """The error's line; where it names the default data folder that the user did not name, it
+    says so (a user who never typed 'staged' learns where it came from)."""
+    option = "--out" if "prepare" in args else "--data"
+    given = any(a == option or a.startswith(option + "=") for a in args)
+    where = Path(exc.where)
+    if given or not (where == DEFAULT_DATA or DEFAULT_DATA in where.parents):
+        return str(exc)
+    return f"{exc.where}: {exc.problem} ({DEFAULT_DATA}/ is the default {option}; name the data with {option} DIR)"
+
+
 def main() -> None:
     """Console-script entry: one line per bad-input error, exit status 1; Ctrl-C: one line, 130."""
     import signal
@@ -808,7 +830,7 @@ def main() -> None:
             console.print(labelled("error:", "red", message + see))
         sys.exit(exc.exit_code)
     except InputError as exc:
-        console.print(labelled("error:", "red", exc))  # user data in the message: printed literally
+        console.print(labelled("error:", "red", _default_named(exc, sys.argv[1:])))  # user data: literally
         sys.exit(1)
     except OSError as exc:  # a full disk, a read-only folder, a path that is a file
         console.print(labelled("error:", "red", _os_error_line(exc)))

@@ -37,7 +37,8 @@ from pipeline.plot import plot_sample
 from pipeline.prepare import prepare
 from pipeline.query import run_query as query
 from pipeline.sampler import sample
+from pipeline.simulate.run import simulate
 
 __all__ = ["RECIPES", "JointStoreDataset", "StoreDataset", "evaluate_run", "fit", "load_run", "plot_prediction",
            "plot_sample", "predict", "predict_frame", "predict_recordings", "predict_scenes", "prepare", "query",
-           "sample"]
+           "sample", "simulate"]

@@ -1,8 +1,9 @@
 """``starnet demo``: the whole tool on its own simulated data, on a fresh machine, in minutes.
 
 simulate (inD format) -> prepare -> sample -> fit StarNet briefly -> evaluate against cv -> a picture
-of the val sample constant velocity gets most wrong (a turning or braking target, not a car
-waiting in a queue) -> an animation of a val recording's first minute with StarNet's predictions.
+of a val sample where the map and the other agents matter (a turning target, else one braking
+near another agent; not a car going straight or waiting in a queue) -> an animation of a val
+recording's first minute with StarNet's predictions.
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ def demo(out: Path, minutes: float = 4.0, epochs: int = DEMO_EPOCHS, seed: int =
     console.rule("5/5 evaluate against constant velocity, a picture and an animation")
     results = {"starnet": evaluate_run(out / "run", out / "staged", "val"), "cv": evaluate_cv(out / "staged", "val")}
     table = format_table("val", results)
-    pick = hardest_for_cv(out / "staged")
+    pick = pick_interacting_sample(out / "staged")
     plot_prediction(out / "run", out / "staged", pick, out / "prediction.png")
     dataset, location, recording = pick.split(":")[:3]
     predictions = predict_recording(out / "run", out / "staged", dataset, location, recording)
@@ -74,12 +75,36 @@ def demo(out: Path, minutes: float = 4.0, epochs: int = DEMO_EPOCHS, seed: int =
     ])
 
 
-def hardest_for_cv(data: Path) -> str:
-    """The sample_id of the val sample whose constant-velocity final error is largest."""
+#: The demo's picked sample: a turn of at least this much over the future (rad), else a target
+#: braking by this much (m/s) with another agent this near (m) at t0; moving at least this fast.
+PICK_TURN_RAD, PICK_BRAKE_MPS, PICK_NEAR_M, PICK_MIN_SPEED_MPS = np.pi / 4, 2.0, 20.0, 2.0
+
+
+def pick_interacting_sample(data: Path) -> str:
+    """The sample_id of the val sample the demo draws: one where the map and the other agents
+    matter. Among the val samples with map vectors and at least one other agent present at t0
+    that move (v0 >= PICK_MIN_SPEED_MPS), the turns (heading change over the future >=
+    PICK_TURN_RAD) come first, then the targets braking by PICK_BRAKE_MPS or more with another
+    agent within PICK_NEAR_M at t0, then the rest of them (then every val sample); of the first
+    such group that is not empty, the one whose constant-velocity final error is largest (the
+    first on a tie). Reads the store's arrays only: deterministic and cheap."""
     path = Path(data) / "store" / "val"
     _meta, arrays = open_store(path)
     v = np.stack([scalar(arrays, "vx0_local"), scalar(arrays, "vy0_local")], axis=-1)
     future = decoded(arrays, "future")
     error = np.linalg.norm(future[:, -1] - cv.predict(v, future.shape[1])[:, 0, -1], axis=-1)
+    others = np.asarray(arrays["tracks_mask"][:, :, -1] > 0)  # present at t0
+    others &= np.arange(others.shape[1])[None] < np.asarray(arrays["context_rows"])[:, None].astype(int)
+    others[:, 0] = False  # the target itself
+    at_t0 = decoded(arrays, "tracks_xy")[:, :, -1]
+    nearest = np.where(others, np.linalg.norm(at_t0, axis=-1), np.inf).min(axis=1)
+    turn = np.abs(np.angle(np.exp(1j * scalar(arrays, "heading_end_local"))))
+    braking = scalar(arrays, "v0") - scalar(arrays, "speed_end")
+    eligible = (others.any(axis=1) & (np.asarray(arrays["map_kind"]) >= 0).any(axis=1)
+                & (scalar(arrays, "v0") >= PICK_MIN_SPEED_MPS))
+    groups = (eligible & (turn >= PICK_TURN_RAD),
+              eligible & (braking >= PICK_BRAKE_MPS) & (nearest <= PICK_NEAR_M),
+              eligible, np.ones_like(eligible))
+    chosen = next(g for g in groups if g.any())
     ids = pq.read_table(path / "index.parquet", columns=["sample_id"])["sample_id"]
-    return ids[int(np.argmax(error))].as_py()
+    return ids[int(np.argmax(np.where(chosen, error, -np.inf)))].as_py()

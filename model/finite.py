@@ -1,4 +1,4 @@
-"""Non-finite numbers (NaN, inf) are never reported as results (docs/design.md, "Finite results").
+"""Non-finite numbers (NaN, inf) are never reported as results (docs/reliability.md, "Finite results").
 
 Weights are checked where a run is loaded and outputs where a model answers, so evaluate,
 predict, export, plot and animate all refuse the same way, in one line, before they print or

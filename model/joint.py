@@ -1,5 +1,5 @@
-"""joint-StarNet (DESIGN 9): StarNet's local steps in every candidate's frame, then one Joint MHA
-over the K^2 features z^k_j that builds an implicit global frame.
+"""joint-StarNet (docs/design.md §9): StarNet's local steps in every candidate's frame, then one
+Joint MHA over the K^2 features z^k_j that builds an implicit global frame.
 
 A batch is the flat list of the R = sum(K) candidate rows of S scenes (each row a normal
 single-agent sample in that candidate's frame) plus the scene structure: ``scene`` (R,),

@@ -1,5 +1,6 @@
-"""Trajectory metrics (DESIGN 10) on NumPy arrays: minADE/minFDE over modes and the INTERACTION
-miss rate. Predictions are (S, M, F, 2), ground truth (S, F, 2), both in the agent's local frame.
+"""Trajectory metrics (docs/design.md §10) on NumPy arrays: minADE/minFDE over modes and the
+INTERACTION miss rate. Predictions are (S, M, F, 2), ground truth (S, F, 2), both in the agent's
+local frame.
 """
 
 from __future__ import annotations

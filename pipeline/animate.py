@@ -1,11 +1,14 @@
 """``starnet animate``: a recording as a moving picture, in the map frame.
 
 Each frame is one 10 Hz step. It shows the map (lanelet borders, centrelines, road boundaries,
-crosswalks), every agent as an oriented box coloured by its class, with its id and a trail of
-its past. Given a ``predictions`` table of the recording (``starnet predict``, or the model side
-computing it on the fly), each target's modes from the latest t0 are drawn too, line width by
-probability, with the recorded future dotted. GIF (Pillow, always there with matplotlib),
-self-contained HTML (matplotlib's JavaScript player) or MP4 (only where ffmpeg exists).
+crosswalks), every agent as an oriented box coloured by its class (vehicles in greys, so that
+the predictions stand out), with its id and a trail of its past. Given a ``predictions`` table
+of the recording (``starnet predict``, or the model side computing it on the fly), each target's
+modes from the latest t0 are drawn too, ranked by probability (colour by rank, line width by
+probability), with the recorded future dashed above them. The view frames where the vehicles
+are over the shown steps (or the path of the track ``follow`` names), within the map's extent.
+GIF (Pillow, always there with matplotlib), self-contained HTML (matplotlib's JavaScript
+player) or MP4 (only where ffmpeg exists).
 """
 
 from __future__ import annotations
@@ -27,14 +30,32 @@ from pipeline.geometry import box_corners
 from pipeline.partitions import Partition, table_files
 from pipeline.store import atomic_path, sweep_dead_temporaries
 
-#: Agent class -> box colour; vehicles are the prediction targets.
-CLASS_COLOURS = {"car": "#4c72b0", "van": "#55a868", "truck_bus": "#8172b2", "motorcycle": "#c44e52",
-                 "bicycle": "#dd8452", "pedestrian": "#da8bc3"}
+#: Okabe & Ito's colour-blind safe palette.
+OKABE_ITO = {"black": "#000000", "orange": "#E69F00", "sky_blue": "#56B4E9", "green": "#009E73",
+             "yellow": "#F0E442", "blue": "#0072B2", "vermillion": "#D55E00", "purple": "#CC79A7"}
+#: Agent class -> box colour: vehicles (the prediction targets) in neutral greys, the others in
+#: Okabe-Ito colours that no mode uses first.
+CLASS_COLOURS = {"car": "0.80", "van": "0.64", "truck_bus": "0.48", "motorcycle": OKABE_ITO["orange"],
+                 "bicycle": OKABE_ITO["yellow"], "pedestrian": OKABE_ITO["purple"]}
+#: Predicted modes by rank (most likely first): Okabe-Ito, the first three apart from every class colour.
+MODE_COLOURS = tuple(OKABE_ITO[k] for k in ("vermillion", "blue", "green", "sky_blue", "orange", "purple"))
+VEHICLES = ("car", "van", "truck_bus", "motorcycle")
+TRAIL_COLOUR = "0.45"  # vehicles' trails (the others': their class colour)
 #: Drawn size (m) of an agent whose size is unknown (INTERACTION's pedestrians and bicycles).
 UNKNOWN_SIZE = {"pedestrian": (0.6, 0.6), "bicycle": (1.8, 0.6)}
 FORMATS = (".gif", ".html", ".mp4")
 TRAIL_STEPS = 25  # the model's past: 2.5 s
-MODE_COLOURS = ("#e41a1c", "#ff7f00", "#984ea3")
+#: The view: the central share of the vehicles' positions (percentiles), a margin, a minimum span (m).
+VIEW_PERCENTILES, VIEW_MARGIN_M, VIEW_MIN_SPAN_M = (5.0, 95.0), 10.0, 40.0
+#: Frames' resolution (dots per inch) and width (inches).
+DPI, WIDTH_IN = 100, 7.5
+
+
+def outlined(width: float, colour: str = "w") -> list:
+    """Path effects drawing a ``width``-point outline under a line or a text (ids over the map)."""
+    from matplotlib import patheffects
+
+    return [patheffects.withStroke(linewidth=width, foreground=colour)]
 
 
 @dataclass(frozen=True)
@@ -47,6 +68,7 @@ class Scene:
     predictions: pl.DataFrame | None
     steps: np.ndarray
     title: str
+    follow: str | None = None
 
 
 def find_recording(data: Path, recording: str) -> tuple[str, str, str]:
@@ -65,8 +87,9 @@ def find_recording(data: Path, recording: str) -> tuple[str, str, str]:
 
 
 def load_scene(data: Path, recording: str, first: int | None, last: int | None,
-               predictions: pl.DataFrame | None) -> Scene:
-    """The recording's tracks between steps ``first`` and ``last`` (default: its first minute)."""
+               predictions: pl.DataFrame | None, follow: str | None = None) -> Scene:
+    """The recording's tracks between steps ``first`` and ``last`` (default: its first minute);
+    ``follow``: the track_id whose path the view frames (one present in those steps)."""
     data = Path(data)
     dataset, location, name = find_recording(data, recording)
     tracks = pl.read_parquet(data / Partition("tracks", dataset, location).file(name), glob=False)
@@ -81,9 +104,12 @@ def load_scene(data: Path, recording: str, first: int | None, last: int | None,
                                                    f"{tracks['step'].max()}")
     lanelets = pl.read_parquet(data / Partition("lanelets", dataset, location).file("map"), glob=False)
     polylines = pl.read_parquet(data / Partition("polylines", dataset, location).file("map"), glob=False)
+    if follow is not None and not window.filter(pl.col("step").is_between(steps[0], steps[-1])
+                                                & (pl.col("track_id").cast(pl.String) == str(follow))).height:
+        raise InputError(f"--follow {follow}", f"no such track in steps {steps[0]}..{steps[-1]}")
     if predictions is not None:
         predictions = predictions.filter(pl.col("recording") == name)
-    return Scene(window, lanelets, polylines, predictions, steps, f"{dataset} {location} {name}")
+    return Scene(window, lanelets, polylines, predictions, steps, f"{dataset} {location} {name}", follow)
 
 
 def agent_sizes(frame: pl.DataFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -120,11 +146,45 @@ def _draw_map(ax, scene: Scene) -> None:
                                           linewidths=0.5, zorder=1))
 
 
-def _extent(scene: Scene) -> tuple[float, float, float, float]:
-    """The frames' view: where the agents go, a margin around it."""
-    x, y = scene.tracks["x"].to_numpy(), scene.tracks["y"].to_numpy()
-    pad = 10.0
-    return float(x.min() - pad), float(x.max() + pad), float(y.min() - pad), float(y.max() + pad)
+def map_bounds(scene: Scene) -> tuple[float, float, float, float] | None:
+    """(x0, x1, y0, y1) of the map's lanelets and polylines; None without a map."""
+    xs, ys = [], []
+    for df, columns in ((scene.lanelets, ("left", "right", "center")), (scene.polylines, ("",))):
+        for c in columns:
+            x, y = (f"{c}_x", f"{c}_y") if c else ("x", "y")
+            if df.height and x in df.columns:
+                xs.append(df[x].explode().drop_nulls().to_numpy())
+                ys.append(df[y].explode().drop_nulls().to_numpy())
+    x, y = np.concatenate(xs or [np.zeros(0)]), np.concatenate(ys or [np.zeros(0)])
+    if not len(x):
+        return None
+    return float(x.min()), float(x.max()), float(y.min()), float(y.max())
+
+
+def view(scene: Scene) -> tuple[float, float, float, float]:
+    """(x0, x1, y0, y1) of the frames: the followed track's path over the shown steps, else the
+    central VIEW_PERCENTILES of the vehicles' positions over them (every agent's where there is
+    no vehicle), VIEW_MARGIN_M around it, at least VIEW_MIN_SPAN_M each way; then intersected
+    with the map's bounding box (nothing drawn past the map)."""
+    shown = scene.tracks.filter(pl.col("step").is_between(scene.steps[0], scene.steps[-1]))
+    if scene.follow is not None:
+        path = shown.filter(pl.col("track_id").cast(pl.String) == str(scene.follow))
+        xy = np.column_stack([path["x"].to_numpy(), path["y"].to_numpy()])
+        lo, hi = xy.min(axis=0), xy.max(axis=0)
+    else:
+        vehicles = shown.filter(pl.col("agent_class").is_in(VEHICLES))
+        agents = vehicles if vehicles.height else shown
+        xy = np.column_stack([agents["x"].to_numpy(), agents["y"].to_numpy()])
+        lo, hi = np.percentile(xy, VIEW_PERCENTILES, axis=0) if len(xy) else (np.zeros(2), np.zeros(2))
+    centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2 + VIEW_MARGIN_M, VIEW_MIN_SPAN_M / 2)
+    x0, y0 = centre - half
+    x1, y1 = centre + half
+    bounds = map_bounds(scene)
+    if bounds is not None:
+        mx0, mx1, my0, my1 = bounds
+        if max(x0, mx0) < min(x1, mx1) and max(y0, my0) < min(y1, my1):
+            x0, x1, y0, y1 = max(x0, mx0), min(x1, mx1), max(y0, my0), min(y1, my1)
+    return float(x0), float(x1), float(y0), float(y1)
 
 
 def render(scene: Scene, out: Path, fps: int = 10) -> Path:
@@ -139,9 +199,9 @@ def render(scene: Scene, out: Path, fps: int = 10) -> Path:
         raise InputError(out, f"unknown animation format {out.suffix!r}: {', '.join(FORMATS)}")
     if out.suffix == ".mp4" and shutil.which("ffmpeg") is None:
         raise InputError(out, "MP4 needs ffmpeg, which is not installed here: write a .gif or .html instead")
-    x0, x1, y0, y1 = _extent(scene)
-    wide = 9.0  # inches across; the height follows the view's aspect, the legend gets a strip below
-    fig, ax = plt.subplots(figsize=(wide, min(max(wide * (y1 - y0) / (x1 - x0), 3.0), 12.0) + 1.2), dpi=72)
+    x0, x1, y0, y1 = view(scene)
+    wide = WIDTH_IN  # inches across; the height follows the view's aspect, the legend gets a strip below
+    fig, ax = plt.subplots(figsize=(wide, min(max(wide * (y1 - y0) / (x1 - x0), 3.0), 10.0) + 1.3), dpi=DPI)
     _draw_map(ax, scene)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
@@ -150,10 +210,10 @@ def render(scene: Scene, out: Path, fps: int = 10) -> Path:
     ax.set_ylabel("y (m)")
     artists = _Artists(ax, scene)
     legend = artists.legend()
-    fig.legend(handles=legend, loc="lower center", fontsize=9, ncol=min(len(legend), 5), frameon=False,
-               title="predicted modes: line width by probability" if scene.predictions is not None else None,
+    fig.legend(handles=legend, loc="lower center", fontsize=9, ncol=min(len(legend), 4), frameon=False,
+               title="predicted modes ranked by probability, line width by probability" if artists.n_modes else None,
                title_fontsize=9)
-    fig.subplots_adjust(left=0.08, right=0.98, top=0.95, bottom=0.15)
+    fig.subplots_adjust(left=0.1, right=0.97, top=0.95, bottom=0.17)
     out.parent.mkdir(parents=True, exist_ok=True)
     sweep_dead_temporaries(out)
     tmp = atomic_path(out).with_suffix(out.suffix)
@@ -243,26 +303,33 @@ class _Artists:
 
         self.ax, self.scene = ax, scene
         self.by_step = {s: f for (s,), f in scene.tracks.partition_by("step", as_dict=True).items()}
-        self.boxes = ax.add_collection(PolyCollection([], edgecolors="k", linewidths=0.5, zorder=4))
-        self.trails = ax.add_collection(LineCollection([], linewidths=2.0, alpha=0.45, zorder=3))
-        self.modes = ax.add_collection(LineCollection([], zorder=5))
-        self.truth = ax.add_collection(LineCollection([], colors="k", linewidths=1.0, linestyles=":", zorder=5))
+        self.boxes = ax.add_collection(PolyCollection([], edgecolors="k", linewidths=0.6, zorder=4))
+        self.trails = ax.add_collection(LineCollection([], linewidths=2.0, colors=TRAIL_COLOUR, alpha=0.5, zorder=3))
+        self.modes = ax.add_collection(LineCollection([], zorder=5, capstyle="round"))
+        self.truth = ax.add_collection(LineCollection([], colors="k", linewidths=1.4, linestyles=(0, (3, 1.6)),
+                                                      zorder=6, path_effects=outlined(3.4)))
         self.ids: list = []
         self.clock = ax.set_title("", fontsize=9)
         self.t0s = np.array([]) if scene.predictions is None else np.unique(scene.predictions["t0_step"].to_numpy())
+        self.n_modes = 0 if scene.predictions is None else scene.predictions["mode"].n_unique()
         self.drawn_t0: int | None = None
 
     def legend(self) -> list:
         from matplotlib.lines import Line2D
         from matplotlib.patches import Patch
 
-        present = set(self.scene.tracks["agent_class"].unique().to_list())
+        scene = self.scene
+        shown = scene.tracks.filter(pl.col("step").is_between(scene.steps[0], scene.steps[-1]))
+        present = set(shown["agent_class"].unique().to_list())
         handles = [Patch(facecolor=c, edgecolor="k", label=k.replace("_", "/")) for k, c in CLASS_COLOURS.items()
                    if k in present]
-        handles.append(Line2D([], [], color="0.5", lw=2, alpha=0.45, label=f"trail: past {TRAIL_STEPS / 10:.1f} s"))
-        if self.scene.predictions is not None:
-            handles += [Line2D([], [], color=c, lw=2, label=f"mode {i + 1}") for i, c in enumerate(MODE_COLOURS)]
-            handles.append(Line2D([], [], color="k", ls=":", label="recorded future (3 s)"))
+        handles.append(Line2D([], [], color=TRAIL_COLOUR, lw=2, alpha=0.5,
+                              label=f"trail: past {TRAIL_STEPS / 10:.1f} s"))
+        handles += [Line2D([], [], color=MODE_COLOURS[r % len(MODE_COLOURS)], lw=2.5,
+                           label=f"mode {r + 1}" + (" (most likely)" if r == 0 else "")) for r in range(self.n_modes)]
+        if self.n_modes and scene.predictions["gt_x"].null_count() < scene.predictions.height:
+            handles.append(Line2D([], [], color="k", lw=1.4, ls=(0, (3, 1.6)), path_effects=outlined(3.4),
+                                  label="recorded future (3 s)"))
         return handles
 
     def update(self, step: int) -> list:
@@ -275,7 +342,8 @@ class _Artists:
         past = self.scene.tracks.filter(pl.col("step").is_between(step - TRAIL_STEPS, step))
         groups = past.sort("step").partition_by("track_id")
         self.trails.set_segments([np.column_stack([g["x"].to_numpy(), g["y"].to_numpy()]) for g in groups])
-        self.trails.set_colors([CLASS_COLOURS.get(g["agent_class"][0], "0.5") for g in groups])
+        self.trails.set_colors([TRAIL_COLOUR if g["agent_class"][0] in VEHICLES else CLASS_COLOURS.get(
+            g["agent_class"][0], TRAIL_COLOUR) for g in groups])
         self._label(frame)
         self._predictions(step)
         self.clock.set_text(f"{self.scene.title}   step {step} ({step / 10:.1f} s)")
@@ -283,7 +351,8 @@ class _Artists:
 
     def _label(self, frame: pl.DataFrame) -> None:
         while len(self.ids) < frame.height:
-            self.ids.append(self.ax.text(0, 0, "", fontsize=8, zorder=6, clip_on=True, color="0.1"))
+            self.ids.append(self.ax.text(0, 0, "", fontsize=10, zorder=7, clip_on=True, color="0.05",
+                                         fontweight="bold", path_effects=outlined(3.0)))
         for text, (tid, x, y) in zip(self.ids, frame.select("track_id", "x", "y").iter_rows(), strict=False):
             text.set_position((x + 1.0, y + 1.0))
             text.set_text(str(tid))
@@ -302,13 +371,19 @@ class _Artists:
             self.modes.set_segments([])
             self.truth.set_segments([])
             return
-        pred = self.scene.predictions.filter(pl.col("t0_step") == t0).sort("track_id", "mode", "step")
+        pred = self.scene.predictions.filter(pl.col("t0_step") == t0)
+        # Each target's modes by rank: the most likely first (drawn last, on top of the others).
+        first = pred.group_by("track_id", "mode").agg(pl.col("probability").first()).sort("track_id", "mode")
+        by_p = pl.col("probability").rank("ordinal", descending=True).over("track_id")
+        rank = first.with_columns((by_p - 1).alias("rank"))
+        pred = pred.join(rank.select("track_id", "mode", "rank"), on=["track_id", "mode"]).sort(
+            "track_id", "rank", "step", descending=[False, True, False])
         segments, widths, colours, truth = [], [], [], []
-        for (_tid, mode), g in pred.group_by("track_id", "mode", maintain_order=True):
+        for (_tid, r), g in pred.group_by("track_id", "rank", maintain_order=True):
             segments.append(np.column_stack([g["x"].to_numpy(), g["y"].to_numpy()]))
-            widths.append(0.5 + 3.0 * float(g["probability"][0]))
-            colours.append(MODE_COLOURS[int(mode) % len(MODE_COLOURS)])
-            if mode == 0 and g["gt_x"].null_count() < g.height:
+            widths.append(0.8 + 3.2 * float(g["probability"][0]))
+            colours.append(MODE_COLOURS[int(r) % len(MODE_COLOURS)])
+            if r == 0 and g["gt_x"].null_count() < g.height:
                 truth.append(np.column_stack([g["gt_x"].to_numpy(), g["gt_y"].to_numpy()]))
         self.modes.set_segments(segments)
         self.modes.set_linewidths(widths)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 #: Bumped whenever the layout or meaning of a staged table changes, so old outputs go stale.
 STAGED_SCHEMA_VERSION = 1
 
-#: The common time grid (DESIGN 2): every table is on t = step * DT seconds.
+#: The common time grid (docs/design.md §2): every table is on t = step * DT seconds.
 DT = 0.1
 #: 1 / DT as an exact integer (divide by it to get clean decimal times).
 STEPS_PER_SECOND = 10
@@ -22,7 +22,7 @@ STEPS_PER_SECOND = 10
 
 @dataclass(frozen=True)
 class MapConfig:
-    """How Lanelet2 maps become lanelets and polylines (DESIGN 3-4)."""
+    """How Lanelet2 maps become lanelets and polylines (docs/design.md §3-4)."""
 
     #: Lanelet subtypes a vehicle may drive on (a lanelet without subtype counts as ``road``).
     drivable_subtypes: tuple[str, ...] = (
@@ -39,9 +39,10 @@ class PrepareConfig:
     """Settings of ``starnet prepare`` that change staged outputs."""
 
     map: MapConfig = field(default_factory=MapConfig)
-    #: inD splits by recording id: ``recordingId % len(cycle)`` indexes this cycle (DESIGN 7).
+    #: inD splits by recording id: ``recordingId % len(cycle)`` indexes this cycle
+    #: (docs/design.md §7).
     ind_split_cycle: tuple[str, ...] = ("train", "val", "train", "test", "train")
-    #: Target size of a Parquet row group, bytes (DESIGN 6: size by bytes, not rows).
+    #: Target size of a Parquet row group, bytes (docs/design.md §6: size by bytes, not rows).
     row_group_bytes: int = 32 * 1024 * 1024
 
 
@@ -58,7 +59,8 @@ SAMPLE_SCHEMA_VERSION = 2  # 2: context rows before joint-only rows, num_joint_o
 
 @dataclass(frozen=True)
 class SampleConfig:
-    """Settings of ``starnet sample`` (DESIGN 2, 3, 5): windows, agents, map vectors, joint sets."""
+    """Settings of ``starnet sample`` (docs/design.md §2, §3, §5): windows, agents, map vectors,
+    joint sets."""
 
     history: int = 25  # past steps including the current one
     future: int = 30

@@ -1,4 +1,4 @@
-"""Agent-local frames (DESIGN 3): origin at the target's position at t0, x along its heading.
+"""Agent-local frames (docs/design.md §3): origin at the target's position at t0, x along its heading.
 
 ``to_local`` and ``to_global`` are exact inverses, so predictions map back to the map frame.
 """

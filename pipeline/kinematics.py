@@ -1,4 +1,4 @@
-"""The kinematic bicycle model in NumPy, forward and inverse (DESIGN 8).
+"""The kinematic bicycle model in NumPy, forward and inverse (docs/design.md §8).
 
 State (x, y, psi, v), actions (acceleration a, steering angle delta), explicit Euler with
 dt = 0.1 s and lf = lr = length / 2:

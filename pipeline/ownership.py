@@ -1,4 +1,4 @@
-"""Which command owns a folder, so that no command writes inside another's (docs/design.md,
+"""Which command owns a folder, so that no command writes inside another's (docs/reliability.md,
 "Who owns a folder").
 
 A staged data folder belongs to prepare and sample (its tables, shards and stores, which a

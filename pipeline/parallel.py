@@ -9,10 +9,12 @@ the parent, however it ends.
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from multiprocessing import get_context
 from typing import Any, TypeVar
 
@@ -48,6 +50,29 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="die-with-parent").start()
 
 
+@contextmanager
+def _main_not_rerun() -> Iterator[None]:
+    """Worker processes started inside the block do not run the caller's ``__main__`` again.
+
+    A spawned worker re-runs the script that started it (as ``__mp_main__``) to find objects
+    defined there; a script that calls ``starnet.prepare`` at its top level, without a main
+    guard, would then prepare again in every worker. The jobs here are all this package's own
+    functions and data, so the workers need nothing from the script: its file and spec are
+    hidden while they start (spawn's start-up data then names no main module)."""
+    main = sys.modules.get("__main__")
+    if main is None:
+        yield
+        return
+    saved = {key: main.__dict__[key] for key in ("__file__", "__spec__") if key in main.__dict__}
+    main.__dict__.pop("__file__", None)
+    main.__dict__["__spec__"] = None
+    try:
+        yield
+    finally:
+        main.__dict__.pop("__spec__", None)
+        main.__dict__.update(saved)
+
+
 def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: Callable[[J], int],
              ahead: int | None = None, inline: bool = True) -> Iterator[tuple[J, Any]]:
     """Yield (job, fn(job) or the InputError it raised) in completion order.
@@ -77,7 +102,8 @@ def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: C
         while waiting or pending:
             while waiting and len(pending) < limit:
                 job = waiting.pop(0)
-                pending[pool.submit(fn, job)] = job
+                with _main_not_rerun():  # the pool starts its workers at the first submit
+                    pending[pool.submit(fn, job)] = job
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 job = pending.pop(fut)

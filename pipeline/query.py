@@ -1,4 +1,4 @@
-"""DuckDB over the staged Parquet: one view per table, named as in DESIGN 6.
+"""DuckDB over the staged Parquet: one view per table, named as in docs/design.md §6.
 
 Views read hive partitions (dataset, location, split) from the folder names. Map tables belong
 to a location, not a recording; their views add a NULL ``recording`` column so that every view

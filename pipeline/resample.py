@@ -1,4 +1,4 @@
-"""Resampling of fixed-rate tracks onto the common 10 Hz grid (DESIGN 2).
+"""Resampling of fixed-rate tracks onto the common 10 Hz grid (docs/design.md §2).
 
 inD is 25 Hz: 2.5 raw frames per grid step, so frames cannot be dropped; every quantity is
 interpolated linearly in time, headings through unwrapped angles, only inside each track's

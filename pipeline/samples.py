@@ -1,4 +1,4 @@
-"""Single-agent and joint samples of one recording as Arrow tables (DESIGN 3, 5, 6).
+"""Single-agent and joint samples of one recording as Arrow tables (docs/design.md §3, §5, §6).
 
 A single-agent sample (target i at t0) holds, in i's local frame: the past of i and up to N-1
 neighbours (x, y, present) over H steps, i's past actions (acceleration, steering) from the
@@ -43,8 +43,8 @@ def _neighbour_lists(grid: Grid, t0: int, tgt: np.ndarray, required: list[set[in
     """(T, N) agent indices per target (target, context, joint-only rows; -1 padded) and (T,) the
     size of each context.
 
-    The context is the nearest agents within the radius at t0 (DESIGN 4). Joint-only rows are
-    the target's joint co-candidates outside it, nearest first. When both do not fit in N rows,
+    The context is the nearest agents within the radius at t0 (docs/design.md §5). Joint-only rows
+    are the target's joint co-candidates outside it, nearest first. When both do not fit in N rows,
     the context gives up its farthest agents, so it stays a nearest-first prefix.
     """
     here = np.flatnonzero(grid.present[:, t0])

@@ -1,4 +1,4 @@
-"""Map polylines -> fixed-length vectors cut into chunks (DESIGN 3), once per location.
+"""Map polylines -> fixed-length vectors cut into chunks (docs/design.md §3), once per location.
 
 Each polyline is resampled into vectors of (about) ``vector_length_m`` that cover it exactly, and
 cut into chunks of at most ``chunk_vectors`` vectors; a vector is [x_start, y_start, x_end,

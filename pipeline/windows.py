@@ -1,4 +1,4 @@
-"""Windows, prediction targets and joint candidate sets of one recording (DESIGN 2, 5).
+"""Windows, prediction targets and joint candidate sets of one recording (docs/design.md §2, §5).
 
 Everything works on a dense (agent x step) grid of the recording, so a window's targets and
 their pairwise distances are array operations. Two rules cut windows: training windows
@@ -114,7 +114,7 @@ def targets(grid: Grid, start: int, cfg: SampleConfig) -> np.ndarray:
 def joint_candidates(grid: Grid, steps: slice, tgt: np.ndarray, cfg: SampleConfig) -> list[np.ndarray]:
     """For each virtual ego in ``tgt``: itself plus the targets that come within d_joint of it at
     any of the grid ``steps`` (a training window's, or an inference window's past), ordered by
-    that minimum distance, at most K_max (DESIGN 5)."""
+    that minimum distance, at most K_max (docs/design.md §5)."""
     xy = np.stack([grid.x[tgt, steps], grid.y[tgt, steps]], axis=-1)  # (T, W, 2)
     d = np.linalg.norm(xy[:, None] - xy[None], axis=-1).min(axis=-1)  # (T, T)
     out = []
@@ -137,7 +137,7 @@ class Window:
 
 
 def training_windows(grid: Grid, cfg: SampleConfig) -> Iterator[Window]:
-    """``sample``'s windows: every stride, targets on the whole window (DESIGN 2)."""
+    """``sample``'s windows: every stride, targets on the whole window (docs/design.md §2)."""
     for start in window_starts(grid, cfg):
         tgt = targets(grid, start, cfg)
         if len(tgt):

@@ -43,7 +43,12 @@ def _xy(linestring, shift: np.ndarray) -> np.ndarray:
     return np.array([[p.x, p.y] for p in linestring]) + shift
 
 
-@pytest.mark.parametrize("path", INTERACTION_MAPS + IND_MAP_FILES, ids=lambda p: p.stem)
+#: The real maps, or one skipped case that says why there are none (not pytest's bare "empty parameter set").
+REAL_MAPS = INTERACTION_MAPS + IND_MAP_FILES or [
+    pytest.param(None, marks=pytest.mark.skip(reason="no real maps: ../shared/data (registration-only) is absent"))]
+
+
+@pytest.mark.parametrize("path", REAL_MAPS, ids=lambda p: p.stem if p else "no-real-maps")
 def test_map_matches_lanelet2(path: Path) -> None:
     data, ours, ll2, bad, shift = _load_both(need(path))
     # The same lanelet ids (lanelet2 keeps ids even of lanelets it cannot parse).

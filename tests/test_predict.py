@@ -27,7 +27,7 @@ def _documented_min_fde_sql() -> str:
     """data/README.md's query: minFDE3 per location from `predictions` joined with `tracks`
     (the indented block after "recomputed from `predictions`")."""
     text = (REPO / "data" / "README.md").read_text()
-    after = text[text.index("minFDE3 per location, recomputed from `predictions`"):]
+    after = text[text.index("minFDE3 per run (the run folder's name) and location, recomputed"):]
     lines = after.split("\n\n", 2)[1].splitlines()
     return "\n".join(line[4:] for line in lines)
 
@@ -45,6 +45,23 @@ def trained(data: Path) -> Path:
     run = data.parent / "runs" / "starnet"
     fit(data, run, "starnet", CHEAP, TrainConfig(epochs=1, batch_size=32, lr=1e-3, schedule="cosine"))
     return run
+
+
+def _documented_queries() -> list[str]:
+    """Every SQL block of data/README.md: its indented blocks that start a SELECT or WITH."""
+    text = (REPO / "data" / "README.md").read_text()
+    blocks = [b for b in text.split("\n\n") if b.startswith("    ") and b.split()[0] in ("SELECT", "WITH")]
+    return ["\n".join(line[4:] for line in block.splitlines()) for block in blocks]
+
+
+def test_every_documented_query_runs_as_written(data: Path, trained: Path, tmp_path: Path) -> None:
+    """The SQL of data/README.md, as printed, over staged, sampled and predicted data: each runs
+    and answers with rows."""
+    predict_recordings(trained, data, tmp_path / "predictions")
+    queries = _documented_queries()
+    assert len(queries) >= 8
+    for sql in queries:
+        assert run_query(data, sql, predictions=tmp_path / "predictions").height > 0, sql
 
 
 def _val_samples(data: Path) -> pl.DataFrame:
@@ -71,8 +88,8 @@ def test_predictions_score_as_evaluate_does_and_cover_targets_without_a_future(d
     assert len(per_target) > len(full)
     # minFDE3 from SQL over predictions and tracks is evaluate's (stored futures: 5 mm rounding).
     sql = _documented_min_fde_sql()
-    assert "WHERE p.run = 'starnet'" in sql and trained.name == "starnet"
     ours = run_query(data, sql)
+    assert ours["run"].unique().to_list() == [trained.name]
     assert int(ours["targets"].sum()) == len(samples)
     reference = evaluate_run(trained, data, "val")
     for row in ours.iter_rows(named=True):

@@ -1,5 +1,5 @@
-"""FFW-ASP baseline (DESIGN 10): a bird's-eye-view raster of the map and the tracks around the
-target, a small CNN, and StarNet's action-track encoder, action decoder and kinematic layer.
+"""FFW-ASP baseline (docs/design.md §10): a bird's-eye-view raster of the map and the tracks around
+the target, a small CNN, and StarNet's action-track encoder, action decoder and kinematic layer.
 
 The raster is drawn in torch from the same tensors every model gets, so the baseline needs no
 other preprocessing: map vectors are sampled every half vector (2 m vectors -> 0.5 m) into one

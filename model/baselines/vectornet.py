@@ -1,8 +1,8 @@
-"""VectorNet baseline (DESIGN 10): every agent's past and every map chunk is a polyline of vectors;
-a polyline subgraph (fully connected, 3 layers: node MLP, max-pool, concat) gives one feature per
-polyline, one global self-attention layer relates them, and the target's row goes, with its
-action-track embedding, into StarNet's multi-modal action decoder and kinematic layer (as the
-StarNet paper did for its Table I).
+"""VectorNet baseline (docs/design.md §10): every agent's past and every map chunk is a polyline of
+vectors; a polyline subgraph (fully connected, 3 layers: node MLP, max-pool, concat) gives one
+feature per polyline, one global self-attention layer relates them, and the target's row goes,
+with its action-track embedding, into StarNet's multi-modal action decoder and kinematic layer
+(as the StarNet paper did for its Table I).
 """
 
 from __future__ import annotations
