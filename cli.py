@@ -615,7 +615,7 @@ def animate(
 
         dataset, location, name = find_recording(data, recording)
         predictions = predict_recording(run, data, dataset, location, name, PredictSettings(every=every))
-    scene = load_scene(data, recording, first, last, predictions)
+    scene = load_scene(data, recording, first, last, predictions, follow)
     console.print(f"wrote {render(scene, out)} ({len(scene.steps)} frames)")
 
 

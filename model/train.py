@@ -465,7 +465,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
         _end_epoch(run, out, epoch, row, val_ds, val_idx, best, clock, board)
         if by_budget:
             break
-    reason = clock.reached() if by_budget else f"all {train_cfg.epochs} epochs done"
+    reason = clock.reached() if by_budget else f"{train_cfg.epochs} of {train_cfg.epochs} epochs done"
     if world.main and (out / "metrics.csv").is_file():
         draw_training_curve(out / "metrics.csv", out / "curve.png")
     barrier(world)  # rank 0's files are complete before any rank returns

@@ -47,8 +47,10 @@ FORMATS = (".gif", ".html", ".mp4")
 TRAIL_STEPS = 25  # the model's past: 2.5 s
 #: The view: the central share of the vehicles' positions (percentiles), a margin, a minimum span (m).
 VIEW_PERCENTILES, VIEW_MARGIN_M, VIEW_MIN_SPAN_M = (5.0, 95.0), 10.0, 40.0
+#: The least and the greatest height / width of the view (before the map's bounding box cuts it).
+VIEW_ASPECTS = (0.5, 1.5)
 #: Frames' resolution (dots per inch) and width (inches).
-DPI, WIDTH_IN = 100, 7.5
+DPI, WIDTH_IN, LEGEND_IN = 100, 7.5, 1.5  # the legend's strip below the axes, its labels included
 
 
 def outlined(width: float, colour: str = "w") -> list:
@@ -165,7 +167,8 @@ def view(scene: Scene) -> tuple[float, float, float, float]:
     """(x0, x1, y0, y1) of the frames: the followed track's path over the shown steps, else the
     central VIEW_PERCENTILES of the vehicles' positions over them (every agent's where there is
     no vehicle), VIEW_MARGIN_M around it, at least VIEW_MIN_SPAN_M each way; then intersected
-    with the map's bounding box (nothing drawn past the map)."""
+    with the map's bounding box (nothing drawn past the map). The shorter side is widened to
+    keep the height / width within VIEW_ASPECTS."""
     shown = scene.tracks.filter(pl.col("step").is_between(scene.steps[0], scene.steps[-1]))
     if scene.follow is not None:
         path = shown.filter(pl.col("track_id").cast(pl.String) == str(scene.follow))
@@ -177,6 +180,8 @@ def view(scene: Scene) -> tuple[float, float, float, float]:
         xy = np.column_stack([agents["x"].to_numpy(), agents["y"].to_numpy()])
         lo, hi = np.percentile(xy, VIEW_PERCENTILES, axis=0) if len(xy) else (np.zeros(2), np.zeros(2))
     centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2 + VIEW_MARGIN_M, VIEW_MIN_SPAN_M / 2)
+    half[1] = max(half[1], VIEW_ASPECTS[0] * half[0])  # not a sliver: the shorter side widened
+    half[0] = max(half[0], half[1] / VIEW_ASPECTS[1])
     x0, y0 = centre - half
     x1, y1 = centre + half
     bounds = map_bounds(scene)
@@ -200,8 +205,10 @@ def render(scene: Scene, out: Path, fps: int = 10) -> Path:
     if out.suffix == ".mp4" and shutil.which("ffmpeg") is None:
         raise InputError(out, "MP4 needs ffmpeg, which is not installed here: write a .gif or .html instead")
     x0, x1, y0, y1 = view(scene)
-    wide = WIDTH_IN  # inches across; the height follows the view's aspect, the legend gets a strip below
-    fig, ax = plt.subplots(figsize=(wide, min(max(wide * (y1 - y0) / (x1 - x0), 3.0), 10.0) + 1.3), dpi=DPI)
+    # WIDTH_IN across; the height follows the view's aspect, the legend gets a strip below, the clock above
+    left, right, above = 0.1, 0.97, 0.35
+    high = min(max(WIDTH_IN * (right - left) * (y1 - y0) / (x1 - x0), 1.5), 10.0) + LEGEND_IN + above
+    fig, ax = plt.subplots(figsize=(WIDTH_IN, high), dpi=DPI)
     _draw_map(ax, scene)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
@@ -213,7 +220,7 @@ def render(scene: Scene, out: Path, fps: int = 10) -> Path:
     fig.legend(handles=legend, loc="lower center", fontsize=9, ncol=min(len(legend), 4), frameon=False,
                title="predicted modes ranked by probability, line width by probability" if artists.n_modes else None,
                title_fontsize=9)
-    fig.subplots_adjust(left=0.1, right=0.97, top=0.95, bottom=0.17)
+    fig.subplots_adjust(left=left, right=right, top=1 - above / high, bottom=LEGEND_IN / high)
     out.parent.mkdir(parents=True, exist_ok=True)
     sweep_dead_temporaries(out)
     tmp = atomic_path(out).with_suffix(out.suffix)

@@ -242,6 +242,12 @@ def test_fit_takes_the_previous_releases_options_with_a_note(sim_data: Path, tmp
     assert "use --set context_residual=false" in out and "--frozen-epochs is gone" in out
     config = json.loads((tmp_path / "run" / "config.json").read_text())["model_config"]
     assert (config["map_chunks"], config["context_residual"]) == (4, False)
+    # What a person reads: one line per epoch within 100 columns, why it stopped, where, what next.
+    lines = (proc.stdout + proc.stderr).splitlines()
+    epochs = [line for line in lines if line.startswith("epoch ") and "  loss " in line]  # not the progress bar
+    assert len(epochs) == 1 and "val minADE" in epochs[0] and max(len(line) for line in epochs) <= 100
+    assert "1 of 1 epochs done" in out and f"run: {tmp_path / 'run'}" in out
+    assert f"next: starnet evaluate {tmp_path / 'run'}" in out
     _one_line(_cli("fit", "--out", str(tmp_path / "x"), "--neighbour-loss", "1"), "--neighbour-loss: was measured")
     assert not (tmp_path / "x").exists()
 

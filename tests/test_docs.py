@@ -74,7 +74,7 @@ def test_the_readme_python_example_runs_as_a_script(tmp_path: Path) -> None:
                           env=os.environ | {"PYTHONPATH": str(REPO)})
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-3000:]
-    assert "Traceback" not in out and "all 3 epochs done" in proc.stdout
+    assert "Traceback" not in out and "3 of 3 epochs done" in proc.stdout
     assert (tmp_path / "prediction.png").stat().st_size > 10_000
     assert any((tmp_path / "staged" / "predictions").rglob("*.parquet"))
 
@@ -102,3 +102,12 @@ def test_no_page_comment_or_test_name_tells_the_projects_history() -> None:
     hits = [f"{f.relative_to(REPO)}:{n}: {line.strip()}" for f in files if f != Path(__file__)
             for n, line in enumerate(f.read_text().splitlines(), 1) if HISTORY.search(line)]
     assert not hits, "\n".join(hits[:20])
+
+
+def test_every_test_a_page_cites_exists() -> None:
+    """docs/reliability.md (and any page) names its tests as tests/FILE.py::NAME: each is a test."""
+    cited = {(f, name) for page in PAGES for f, name in re.findall(r"(tests/\w+\.py)::(\w+)", page.read_text())}
+    assert cited, "no page cites a test"
+    missing = [f"{f}::{name}" for f, name in sorted(cited)
+               if not (REPO / f).is_file() or f"def {name}(" not in (REPO / f).read_text()]
+    assert not missing, missing
