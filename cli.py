@@ -389,7 +389,8 @@ def demo(
     epochs: int = typer.Option(50, "--epochs", min=1, max=10_000,
                                help="Epochs of StarNet (about a CPU-minute; the same figures every time)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulation, the sampling order and the training."),
-    train_minutes: float | None = typer.Option(None, "--train-minutes", callback=_positive, hidden=True),
+    train_minutes: float | None = typer.Option(None, "--train-minutes", callback=_positive, hidden=True,
+                                               help="Deprecated and ignored: the demo trains --epochs."),
 ) -> None:
     """The whole tool on simulated data: simulate, prepare, sample, fit StarNet, evaluate vs cv, pictures.
 
@@ -583,8 +584,8 @@ def animate(
                              "player) or FILE.mp4 (needs ffmpeg)."),
     every: int = typer.Option(0, "--every", min=0, help="With --run: steps between t0s (0: the sampling stride)."),
     threads: int = typer.Option(1, "--threads", min=0, help="With --run: CPU threads of torch."),
-    follow: str | None = typer.Option(None, "--follow", metavar="TRACK", help="Keep this track_id in the "
-                                      "middle (default: the view frames where the agents are)."),
+    follow: str | None = typer.Option(None, "--follow", metavar="TRACK", help="Frame this track_id's path over "
+                                      "the shown steps (default: where the vehicles are)."),
 ) -> None:
     """A recording as a moving picture: map, agents as oriented boxes with ids and trails, predictions.
 

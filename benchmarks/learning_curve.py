@@ -7,8 +7,10 @@ not the 10-minute point of a 120-minute run), evaluated on the whole val split b
 CPU seconds, so sharing the machine only stretches wall time. Interrupted curves resume:
 finished runs and evaluations are kept (`fit --resume`, RUN.val.json beside RUN). Prints the machine's
 fp32 matmul rate, the figure every CPU budget depends on, and writes RUNS/curve.md, curve.csv
-and the picture. ``--no-train`` only tabulates and draws the runs already evaluated (a curve put
-together from runs made separately, linked into one RUNS folder).
+and the picture (its title names the data from the evaluations; where RUNS also holds evaluated
+RUN-seedS folders of a point, it draws their mean and range). ``--no-train`` only tabulates and
+draws the runs already evaluated (a curve put together from runs made separately, linked into
+one RUNS folder).
 
     python benchmarks/learning_curve.py --data STAGED --runs runs/curve --budgets 5 10 30 120 --jobs 2 \\
         --png docs/learning_curve.png
@@ -114,34 +116,82 @@ def write_outputs(runs: Path, labels: list[str], budgets: list[float], gflops: f
         for (lab, b), m in table.items():
             writer.writerow([lab, b, m["minADE3"], m["minFDE3"], m["MR"], round(m["epochs"], 2), m["cpu_s"]])
     if png is not None:
-        draw(table, labels, budgets, gflops, png, " now" if rate_when else "")
+        seeds = {key: [table[key]] + [overall(r) for r in seed_runs(run_dir(runs, *key))] for key in table}
+        draw(seeds, labels, budgets, data_label(runs, table), png)
     return text
 
 
-def draw(table: dict, labels: list[str], budgets: list[float], gflops: float, png: Path, when: str = "") -> None:
+def seed_runs(run: Path) -> list[Path]:
+    """Further seeds of one (model, budget) point, evaluated: RUN-seedS folders beside RUN (runs
+    of another --seed, linked or moved in)."""
+    return sorted(r for r in run.parent.glob(run.name + "-seed*") if val_json(r).is_file())
+
+
+def data_label(runs: Path, table: dict) -> str:
+    """What the curve was measured on, from an evaluation's per-location results: e.g.
+    'INTERACTION val split (7 scenarios, 36,443 targets)'."""
+    if not table:
+        return "val split"
+    results = json.loads(val_json(run_dir(runs, *next(iter(table)))).read_text())
+    mine = next(v for k, v in results["results"].items() if k != "cv")
+    places = [k for k in mine if k != "overall"]
+    names = sorted({k.split("/")[0] for k in places})
+    datasets = "".join(f"{'INTERACTION' if n.lower() == 'interaction' else n} " for n in names[:1]) + "".join(
+        f"+ {n} " for n in names[1:])
+    parts = [f"{len(places)} scenarios"] if places else []
+    if mine["overall"].get("samples"):
+        parts.append(f"{mine['overall']['samples']:,} targets")
+    return f"{datasets}{results.get('split', 'val')} split" + (f" ({', '.join(parts)})" if parts else "")
+
+
+def draw(table: dict, labels: list[str], budgets: list[float], data: str, png: Path) -> None:
+    """Write the picture of :func:`draw_axes` to ``png``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import matplotlib.ticker
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
-    for lab in labels:
-        pts = [(b, table[lab, b]["minFDE3"]) for b in budgets if (lab, b) in table]
-        if pts:
-            ax.plot(*zip(*pts, strict=True), marker="o", label=lab)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=150)
+    draw_axes(ax, table, labels, budgets, data)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png)
+    plt.close(fig)
+
+
+def draw_axes(ax, table: dict, labels: list[str], budgets: list[float], data: str) -> None:
+    """val minFDE3 against budget per model; ``table``: (model, budget) -> the point's results,
+    one per seed (a list) or one (a dict); ``data``: what it was measured on (the title names
+    it). Several seeds: their mean, and their range as error bars."""
+    import matplotlib.ticker
+    import numpy as np
+
+    most = 1
+    for i, lab in enumerate(labels):
+        keys = [b for b in budgets if (lab, b) in table]
+        if not keys:
+            continue
+        runs = [table[lab, b] if isinstance(table[lab, b], list) else [table[lab, b]] for b in keys]
+        fde = [np.array([r["minFDE3"] for r in point]) for point in runs]
+        most = max(most, *(len(f) for f in fde))
+        mean = np.array([f.mean() for f in fde])
+        spread = np.array([[f.mean() - f.min() for f in fde], [f.max() - f.mean() for f in fde]])
+        ax.errorbar(keys, mean, yerr=spread if spread.any() else None, marker=MARKERS[i % len(MARKERS)],
+                    ms=5, capsize=3, lw=1.6, color=CURVE_COLOURS[i % len(CURVE_COLOURS)], label=lab)
     ax.set_xscale("log")
     ax.set_xticks(budgets, [f"{b:g}" for b in budgets])
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("training budget, CPU-minutes (one thread)")
     ax.set_ylabel("val minFDE3 (m)")
-    ax.set_title(f"Learning per CPU-second (fp32 matmul {gflops:.0f} GFLOP/s per thread{when})", fontsize=10)
+    seeds = f"mean of {most} seeds, bars: their range" if most > 1 else "one seed per point"
+    ax.set_title(f"Learning per CPU-minute: {data}\n{seeds}", fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png)
-    plt.close(fig)
+    ax.legend(fontsize=9, frameon=False)
+
+
+#: Okabe-Ito colours and a marker per model (told apart without colour too).
+CURVE_COLOURS = ["#0072B2", "#56B4E9", "#E69F00", "#000000", "#009E73", "#D55E00", "#CC79A7", "#F0E442"]
+MARKERS = ["o", "s", "^", "v", "D", "P", "X", "*"]
 
 
 def main() -> None:

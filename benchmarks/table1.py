@@ -89,7 +89,9 @@ def table_jobs(args: argparse.Namespace) -> list[Job]:
             ["--cpu-budget", str(args.cpu_minutes * share)]
 
     chosen = [(flag, value) for flag, value in (("--batch-size", args.batch_size), ("--lr", args.lr),
-                                                 ("--size", args.size), ("--epochs", args.epochs)) if value is not None]
+                                                 ("--epochs", args.epochs)) if value is not None]
+    if args.size is not None:
+        chosen.append(("--set", f"size={args.size}"))
     common = ["--data", str(args.data), "--recipe", args.recipe, "--threads", str(args.threads),
               "--seed", str(args.seed), "--device", args.device, "--resume", *[str(x) for pair in chosen for x in pair]]
 

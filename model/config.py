@@ -117,8 +117,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         _check_choice("schedule", self.schedule, Schedule)
-        if not 0 <= self.context_warmup < 1:
-            raise InputError("--set context_warmup", f"must be at least 0 and below 1, not {self.context_warmup}")
+        if not 0 <= self.context_warmup <= 1:
+            raise InputError("--set context_warmup", f"must be between 0 and 1 (the whole run), not "
+                             f"{self.context_warmup}")
         if self.context_warmup_epochs < 0:
             raise InputError("--set context_warmup_epochs",
                              f"must be 0 (no cap) or more, not {self.context_warmup_epochs}")
@@ -213,24 +214,24 @@ class Lever:
 #: are not here.
 LEVERS = (
     Lever("size", "model widths: paper or fast (half widths, one GRU layer)"),
-    Lever("schedule", "plateau (the paper's x0.2 after two epochs without gain) or cosine"),
-    Lever("max_val_samples", "validate each epoch on a fixed random subset of this size (0: all)"),
+    Lever("schedule", "plateau (x0.2 after 2 epochs without gain) or cosine"),
+    Lever("max_val_samples", "validate on a fixed random subset this big (0: all)"),
     Lever("map_chunks", "StarNet reads the nearest N map chunks (0: all)"),
-    Lever("neighbours", "StarNet reads the nearest N other agents (0: all; candidates are kept)"),
+    Lever("neighbours", "StarNet reads the nearest N other agents (0: all)"),
     Lever("star_edges", "directed (vectors -> centre, the paper's) or undirected"),
     Lever("track_encoder", "the agents' track encoder: actornet (the paper's) or mlp"),
     Lever("decoder_state", "the decoder also reads the target's speed and length"),
-    Lever("context_residual", "the decoder reads the target's embedding plus the context's reading"),
-    Lever("joint_residual", "joint-StarNet adds the Joint MHA's output to z^k_k (identity at start)"),
+    Lever("context_residual", "the decoder adds the context's reading to the target's"),
+    Lever("joint_residual", "joint-StarNet adds the Joint MHA's output to z^k_k"),
     Lever("gru_hidden", "width of the decoder's GRU"),
     Lever("gru_layers", "layers of the decoder's GRU"),
     Lever("modes", "predicted modes m"),
-    Lever("context_warmup", "share of the run trained on the target's own past alone (StarNet)"),
-    Lever("context_warmup_epochs", "end that warm-up after this many epochs at most (0: no cap)"),
-    Lever("context_restart", "after the warm-up, the context's parameters restart the cosine"),
-    Lever("scene_wta", "joint models: share of the loss with one mode per scene"),
+    Lever("context_warmup", "share of the run on the target's own past alone (StarNet)"),
+    Lever("context_warmup_epochs", "end that warm-up after N epochs at most (0: no cap)"),
+    Lever("context_restart", "the context's parameters restart the cosine after it"),
+    Lever("scene_wta", "joint: loss share with one mode per scene (cpu: 0.5)"),
     Lever("beta", "weight of the mode classification loss"),
-    Lever("lr_factor", "plateau schedule: the lr's factor after `patience` epochs without gain"),
+    Lever("lr_factor", "plateau schedule: the lr's factor when it drops"),
     Lever("patience", "plateau schedule: epochs without gain before the lr drops"),
 )
 

@@ -2,8 +2,8 @@
 
 simulate (inD format) -> prepare -> sample -> fit StarNet briefly -> evaluate against cv -> a picture
 of a val sample where the map and the other agents matter (a turning target, else one braking
-near another agent; not a car going straight or waiting in a queue) -> an animation of a val
-recording's first minute with StarNet's predictions.
+near another agent; not a car going straight or waiting in a queue) -> an animation of the minute
+of its recording around that moment, with StarNet's predictions.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ from pipeline.sampler import sample
 from pipeline.simulate.run import simulate
 from pipeline.tensor_store import decoded, open_store, scalar
 
+#: Steps (10 Hz) the demo's animation starts before the pictured sample's t0.
+DEMO_LEAD_STEPS = 150
 #: Epochs of the demo's StarNet: about a CPU-minute on a laptop core, and the same figures every time.
 DEMO_EPOCHS = 50
 
@@ -60,14 +62,15 @@ def demo(out: Path, minutes: float = 4.0, epochs: int = DEMO_EPOCHS, seed: int =
     table = format_table("val", results)
     pick = pick_interacting_sample(out / "staged")
     plot_prediction(out / "run", out / "staged", pick, out / "prediction.png")
-    dataset, location, recording = pick.split(":")[:3]
+    dataset, location, recording, t0 = pick.split(":")[:4]
+    first = max(int(t0) - DEMO_LEAD_STEPS, 0)  # a minute around the picture's moment
     predictions = predict_recording(out / "run", out / "staged", dataset, location, recording)
-    movie = render(load_scene(out / "staged", f"{location}/{recording}", None, None, predictions),
-                   out / "animation.gif")
+    scene = load_scene(out / "staged", f"{location}/{recording}", first, first + 599, predictions)
+    movie = render(scene, out / "animation.gif")
     return "\n".join([
         table,
         f"picture:   {out / 'prediction.png'} (val sample {pick})",
-        f"animation: {movie} (recording {recording}, its first minute)",
+        f"animation: {movie} (recording {recording}, steps {scene.steps[0]}..{scene.steps[-1]})",
         f"run:       {out / 'run'} (config.json, best.pt, metrics.csv, curve.png)",
         f"next:      starnet evaluate {out / 'run'}",
         f"           starnet predict {out / 'run'}",

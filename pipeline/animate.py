@@ -50,7 +50,9 @@ VIEW_PERCENTILES, VIEW_MARGIN_M, VIEW_MIN_SPAN_M = (5.0, 95.0), 10.0, 40.0
 #: The least and the greatest height / width of the view (before the map's bounding box cuts it).
 VIEW_ASPECTS = (0.5, 1.5)
 #: Frames' resolution (dots per inch) and width (inches).
-DPI, WIDTH_IN, LEGEND_IN = 100, 7.5, 1.5  # the legend's strip below the axes, its labels included
+DPI, WIDTH_IN = 100, 7.5
+#: Inches below the axes: their tick labels and x label, then each row of the legend.
+AXIS_LABELS_IN, LEGEND_ROW_IN = 0.65, 0.25
 
 
 def outlined(width: float, colour: str = "w") -> list:
@@ -207,8 +209,7 @@ def render(scene: Scene, out: Path, fps: int = 10) -> Path:
     x0, x1, y0, y1 = view(scene)
     # WIDTH_IN across; the height follows the view's aspect, the legend gets a strip below, the clock above
     left, right, above = 0.1, 0.97, 0.35
-    high = min(max(WIDTH_IN * (right - left) * (y1 - y0) / (x1 - x0), 1.5), 10.0) + LEGEND_IN + above
-    fig, ax = plt.subplots(figsize=(WIDTH_IN, high), dpi=DPI)
+    fig, ax = plt.subplots(figsize=(WIDTH_IN, 6.0), dpi=DPI)
     _draw_map(ax, scene)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
@@ -217,10 +218,15 @@ def render(scene: Scene, out: Path, fps: int = 10) -> Path:
     ax.set_ylabel("y (m)")
     artists = _Artists(ax, scene)
     legend = artists.legend()
-    fig.legend(handles=legend, loc="lower center", fontsize=9, ncol=min(len(legend), 4), frameon=False,
+    columns = min(len(legend), 4)
+    fig.legend(handles=legend, loc="lower center", fontsize=9, ncol=columns, frameon=False,
                title="predicted modes ranked by probability, line width by probability" if artists.n_modes else None,
                title_fontsize=9)
-    fig.subplots_adjust(left=left, right=right, top=1 - above / high, bottom=LEGEND_IN / high)
+    # the strip below: tick labels and x label, then the legend's rows (and title)
+    strip = AXIS_LABELS_IN + LEGEND_ROW_IN * (-(-len(legend) // columns) + bool(artists.n_modes))
+    high = min(max(WIDTH_IN * (right - left) * (y1 - y0) / (x1 - x0), 1.5), 10.0) + strip + above
+    fig.set_size_inches(WIDTH_IN, high)
+    fig.subplots_adjust(left=left, right=right, top=1 - above / high, bottom=strip / high)
     out.parent.mkdir(parents=True, exist_ok=True)
     sweep_dead_temporaries(out)
     tmp = atomic_path(out).with_suffix(out.suffix)

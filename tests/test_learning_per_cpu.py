@@ -197,7 +197,7 @@ def test_context_warmup_ends_at_its_share_or_its_epoch_cap(sim_data: Path, tmp_p
     cfg = TrainConfig(context_warmup=0.5, context_warmup_epochs=2.5)
     assert cfg.warming_up(0.49, 2.4) and not cfg.warming_up(0.5, 0.0) and not cfg.warming_up(0.1, 2.5)
     assert TrainConfig(context_warmup=0.5).warming_up(0.49, 400.0)  # no cap: the share alone
-    with pytest.raises(InputError, match="context-warmup-epochs"):
+    with pytest.raises(InputError, match="--set context_warmup_epochs"):
         TrainConfig(context_warmup_epochs=-1)
     # In a run: a warm-up share of the whole run, capped at one epoch, masks exactly one epoch's steps.
     import model.train as train
@@ -312,7 +312,7 @@ def test_flat_track_encoder_reads_present_agents_only(sim_data: Path) -> None:
         torch.testing.assert_close(model(padded)[0], out)
         has1 = batch["agent_mask"][:, 1]
         assert (model(moved)[0][has1] - out[has1]).abs().max() > 1e-4  # a neighbour's track is read
-    with pytest.raises(InputError, match="track encoder"):
+    with pytest.raises(InputError, match="--set track_encoder: unknown value 'lstm'"):
         StarNet(replace(SMALL, track_encoder="lstm"))
 
 

@@ -283,7 +283,13 @@ def test_run_config_round_trips_and_refuses_what_it_does_not_know(tmp_path: Path
     (tmp_path / "config.json").write_text(json.dumps(raw))
     old = RunConfig.load(tmp_path)
     assert old.model_config.context_residual is False and old.train_config.context_warmup == 0.0
-    for edit, why in ((lambda r: r["train_config"].update(schedule="step"), "unknown schedule 'step'"),
+    # A run of a lever that is gone loads where it left the lever off.
+    retired = json.loads(json.dumps(raw))
+    retired["model_config"]["decoder_head"], retired["train_config"]["frozen_epochs"] = "gru", 0
+    (tmp_path / "config.json").write_text(json.dumps(retired))
+    assert RunConfig.load(tmp_path) == old
+    for edit, why in ((lambda r: r["train_config"].update(schedule="step"), "unknown value 'step'"),
+                      (lambda r: r["model_config"].update(decoder_head="linear"), "a lever this starnet no longer"),
                       (lambda r: r["train_config"].update(warmup=1), "train setting 'warmup' is unknown"),
                       (lambda r: r.update(recipe="cpu"), "entry 'recipe' is unknown")):
         bad = json.loads(json.dumps(raw))
@@ -292,5 +298,5 @@ def test_run_config_round_trips_and_refuses_what_it_does_not_know(tmp_path: Path
         with pytest.raises(InputError, match=why) as err:
             RunConfig.load(tmp_path)
         assert str(tmp_path / "config.json") in str(err.value) and "\n" not in str(err.value)
-    with pytest.raises(InputError, match="--schedule: unknown schedule 'step': plateau or cosine"):
+    with pytest.raises(InputError, match="--set schedule: unknown value 'step': one of plateau, cosine"):
         TrainConfig(schedule="step")

@@ -262,7 +262,7 @@ def test_box_corners_turn_with_the_heading() -> None:
 def test_animate_writes_every_frame_in_each_format(data: Path, trained: Path, tmp_path: Path) -> None:
     from PIL import Image
 
-    cli = [sys.executable, str(REPO / "cli.py"), "animate", str(data)]
+    cli = [sys.executable, str(REPO / "cli.py"), "animate", "--data", str(data)]
     recording = pl.read_parquet(data / "recordings" / "**" / "*.parquet", hive_partitioning=True).filter(
         pl.col("split") == "val")["recording"][0]
     gif = tmp_path / "scene.gif"

@@ -312,7 +312,12 @@ def simulate(out: Path, map_spec: str = "intersection", minutes: float = 2.0, re
     ``observe`` sees each recording's traffic as simulated (a benchmark measures it without
     simulating it again); ``warn`` gets each dropped route once. A folder that holds
     recordings is refused unless ``overwrite`` (replaced whole) or ``first_recording`` comes
-    after them (added to it)."""
+    after them (added to it).
+
+    >>> report = starnet.simulate(tmp / "sim", "roundabout", minutes=0.2, seed=1)
+    >>> sorted(p.name for p in (tmp / "sim" / "data").glob("*_tracks.csv"))
+    ['00_tracks.csv']
+    """
     said: set[str] = set()
 
     def warn_once(message: str) -> None:
