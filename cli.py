@@ -304,17 +304,18 @@ def fit(
     from model.train import fit as run
 
     report = run(data, out, model, chosen.model, chosen.train, device, resume, init, overwrite)
-    console.print(fit_summary(report, out, data))
+    console.print(fit_summary(report, out))
 
 
-def fit_summary(report: object, out: Path, data: Path) -> str:
+def fit_summary(report: object, out: Path) -> str:
     """fit's last lines: why it stopped, the best epoch's figures, where the run is and what next."""
-    best = ", ".join(f"{k[4:]} {v:.4g}" for k, v in report.best_val.items() if k.startswith("val_"))
-    best = f"best epoch {report.best_epoch}: {best}" if best else "no val split: best.pt is the last epoch"
-    data_option = "" if Path(data) == Path("staged") else f" --data {data}"
+    val = {k[4:]: v for k, v in report.best_val.items() if k.startswith("val_")}
+    samples = int(val.pop("samples", 0))
+    figures = ", ".join(f"{k} {v:.4g}" for k, v in val.items())
+    best = (f"best epoch {report.best_epoch} (val, {samples} samples): {figures}" if figures
+            else "no val split: best.pt is the last epoch")
     return (f"{report.stop_reason}; {report.epochs_run} epochs at {report.samples_per_s:.0f} samples/s\n"
-            f"{best}\nrun: {out}\nnext: starnet evaluate {out}  |  starnet plot {out} SAMPLE_ID  |  "
-            f"starnet predict {out}{data_option}")
+            f"{best}\nrun: {out}\nnext: starnet evaluate {out}\n      starnet predict {out}")
 
 
 #: `fit` options that set one TrainConfig field (option parameter -> field); --no-map and
