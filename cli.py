@@ -16,7 +16,7 @@ import typer
 from typer.core import TyperGroup
 
 from pipeline.errors import InputError
-from pipeline.progress import console, labelled
+from pipeline.infra.progress import console, labelled
 
 if TYPE_CHECKING:
     import polars
@@ -133,7 +133,7 @@ def prepare(
 
       starnet prepare inD --raw ~/data/inD-dataset-v1.0 --out staged --workers 2
     """
-    from pipeline.prepare import prepare as run
+    from pipeline.staging.prepare import prepare as run
 
     report = run(dataset, raw, out, workers or None, skip_bad)
     console.print(
@@ -175,8 +175,8 @@ def simulate(
 
       starnet prepare inD --raw sim --out staged
     """
-    from pipeline.simulate.run import default_config
-    from pipeline.simulate.run import simulate as run
+    from pipeline.simulate.simulator import default_config
+    from pipeline.simulate.simulator import simulate as run
 
     base = default_config(map_spec)
     cfg = replace(base, arrivals_per_minute=rate or base.arrivals_per_minute, truck_share=trucks,
@@ -212,10 +212,10 @@ def sample(
     """
     if ctx.invoked_subcommand is not None:
         return
-    from pipeline.sampler import sample as run
+    from pipeline.sampling.sampler import sample as run
 
     report = run(data, joint, split, workers or None)
-    from pipeline.tensor_store import NO_WINDOW
+    from pipeline.sampling.tensor_store import NO_WINDOW
 
     stores = ", ".join(f"{k} {v:,}" for k, v in report.stores.items()) or f"none ({NO_WINDOW})"
     console.print(f"{report.samples:,} samples, {report.joint_samples:,} joint samples ({report.staged} recordings "
@@ -237,7 +237,7 @@ def sample_show(
       starnet sample show interaction:DR_USA_Roundabout_FT:003:240:j12 --png joint.png
     """
     _check_output_file(png, "--png")
-    from pipeline.plot import plot_sample
+    from pipeline.views.sample_plot import plot_sample
 
     plot_sample(data, sample_id, png)
     console.print(f"wrote {png}")
@@ -301,7 +301,7 @@ def fit(
         sys.stdout.write(lever_table(RECIPES) + "\n")
         return
     chosen = _fit_recipe(recipe, model, threads, locals())
-    from model.train import fit as run
+    from model.training.loop import fit as run
 
     report = run(data, out, model, chosen.model, chosen.train, device, resume, init, overwrite)
     console.print(fit_summary(report, out))
@@ -375,7 +375,7 @@ def plot(
       starnet plot runs/starnet inD:05_intersection:01:340:12 --png p.png
     """
     _check_output_file(png, "--png")
-    from model.plot import plot_prediction
+    from model.inference.prediction_plot import plot_prediction
     from model.run import run_data
 
     plot_prediction(run, run_data(run, data), sample_id, png)
@@ -433,7 +433,7 @@ def evaluate(
     """
     import json
 
-    from model.evaluate import evaluate_cv, evaluate_run, format_table
+    from model.inference.evaluate import evaluate_cv, evaluate_run, format_table
     from pipeline.errors import InputError as _InputError
 
     runs = runs or []
@@ -463,7 +463,7 @@ def _evaluate_table(runs: list[Path], split: str, data: Path | None, device: str
     """`evaluate --table`: the paper's Table I over the runs, printed and written where asked."""
     import json
 
-    from model.evaluate import evaluate_table, table_markdown
+    from model.inference.evaluate import evaluate_table, table_markdown
 
     if not runs:
         raise InputError("--table", "name at least one RUN folder")
@@ -492,7 +492,7 @@ def _check_output_file(path: Path | None, option: str = "the output") -> None:
         raise InputError(path, "is a folder; name the file to write")
     if not path.parent.is_dir():
         raise InputError(path, f"its folder {path.parent} does not exist")
-    from pipeline.ownership import check_output
+    from pipeline.infra.ownership import check_output
 
     check_output(path, option)
 
@@ -530,7 +530,7 @@ def predict(
       starnet query "SELECT location, count(*) FROM predictions GROUP BY ALL" --data staged
     """
     _use_threads(threads)
-    from model.predictions import PredictSettings, predict_recordings
+    from model.inference.recordings import PredictSettings, predict_recordings
     from model.run import run_data
 
     data = run_data(run, data)
@@ -555,7 +555,7 @@ def export(
 
     It loads without StarNet's code, `torch.export.load(FILE).module()`, and takes the tensor
     store's batch as six tensors, any batch size: tracks, actions, map, map_mask, agent_mask,
-    scalars (model/export.py). It returns positions in each target's local frame and mode
+    scalars (model/inference/export.py). It returns positions in each target's local frame and mode
     probabilities, the same as the run in PyTorch.
 
     Examples:
@@ -565,7 +565,7 @@ def export(
       starnet export runs/mlp --out mlp.pt2 --data staged
     """
     _check_output_file(out, "--out")
-    from model.export import export_run
+    from model.inference.export import export_run
 
     console.print(f"wrote {export_run(run, out, data)}")
 
@@ -608,12 +608,12 @@ def animate(
         from model.run import run_data
 
         data = run_data(run, None) if run is not None else Path("staged")
-    from pipeline.animate import find_recording, load_scene, render
+    from pipeline.views.animate import find_recording, load_scene, render
 
     predictions = None
     if run is not None:
         _use_threads(threads)
-        from model.predictions import PredictSettings, predict_recording
+        from model.inference.recordings import PredictSettings, predict_recording
 
         dataset, location, name = find_recording(data, recording)
         predictions = predict_recording(run, data, dataset, location, name, PredictSettings(every=every))
@@ -653,11 +653,11 @@ def query(
 
       starnet query "SELECT run, count(*) FROM predictions GROUP BY run" --predictions /tmp/preds
     """
-    from pipeline.query import head, open_query, write_result
+    from pipeline.views.query import head, open_query, write_result
 
     _check_output_file(output, "--output")
     if output is not None:
-        from pipeline.ownership import check_output
+        from pipeline.infra.ownership import check_output
 
         check_output(output, "--output", inputs=(data,) + ((predictions,) if predictions else ()))
     result = open_query(data, sql, unsafe, memory_limit, predictions)
@@ -674,7 +674,7 @@ def query(
     if output is None:
         write_result(result, fmt.value, sys.stdout, data)
         return
-    from pipeline.store import sweep_dead_temporaries, written_atomically
+    from pipeline.infra.store import sweep_dead_temporaries, written_atomically
 
     sweep_dead_temporaries(output)
     with written_atomically(output) as tmp, tmp.open("w", encoding="utf-8", newline="") as fh:

@@ -27,17 +27,17 @@ from __future__ import annotations
 
 from model.config import RECIPES
 from model.data import JointStoreDataset, StoreDataset
-from model.evaluate import evaluate_run
-from model.plot import plot_prediction
-from model.predict import predict, predict_scenes
-from model.predictions import predict_frame, predict_recordings
+from model.inference.evaluate import evaluate_run
+from model.inference.predict import predict, predict_scenes
+from model.inference.prediction_plot import plot_prediction
+from model.inference.recordings import predict_frame, predict_recordings
 from model.run import load_run
-from model.train import fit
-from pipeline.plot import plot_sample
-from pipeline.prepare import prepare
-from pipeline.query import run_query as query
-from pipeline.sampler import sample
-from pipeline.simulate.run import simulate
+from model.training.loop import fit
+from pipeline.sampling.sampler import sample
+from pipeline.simulate.simulator import simulate
+from pipeline.staging.prepare import prepare
+from pipeline.views.query import run_query as query
+from pipeline.views.sample_plot import plot_sample
 
 __all__ = ["RECIPES", "JointStoreDataset", "StoreDataset", "evaluate_run", "fit", "load_run", "plot_prediction",
            "plot_sample", "predict", "predict_frame", "predict_recordings", "predict_scenes", "prepare", "query",

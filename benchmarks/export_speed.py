@@ -1,7 +1,7 @@
 """Benchmark: CPU latency of an exported run (`starnet export`, torch.export .pt2) next to eager
 PyTorch, at batch 1 and 64, on real batches of a store, in the same process.
 
-Eager runs as `starnet evaluate` / `predict` run it (model.cpu_kernels' kernels for the batch
+Eager runs as `starnet evaluate` / `predict` run it (model.inference.cpu_kernels' kernels for the batch
 size); the exported module as a user runs the file (`torch.export.load(FILE).module()`).
 
     python benchmarks/export_speed.py --run RUN --data STAGED [--threads 1]
@@ -21,9 +21,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import torch
 
-from model.cpu_kernels import inference_kernels
 from model.data import StoreDataset
-from model.export import INPUTS, export_run, load_exported
+from model.inference.cpu_kernels import inference_kernels
+from model.inference.export import INPUTS, export_run, load_exported
 from model.run import load_run
 
 

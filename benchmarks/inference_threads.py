@@ -3,7 +3,7 @@
 Why: torch's intra-op threads pay for large batches and cost at small ones, where each of the
 model's ~1,100 small operators waits for the second thread; with the other core busy (a
 training run beside it) two threads at batch 1 were 3-60x slower than one. `starnet evaluate`,
-`predict` and `plot` run inference under `model.cpu_kernels.inference_kernels`, which uses one
+`predict` and `plot` run inference under `model.inference.cpu_kernels.inference_kernels`, which uses one
 thread below `ONE_THREAD_BELOW` samples a batch; this prints the figures that choose it: ms per
 sample for each batch size and thread count, batches spread over the store, in one process.
 
@@ -25,8 +25,8 @@ import torch
 
 from benchmarks.learning_curve import matmul_gflops
 from model.config import RECIPES, SIZES
-from model.cpu_kernels import inference_kernels
 from model.data import StoreDataset
+from model.inference.cpu_kernels import inference_kernels
 from model.starnet import StarNet
 
 CONFIGS = {"the cpu recipe (the default)": RECIPES["cpu"].model, "--recipe paper": SIZES["paper"]}

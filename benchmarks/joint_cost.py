@@ -28,11 +28,11 @@ import numpy as np
 import torch
 
 from model.config import RECIPES
-from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset
+from model.inference.cpu_kernels import inference_kernels
 from model.joint import JointStarNet, full_mix
-from model.losses import wta_loss
 from model.registry import build_model, recipe_for
+from model.training.losses import wta_loss
 
 
 @contextmanager

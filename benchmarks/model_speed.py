@@ -2,7 +2,7 @@
 
 Targets: training samples/s of the default (cpu) recipe's model, the paper's
 sizes and the fast size with the paper's encoders; inference ms per sample at batch 1 (with the
-kernels of model.cpu_kernels); samples/s at batch 256; peak memory of training; training
+kernels of model.inference.cpu_kernels); samples/s at batch 256; peak memory of training; training
 throughput of all five models side by side in the same run (joint models per scene and per
 agent row). Runs on any tensor store sampled with --joint
 (default: a fresh simulated one; --data for real data).
@@ -27,19 +27,19 @@ import numpy as np
 import torch
 
 from model.config import RECIPES, SIZES, ModelConfig
-from model.cpu_kernels import inference_kernels
 from model.data import JointStoreDataset, StoreDataset
-from model.losses import wta_loss
+from model.inference.cpu_kernels import inference_kernels
 from model.registry import JOINT, MODELS, build_model
 from model.starnet import StarNet
+from model.training.losses import wta_loss
 
 
 def _store(data: Path | None, tmp: Path) -> Path:
     if data is not None:
         return data / "store" / "train"
-    from pipeline.prepare import prepare
-    from pipeline.sampler import sample
-    from pipeline.simulate.run import simulate
+    from pipeline.sampling.sampler import sample
+    from pipeline.simulate.simulator import simulate
+    from pipeline.staging.prepare import prepare
 
     simulate(tmp / "raw", "intersection", minutes=4, recordings=1, seed=0)
     prepare("inD", tmp / "raw", tmp / "staged", workers=1)
@@ -73,7 +73,7 @@ def train_rate(ds, cfg: ModelConfig, batch: int, steps: int, name: str = "starne
 def inference(ds: StoreDataset, cfg: ModelConfig, batch: int, reps: int, chosen: bool = True) -> float:
     """Seconds per batch, over ``reps`` different batches spread over the store (prefetched).
 
-    ``chosen``: the kernels `starnet evaluate` / `predict` use (model.cpu_kernels); else torch's
+    ``chosen``: the kernels `starnet evaluate` / `predict` use (model.inference.cpu_kernels); else torch's
     defaults (oneDNN, NNPACK where torch picks it).
     """
     model = StarNet(cfg).eval()

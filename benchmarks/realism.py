@@ -1,4 +1,4 @@
-"""Simulated traffic against real traffic: the figures of pipeline.traffic_stats, side by side.
+"""Simulated traffic against real traffic: the figures of pipeline.views.traffic_stats, side by side.
 
 Every staged data folder given is measured over the sampler's own windows, per map type
 (intersection, roundabout, merge); ``--simulate`` first simulates, stages and measures each
@@ -25,8 +25,8 @@ sys.path.insert(0, str(REPO))
 
 from pipeline.simulate.mapgen import GENERATED  # noqa: E402
 from pipeline.simulate.realism import Realism, measure  # noqa: E402
-from pipeline.simulate.run import simulate  # noqa: E402
-from pipeline.traffic_stats import MAP_TYPES, TrafficStats, data_figures, summarize  # noqa: E402
+from pipeline.simulate.simulator import simulate  # noqa: E402
+from pipeline.views.traffic_stats import MAP_TYPES, TrafficStats, data_figures, summarize  # noqa: E402
 
 ROWS = [  # (label, how to read it from TrafficStats)
     ("targets", lambda s: f"{s.targets:,}"),

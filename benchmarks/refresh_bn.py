@@ -1,7 +1,7 @@
 """Give a run folder trained without precise BN fresh BatchNorm statistics.
 
 `starnet fit` re-estimates BatchNorm statistics before every validation and checkpoint
-(model.train.refresh_batchnorm). Runs trained without it validated with stale running averages and
+(model.training.loop.refresh_batchnorm). Runs trained without it validated with stale running averages and
 picked best.pt by those numbers; training itself (batch statistics) was unaffected. This applies
 the same refresh to RUN/last.pt and writes it as RUN/best.pt (the old one is kept as
 best-stale-bn.pt), so that `starnet evaluate RUN` measures the final weights properly.
@@ -18,10 +18,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-from model.predict import open_split
+from model.inference.predict import open_split
 from model.run import RunConfig, load_checkpoint, model_from_config, save_checkpoint
-from model.train import refresh_batchnorm
-from pipeline.tensor_store import store_dir
+from model.training.loop import refresh_batchnorm
+from pipeline.sampling.tensor_store import store_dir
 
 
 def main() -> None:

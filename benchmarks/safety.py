@@ -31,7 +31,7 @@ sys.path.insert(0, str(REPO))
 
 from pipeline.simulate.mapgen import GENERATED, variant  # noqa: E402
 from pipeline.simulate.realism import measure  # noqa: E402
-from pipeline.simulate.run import default_config, place_map, simulate_logs  # noqa: E402
+from pipeline.simulate.simulator import default_config, place_map, simulate_logs  # noqa: E402
 
 
 def main() -> None:

@@ -39,7 +39,7 @@ import numpy as np
 from benchmarks._measure import measure as measure_command
 from pipeline.simulate.mapgen import GENERATED
 from pipeline.simulate.realism import measure
-from pipeline.simulate.run import default_config, place_map, simulate, simulate_logs
+from pipeline.simulate.simulator import default_config, place_map, simulate, simulate_logs
 
 REPO = Path(__file__).resolve().parents[1]
 IND_MAPS = REPO.parent / "shared" / "data" / "inD-maps" / "lanelets"

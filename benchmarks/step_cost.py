@@ -25,10 +25,10 @@ import torch
 
 from model.config import RECIPES, SIZES
 from model.data import StoreDataset, TargetOnlyDataset, without_context
-from model.losses import wta_loss
-from model.predict import validate
+from model.inference.predict import validate
 from model.registry import build_model
-from model.train import make_optimizer, refresh_batchnorm, val_indices
+from model.training.loop import make_optimizer, refresh_batchnorm, val_indices
+from model.training.losses import wta_loss
 
 BASE = replace(SIZES["fast"], decoder_state=True)
 #: label -> (model name, config, batch transform)

@@ -27,9 +27,9 @@ import numpy as np, torch
 sys.path.insert(0, {repo!r})
 from model.config import RECIPES
 from model.data import StoreDataset
-from model.losses import wta_loss
+from model.training.losses import wta_loss
 from model.registry import build_model
-from model.train import make_optimizer
+from model.training.loop import make_optimizer
 torch.set_num_threads({threads})
 recipe = RECIPES["cpu"]
 ds = StoreDataset({store!r})

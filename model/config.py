@@ -112,7 +112,7 @@ class TrainConfig:
     context_restart: bool = False
     #: Not in the paper: joint models learn this share of their loss with one mode per scene (the
     #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
-    #: each agent's own best (model/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
+    #: each agent's own best (model/training/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
     scene_wta: float = 0.0
 
     def __post_init__(self) -> None:

@@ -1,4 +1,4 @@
-"""A torch Dataset over the memory-mapped tensor store (pipeline.tensor_store).
+"""A torch Dataset over the memory-mapped tensor store (pipeline.sampling.tensor_store).
 
 It opens no Parquet: every field is a slice of a .npy memmap. ``__getitems__`` fetches a whole
 batch with one sorted fancy-index per array (what DataLoader calls when the sampler yields
@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from pipeline.tensor_store import LAYOUT, open_joint, open_store
+from pipeline.sampling.tensor_store import LAYOUT, open_joint, open_store
 
 Batch = dict[str, torch.Tensor]
 
@@ -47,7 +47,7 @@ class StoreDataset(Dataset):
 
     @classmethod
     def from_arrays(cls, meta: dict, arrays: dict[str, np.ndarray], joint_rows: bool = False) -> StoreDataset:
-        """A Dataset over arrays encoded in memory (pipeline.tensor_store.encode_in_memory)."""
+        """A Dataset over arrays encoded in memory (pipeline.sampling.tensor_store.encode_in_memory)."""
         ds = cls(None, joint_rows)
         ds.meta, ds.arrays, ds.kinds = meta, arrays, len(meta["kinds"])
         return ds
@@ -157,7 +157,7 @@ class JointStoreDataset(Dataset):
     @classmethod
     def from_arrays(cls, meta: dict, arrays: dict[str, np.ndarray], joint: tuple[np.ndarray, np.ndarray]
                     ) -> JointStoreDataset:
-        """Joint scenes over arrays encoded in memory (pipeline.tensor_store.encode_in_memory)."""
+        """Joint scenes over arrays encoded in memory (pipeline.sampling.tensor_store.encode_in_memory)."""
         ds = cls(None)
         ds.rows_ds = StoreDataset.from_arrays(meta, arrays, joint_rows=True)
         ds.rows, ds.context = joint

@@ -17,16 +17,16 @@ import torch
 
 from model.baselines import cv
 from model.config import RECIPES
-from model.evaluate import evaluate_cv, evaluate_run, format_table
-from model.plot import plot_prediction
-from model.predictions import predict_recording
-from model.train import fit
-from pipeline.animate import load_scene, render
-from pipeline.prepare import prepare
-from pipeline.progress import console
-from pipeline.sampler import sample
-from pipeline.simulate.run import simulate
-from pipeline.tensor_store import decoded, open_store, scalar
+from model.inference.evaluate import evaluate_cv, evaluate_run, format_table
+from model.inference.prediction_plot import plot_prediction
+from model.inference.recordings import predict_recording
+from model.training.loop import fit
+from pipeline.infra.progress import console
+from pipeline.sampling.sampler import sample
+from pipeline.sampling.tensor_store import decoded, open_store, scalar
+from pipeline.simulate.simulator import simulate
+from pipeline.staging.prepare import prepare
+from pipeline.views.animate import load_scene, render
 
 #: Steps (10 Hz) the demo's animation starts before the pictured sample's t0.
 DEMO_LEAD_STEPS = 150

@@ -7,10 +7,10 @@ from dataclasses import replace
 from torch import nn
 
 from model.baselines.ffw_asp import FFWASP
+from model.baselines.mlp import PastMLP
 from model.baselines.vectornet import VectorNet
 from model.config import ModelConfig, Recipe
 from model.joint import JointStarNet
-from model.mlp import PastMLP
 from model.starnet import StarNet
 from pipeline.errors import InputError
 

@@ -16,8 +16,8 @@ from model.config import RETIRED_SETTINGS, ModelConfig, TrainConfig
 from model.finite import check_weights
 from model.registry import build_model
 from pipeline.errors import InputError
-from pipeline.lock import weights_lock
-from pipeline.store import write_bytes_atomically
+from pipeline.infra.lock import weights_lock
+from pipeline.infra.store import write_bytes_atomically
 
 
 def save_checkpoint(obj: dict, path: Path) -> None:

@@ -7,9 +7,9 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.decoder import ActionDecoder
-from model.encoders import track_encoder
-from model.stargraph import StarGraph
+from model.layers.decoder import ActionDecoder
+from model.layers.encoders import track_encoder
+from model.layers.stargraph import StarGraph
 
 #: Metres -> network units for absolute coordinates (tracks reach ~40 m, map vectors 50 m):
 #: keeps first-layer pre-activations O(1) next to the 0/1 flags and one-hot types.
@@ -64,7 +64,7 @@ class StarNet(nn.Module):
         self.decoder = ActionDecoder(cfg)
         #: Every agent row encoded, padding multiplied out, and no shortcut for context-free
         #: batches: the same outputs through shape-static operations, as ``torch.export``
-        #: needs (model/export.py sets it); the default skips the padding's work.
+        #: needs (model/inference/export.py sets it); the default skips the padding's work.
         self.dense = False
 
     def context_modules(self) -> tuple[nn.Module, ...]:

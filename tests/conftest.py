@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.datasets.ind import LOCATIONS as IND_LOCATIONS
+from pipeline.staging.datasets.ind import LOCATIONS as IND_LOCATIONS
 
 # One BLAS/OpenMP thread per test process (and the CLI subprocesses it starts): the suite runs two
 # processes on two cores (pytest-xdist), where two threads each would only contend.
@@ -32,7 +32,7 @@ IND_MAPS = SHARED_DATA / "inD-maps" / "lanelets"
 TEST_SCENARIO = SHARED_DATA / "interaction-test-scenario"
 
 #: inD per-location (xUtmOrigin, yUtmOrigin, orthoPxToMeter) of the real recordingMeta files: the
-#: project's one table of them (pipeline.datasets.ind.LOCATIONS).
+#: project's one table of them (pipeline.staging.datasets.ind.LOCATIONS).
 IND_ORIGINS = {k: (loc.x_utm_origin, loc.y_utm_origin, loc.ortho_px_to_meter) for k, loc in IND_LOCATIONS.items()}
 
 
@@ -55,7 +55,7 @@ def ind_maps() -> Path:
 @pytest.fixture(scope="session")
 def staged_interaction(interaction_raw: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """All shared INTERACTION recordings staged once per test session."""
-    from pipeline.prepare import prepare
+    from pipeline.staging.prepare import prepare
 
     out = tmp_path_factory.mktemp("staged")
     prepare("interaction", interaction_raw, out, workers=2)
@@ -65,7 +65,7 @@ def staged_interaction(interaction_raw: Path, tmp_path_factory: pytest.TempPathF
 @pytest.fixture(scope="session")
 def sampled_interaction(staged_interaction: Path) -> Path:
     """The staged shared INTERACTION data sampled (single-agent and joint) once per session."""
-    from pipeline.sampler import sample
+    from pipeline.sampling.sampler import sample
 
     sample(staged_interaction, joint=True, workers=2)
     return staged_interaction
@@ -91,9 +91,9 @@ def sim_data(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> Path:
 
 
 def _build_sim_data(root: Path) -> Path:
-    from pipeline.prepare import prepare
-    from pipeline.sampler import sample
-    from pipeline.simulate.run import simulate
+    from pipeline.sampling.sampler import sample
+    from pipeline.simulate.simulator import simulate
+    from pipeline.staging.prepare import prepare
 
     simulate(root / "raw", "intersection", minutes=1.5, recordings=2, seed=3)
     prepare("inD", root / "raw", root / "staged", workers=1)

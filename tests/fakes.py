@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from model.config import ModelConfig
-from pipeline.datasets.ind_format import IndRecordingMeta, IndTrack, write_ind_recording
+from pipeline.staging.datasets.ind_format import IndRecordingMeta, IndTrack, write_ind_recording
 
 #: A straight two-lane road along +x near lat = lon = 0 (INTERACTION's projection origin).
 FAKE_MAP = """<?xml version='1.0'?>
@@ -85,7 +85,7 @@ def killed_at_rename(n: int, call: str) -> str:
     """Python source that runs ``call`` and SIGKILLs itself just before the n-th atomic rename
     of a pipeline output (no cleanup runs: what an interrupted run leaves behind)."""
     return (
-        "import os, signal, pipeline.store as s\n"
+        "import os, signal, pipeline.infra.store as s\n"
         "real = os.replace\ncalls = []\n"
         "def replace(a, b):\n"
         "    calls.append(b)\n"
@@ -117,7 +117,7 @@ def fit_batch(model, batch: dict, steps: int, lr: float = 3e-3) -> float:
     """Train ``model`` on one fixed batch for ``steps`` Adam steps; its best-mode ADE (m) after, in eval mode."""
     import torch
 
-    from model.losses import wta_loss
+    from model.training.losses import wta_loss
 
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     for _ in range(steps):

@@ -14,7 +14,7 @@ from model.baselines.vectornet import track_vectors
 from model.config import TrainConfig
 from model.data import StoreDataset
 from model.registry import build_model
-from model.train import fit
+from model.training.loop import fit
 from tests.fakes import SMALL
 
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from pipeline.errors import InputError
-from pipeline.simulate.run import simulate
-from pipeline.store import sweep_dead_temporaries
+from pipeline.infra.store import sweep_dead_temporaries
+from pipeline.simulate.simulator import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, str(REPO / "cli.py")]

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from model.config import TrainConfig
-from model.train import fit
+from model.training.loop import fit
 from tests.fakes import CHEAP
 
 REPO = Path(__file__).resolve().parents[1]

@@ -10,14 +10,14 @@ import sys
 from pathlib import Path
 
 from model.data import StoreDataset
-from model.distributed import World, epoch_batches
+from model.training.distributed import World, epoch_batches
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = """
 import sys
 from pathlib import Path
 from model.config import TrainConfig
-from model.train import fit
+from model.training.loop import fit
 
 from tests.fakes import CHEAP
 fit(Path(sys.argv[1]), Path(sys.argv[2]), "starnet", CHEAP,

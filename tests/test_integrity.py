@@ -18,10 +18,10 @@ import polars as pl
 import pytest
 
 from pipeline.errors import InputError
-from pipeline.prepare import prepare
-from pipeline.query import connect
-from pipeline.sampler import sample
-from pipeline.tensor_store import open_store, store_dir
+from pipeline.sampling.sampler import sample
+from pipeline.sampling.tensor_store import open_store, store_dir
+from pipeline.staging.prepare import prepare
+from pipeline.views.query import connect
 from tests.fakes import write_interaction_release
 
 REPO = Path(__file__).resolve().parents[1]
@@ -144,7 +144,7 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads worker states from /proc (Linux)")
 def test_workers_die_with_their_parent(tmp_path: Path) -> None:
     """16.7: kill -9 of the command's main process takes its worker processes with it."""
-    script = ("from pipeline.parallel import run_jobs; from tests.fakes import sleepy_job\n"
+    script = ("from pipeline.infra.parallel import run_jobs; from tests.fakes import sleepy_job\n"
               f"list(run_jobs(sleepy_job, [r'{tmp_path}', r'{tmp_path}'], workers=2, size=lambda j: 0))\n")
     parent = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, start_new_session=True)
     try:
@@ -247,7 +247,7 @@ def test_a_node_off_the_globe(tmp_path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def ind_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from pipeline.simulate.run import simulate
+    from pipeline.simulate.simulator import simulate
 
     root = tmp_path_factory.mktemp("ind")
     simulate(root / "raw", "intersection", minutes=0.5, recordings=2, seed=5)
@@ -308,8 +308,8 @@ def test_kills_at_random_moments_end_where_an_uninterrupted_run_does(tmp_path: P
     clean, killed = tmp_path / "clean", tmp_path / "killed"
     prepare("interaction", raw, clean, workers=1)
     sample(clean, joint=True, workers=1)
-    prep = f"from pipeline.prepare import prepare; prepare('interaction', r'{raw}', r'{killed}', workers=1)"
-    samp = f"from pipeline.sampler import sample; sample(r'{killed}', joint=True, workers=1)"
+    prep = f"from pipeline.staging.prepare import prepare; prepare('interaction', r'{raw}', r'{killed}', workers=1)"
+    samp = f"from pipeline.sampling.sampler import sample; sample(r'{killed}', joint=True, workers=1)"
     assert _killed_then_finished(prep, rng.integers(1, 8, size=3).tolist()) >= 2
     assert _killed_then_finished(samp, rng.integers(1, 8, size=3).tolist()) >= 2
     assert _outputs(killed) == _outputs(clean)
@@ -321,14 +321,14 @@ def test_fit_killed_at_random_moments_resumes_to_the_same_weights(sim_data: Path
     import torch
 
     from model.config import TrainConfig
-    from model.train import fit
+    from model.training.loop import fit
     from tests.fakes import CHEAP
 
     # Killed before its 1st, 2nd or 3rd checkpoint rename (seeded), resumed once to the end: the
     # uninterrupted reference trains in this process, the killed run in two others.
     rng = np.random.default_rng(3)
     fit(sim_data, tmp_path / "clean", "starnet", CHEAP, TrainConfig(epochs=2, batch_size=32, lr=1e-3, seed=0))
-    call = ("from model.config import TrainConfig; from model.train import fit; from tests.fakes import CHEAP\n"
+    call = ("from model.config import TrainConfig; from model.training.loop import fit; from tests.fakes import CHEAP\n"
             "cfg = TrainConfig(epochs=2, batch_size=32, lr=1e-3, seed=0)\n"
             f"fit(r'{sim_data}', r'{tmp_path / 'killed'}', 'starnet', CHEAP, cfg, resume=True)\n")
     assert _killed_then_finished(call, rng.integers(1, 4, size=1).tolist()) == 1

@@ -16,15 +16,15 @@ import torch
 
 from model.config import TrainConfig
 from model.data import JointStoreDataset, StoreDataset
-from model.evaluate import evaluate_joint_run, evaluate_run, evaluate_table
+from model.inference.evaluate import evaluate_joint_run, evaluate_run, evaluate_table
+from model.inference.metrics import joint_metrics
+from model.inference.predict import predict
+from model.inference.prediction_plot import plot_prediction
 from model.joint import JointStarNet, full_mix, joint_attention_mask
-from model.metrics import joint_metrics
-from model.plot import plot_prediction
-from model.predict import predict
 from model.run import RunConfig
-from model.train import fit
+from model.training.loop import fit
 from pipeline.errors import InputError
-from pipeline.tensor_store import open_store
+from pipeline.sampling.tensor_store import open_store
 from tests.fakes import CHEAP, SMALL
 
 REPO = Path(__file__).resolve().parents[1]

@@ -20,7 +20,7 @@ from model.data import StoreDataset, without_context
 from model.registry import build_model
 from model.run import load_run
 from model.starnet import StarNet
-from model.train import fit
+from model.training.loop import fit
 from pipeline.errors import InputError
 from tests.fakes import CHEAP, SMALL, fit_batch
 
@@ -200,7 +200,7 @@ def test_context_warmup_ends_at_its_share_or_its_epoch_cap(sim_data: Path, tmp_p
     with pytest.raises(InputError, match="--set context_warmup_epochs"):
         TrainConfig(context_warmup_epochs=-1)
     # In a run: a warm-up share of the whole run, capped at one epoch, masks exactly one epoch's steps.
-    import model.train as train
+    import model.training.loop as train
 
     masked_steps = []
     real = train.without_context
@@ -217,7 +217,7 @@ def test_warmup_epochs_refresh_and_validate_on_the_targets_own_past(sim_data: Pa
                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     import copy
 
-    import model.train as train
+    import model.training.loop as train
 
     seen: list[tuple[str, str]] = []
     warm_models: list[torch.nn.Module] = []
@@ -258,7 +258,7 @@ def test_warmup_epochs_refresh_and_validate_on_the_targets_own_past(sim_data: Pa
 
 def test_context_restart_gives_the_context_modules_a_fresh_cosine(sim_data: Path, tmp_path: Path,
                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    import model.train as train
+    import model.training.loop as train
 
     lrs: list[tuple[float, ...]] = []
     groups: list[set[int]] = []

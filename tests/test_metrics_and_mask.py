@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
+from model.inference.metrics import joint_metrics, joint_metrics_by_k, min_ade_fde, miss
 from model.joint import JointStarNet
-from model.losses import joint_wta_loss, scene_modes, wta_loss
-from model.metrics import joint_metrics, joint_metrics_by_k, min_ade_fde, miss
+from model.training.losses import joint_wta_loss, scene_modes, wta_loss
 from tests.fakes import SMALL
 
 F = 30

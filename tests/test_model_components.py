@@ -11,13 +11,13 @@ import torch
 from torch_geometric.nn import GATConv
 
 from model.config import SIZES
-from model.cpu_kernels import inference_kernels
-from model.decoder import LENGTH, V0, ActionDecoder
-from model.kinematics import bound_actions, rollout, states
-from model.stargraph import StarGAT
+from model.inference.cpu_kernels import inference_kernels
+from model.layers.decoder import LENGTH, V0, ActionDecoder
+from model.layers.kinematic_layer import bound_actions, rollout, states
+from model.layers.stargraph import StarGAT
 from model.starnet import POS_SCALE, StarNet, track_features
 from pipeline import kinematics
-from pipeline.tensor_store import SCALARS
+from pipeline.sampling.tensor_store import SCALARS
 from tests.fakes import SMALL
 
 

@@ -15,10 +15,10 @@ import torch
 
 from model.config import RECIPES, TrainConfig
 from model.data import StoreDataset
-from model.predict import predict
+from model.inference.predict import predict
 from model.run import RunConfig, load_run
 from model.starnet import StarNet
-from model.train import fit
+from model.training.loop import fit
 from pipeline.errors import InputError
 from tests.fakes import CHEAP, SMALL, fit_batch
 
@@ -100,7 +100,7 @@ def test_cpu_budget_stops_training_and_ends_the_cosine(sim_data: Path, tmp_path:
     # A fake CPU clock, 10 ms per reading (fit reads it twice a step), makes the budget
     # independent of this machine's speed and load.
     clock = iter(np.arange(1_000_000) * 0.01)
-    monkeypatch.setattr("model.train.time.process_time", lambda: float(next(clock)))
+    monkeypatch.setattr("model.training.loop.time.process_time", lambda: float(next(clock)))
     budget_s = 2.4  # about 120 steps: a few epochs of the simulated data (31 steps each)
     _fit(sim_data, tmp_path / "cpu", epochs=1000, schedule="cosine", cpu_budget_min=budget_s / 60)
     with (tmp_path / "cpu" / "metrics.csv").open() as fh:

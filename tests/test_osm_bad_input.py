@@ -9,8 +9,8 @@ import pytest
 
 from pipeline.config import MapConfig
 from pipeline.errors import InputError
-from pipeline.lanelet_map import build_lanelet_map
-from pipeline.osm import read_osm, utm_projector
+from pipeline.maps.lanelet_map import build_lanelet_map
+from pipeline.maps.osm import read_osm, utm_projector
 
 NODES = "".join(
     f"<node id='{i}' lat='{lat}' lon='{lon}' />"

@@ -12,8 +12,8 @@ import shapely
 from pyproj import Transformer
 
 from pipeline.config import MapConfig
-from pipeline.lanelet_map import build_lanelet_map
-from pipeline.osm import read_osm, utm_projector
+from pipeline.maps.lanelet_map import build_lanelet_map
+from pipeline.maps.osm import read_osm, utm_projector
 from tests.conftest import IND_MAPS, IND_ORIGINS, INTERACTION, need
 
 INTERACTION_MAPS = sorted((INTERACTION / "maps").glob("*.osm")) if INTERACTION.exists() else []

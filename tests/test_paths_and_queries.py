@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.prepare import prepare
-from pipeline.query import run_query
+from pipeline.staging.prepare import prepare
+from pipeline.views.query import run_query
 from tests.fakes import write_interaction_release
 
 REPO = Path(__file__).resolve().parents[1]
@@ -44,11 +44,11 @@ def twins(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_a_folder_name_is_never_a_glob_pattern(twins: Path) -> None:
     assert run_query(twins / "st[1]", "SELECT count(DISTINCT recording) AS n FROM tracks")["n"].to_list() == [3]
     assert run_query(twins / "st1", "SELECT count(DISTINCT recording) AS n FROM tracks")["n"].to_list() == [2]
-    from pipeline.sampler import sample
+    from pipeline.sampling.sampler import sample
 
     report = sample(twins / "st[1]", workers=1)
     assert report.staged == 3  # its own recordings, not st1's
-    from pipeline.animate import load_scene
+    from pipeline.views.animate import load_scene
 
     scene = load_scene(twins / "st[1]", "002", None, None, None)
     assert len(scene.steps)  # recording 002 exists in st[1] only

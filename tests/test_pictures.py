@@ -21,7 +21,7 @@ import pytest
 
 from model.config import TrainConfig
 from pipeline.errors import InputError
-from pipeline.query import run_query
+from pipeline.views.query import run_query
 from tests.fakes import CHEAP
 
 matplotlib.use("Agg")
@@ -33,7 +33,7 @@ OLD_VIEW_M = 80.0  # the fixed square `starnet plot` drew before
 
 @pytest.fixture(scope="module")
 def trained(sim_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from model.train import fit
+    from model.training.loop import fit
 
     run = tmp_path_factory.mktemp("pictures") / "run"
     fit(sim_data, run, "starnet", CHEAP, TrainConfig(epochs=1, batch_size=32, lr=1e-3, schedule="cosine"))
@@ -60,9 +60,9 @@ def _val_rows(sim_data: Path) -> pl.DataFrame:
 
 def test_prediction_picture_lists_what_it_draws_modes_by_probability(sim_data: Path, trained: Path) -> None:
     from model.data import StoreDataset
-    from model.plot import draw_prediction
-    from pipeline.animate import MODE_COLOURS
-    from pipeline.plot import KIND_STYLE, NEIGHBOUR_STYLE
+    from model.inference.prediction_plot import draw_prediction
+    from pipeline.views.animate import MODE_COLOURS
+    from pipeline.views.sample_plot import KIND_STYLE, NEIGHBOUR_STYLE
 
     ds = StoreDataset(sim_data / "store" / "val")
     batch = ds.__getitems__(list(range(len(ds))))
@@ -110,7 +110,7 @@ def test_prediction_picture_lists_what_it_draws_modes_by_probability(sim_data: P
 
 
 def test_square_view_frames_the_points_with_a_margin_and_a_minimum() -> None:
-    from pipeline.plot import square_view
+    from pipeline.views.sample_plot import square_view
 
     x0, x1, y0, y1 = square_view([np.array([[0.0, 0.0], [2.0, 1.0]]), np.array([[np.nan, 5.0]])])
     assert (x1 - x0, y1 - y0) == (30.0, 30.0) and (x0 + x1) / 2 == 1.0 and (y0 + y1) / 2 == 0.5
@@ -119,7 +119,7 @@ def test_square_view_frames_the_points_with_a_margin_and_a_minimum() -> None:
 
 
 def test_joint_sample_picture_has_a_compact_legend(sim_data: Path) -> None:
-    from pipeline.plot import draw_sample
+    from pipeline.views.sample_plot import draw_sample
 
     joint_id = run_query(sim_data, "SELECT joint_id FROM joint_samples WHERE k >= 3 ORDER BY joint_id LIMIT 1")[0, 0]
     fig, ax = plt.subplots()
@@ -141,14 +141,14 @@ def test_joint_sample_picture_has_a_compact_legend(sim_data: Path) -> None:
 
 
 def _scene(sim_data: Path, first: int, last: int, predictions=None, follow=None):
-    from pipeline.animate import load_scene
+    from pipeline.views.animate import load_scene
 
     recording = _val_rows(sim_data)["recording"][0]
     return load_scene(sim_data, recording, first, last, predictions, follow)
 
 
 def test_animation_view_zooms_within_the_map_and_follows_a_track(sim_data: Path) -> None:
-    from pipeline.animate import map_bounds, view
+    from pipeline.views.animate import map_bounds, view
 
     scene = _scene(sim_data, 0, 599)
     mx0, mx1, my0, my1 = map_bounds(scene)
@@ -180,7 +180,7 @@ def test_animate_refuses_a_missing_follow_in_one_line(sim_data: Path, tmp_path: 
 
 
 def test_animation_ranks_modes_by_probability_apart_from_the_agents(sim_data: Path) -> None:
-    from pipeline.animate import CLASS_COLOURS, MODE_COLOURS, OKABE_ITO, _Artists, view
+    from pipeline.views.animate import CLASS_COLOURS, MODE_COLOURS, OKABE_ITO, _Artists, view
 
     base = _scene(sim_data, 0, 60)
     first = base.tracks.filter(pl.col("step") == 30)
@@ -221,7 +221,7 @@ def test_animation_ranks_modes_by_probability_apart_from_the_agents(sim_data: Pa
 
 def test_the_demo_picks_a_turn_or_a_yield_with_others_and_a_map(sim_data: Path) -> None:
     from model.demo import PICK_BRAKE_MPS, PICK_NEAR_M, PICK_TURN_RAD, pick_interacting_sample
-    from pipeline.tensor_store import decoded, open_store, scalar
+    from pipeline.sampling.tensor_store import decoded, open_store, scalar
 
     pick = pick_interacting_sample(sim_data)
     assert pick == pick_interacting_sample(sim_data)

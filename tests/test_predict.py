@@ -13,11 +13,11 @@ import polars as pl
 import pytest
 
 from model.config import TrainConfig
-from model.evaluate import evaluate_run
-from model.predictions import PredictSettings, predict_recordings
-from model.train import fit
+from model.inference.evaluate import evaluate_run
+from model.inference.recordings import PredictSettings, predict_recordings
+from model.training.loop import fit
 from pipeline.errors import InputError
-from pipeline.query import run_query
+from pipeline.views.query import run_query
 from tests.fakes import CHEAP
 
 REPO = Path(__file__).resolve().parents[1]
@@ -186,7 +186,7 @@ def test_in_memory_encoding_is_the_stores(data: Path) -> None:
     import pyarrow.parquet as pq
 
     from pipeline.config import SampleConfig
-    from pipeline.tensor_store import ARRAYS, encode_in_memory, open_store, shard_paths
+    from pipeline.sampling.tensor_store import ARRAYS, encode_in_memory, open_store, shard_paths
 
     shard = shard_paths(data, "val")[0]
     table = pq.read_table(shard).slice(7)
@@ -229,7 +229,7 @@ def test_export_gives_eagers_positions_and_probabilities(data: Path, trained: Pa
     import torch
 
     from model.data import StoreDataset
-    from model.export import INPUTS, export_run, load_exported
+    from model.inference.export import INPUTS, export_run, load_exported
     from model.run import load_run
 
     path = export_run(trained, tmp_path / "starnet.pt2")
@@ -278,7 +278,7 @@ def test_animate_writes_every_frame_in_each_format(data: Path, trained: Path, tm
     page = html.read_text()
     assert page.count("iVBOR") == 10 and "http" not in page  # 10 embedded PNG frames, nothing fetched
     # Refusals are one line (the CLI prints any InputError so), and write nothing.
-    from pipeline.animate import load_scene, render
+    from pipeline.views.animate import load_scene, render
 
     proc = subprocess.run([*cli, "--recording", "nope"], capture_output=True, text=True, cwd=REPO, timeout=300)
     text = (proc.stdout + proc.stderr).strip()
@@ -303,7 +303,7 @@ def test_sample_pictures_draw_the_agents_as_boxes_at_t0(data: Path) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.collections import PolyCollection
 
-    from pipeline.plot import draw_agent_boxes, sample_row
+    from pipeline.views.sample_plot import draw_agent_boxes, sample_row
 
     sid = run_query(data, "SELECT sample_id FROM samples WHERE num_neighbours >= 3 LIMIT 1")[0, 0]
     row = sample_row(data, sid)
@@ -329,7 +329,7 @@ def test_exported_graph_equals_eager_on_real_batches(sampled_interaction: Path) 
     import torch
 
     from model.data import StoreDataset
-    from model.export import INPUTS, MAX_BATCH, exportable
+    from model.inference.export import INPUTS, MAX_BATCH, exportable
     from model.starnet import StarNet
 
     torch.manual_seed(0)
@@ -355,8 +355,8 @@ def test_exported_graph_equals_eager_on_real_batches(sampled_interaction: Path) 
 
 
 def test_predictions_of_a_deleted_recording_leave_with_it(sim_data: Path, trained: Path, tmp_path: Path) -> None:
-    from pipeline.prepare import prepare
-    from pipeline.sampler import sample
+    from pipeline.sampling.sampler import sample
+    from pipeline.staging.prepare import prepare
 
     raw = tmp_path / "raw"
     shutil.copytree(sim_data.parent / "raw", raw)

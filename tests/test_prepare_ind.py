@@ -10,10 +10,10 @@ import pytest
 from lxml import etree
 from pyproj import Transformer
 
-from pipeline.datasets.ind_format import IndRecordingMeta, IndTrack
-from pipeline.prepare import prepare
-from pipeline.query import connect
-from pipeline.tracks import wrap_angle
+from pipeline.staging.datasets.ind_format import IndRecordingMeta, IndTrack
+from pipeline.staging.prepare import prepare
+from pipeline.staging.tracks import wrap_angle
+from pipeline.views.query import connect
 from tests.conftest import IND_ORIGINS
 from tests.fakes import circle_track, write_ind_release
 

@@ -9,7 +9,7 @@ import polars as pl
 import pytest
 import shapely
 
-from pipeline.query import connect
+from pipeline.views.query import connect
 
 N_ROWS = 2_833_814
 

@@ -12,8 +12,8 @@ import polars as pl
 import pytest
 
 from pipeline.errors import InputError
-from pipeline.prepare import prepare
-from pipeline.query import connect
+from pipeline.staging.prepare import prepare
+from pipeline.views.query import connect
 from tests.fakes import HEADER, interaction_rows, killed_at_rename, write_interaction_release
 
 REPO = Path(__file__).resolve().parents[1]
@@ -65,8 +65,8 @@ def test_interrupted_run_leaves_no_partial_file_and_resumes(tmp_path: Path) -> N
     raw = write_interaction_release(tmp_path / "raw", recordings=6)
     out = tmp_path / "staged"
     # Renames go output, manifest, output, manifest, ...: killed on the third output's rename.
-    script = killed_at_rename(5, f"from pipeline.prepare import prepare; prepare('interaction', r'{raw}', r'{out}', "
-                                 "workers=1)")
+    script = killed_at_rename(5, "from pipeline.staging.prepare import prepare; "
+                                 f"prepare('interaction', r'{raw}', r'{out}', workers=1)")
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, timeout=120)
     assert proc.returncode == -9
     leftovers = [p for p in out.rglob("*") if p.is_file() and p.name.startswith(".tmp-")]
@@ -162,8 +162,8 @@ def test_user_data_in_errors_is_printed_literally(tmp_path: Path, value: str) ->
 
 
 def test_one_command_per_folder_and_stale_temporaries_swept(tmp_path: Path) -> None:
-    from pipeline.lock import folder_lock
-    from pipeline.sampler import sample
+    from pipeline.infra.lock import folder_lock
+    from pipeline.sampling.sampler import sample
 
     raw = write_interaction_release(tmp_path / "raw", recordings=2)
     out = tmp_path / "staged"

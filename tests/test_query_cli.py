@@ -10,7 +10,7 @@ from pathlib import Path
 import duckdb
 import pytest
 
-from pipeline.prepare import prepare
+from pipeline.staging.prepare import prepare
 from tests.fakes import write_interaction_release
 
 REPO = Path(__file__).resolve().parents[1]

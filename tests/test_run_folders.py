@@ -18,9 +18,9 @@ import torch
 
 from model.config import TrainConfig
 from model.run import load_run, load_run_weights
-from model.train import fit
+from model.training.loop import fit
 from pipeline.errors import InputError
-from pipeline.lock import weights_lock
+from pipeline.infra.lock import weights_lock
 from tests.fakes import CHEAP
 
 REPO = Path(__file__).resolve().parents[1]
@@ -80,7 +80,7 @@ def test_non_finite_weights_are_refused_by_every_reader(sim_data: Path, trained:
 
 def test_non_finite_outputs_are_refused_even_with_finite_weights(sim_data: Path, trained: Path) -> None:
     from model.data import StoreDataset
-    from model.predict import predict
+    from model.inference.predict import predict
 
     model, _ = load_run(trained)
     ds = StoreDataset(sim_data / "store" / "val")
@@ -119,7 +119,7 @@ def test_a_fresh_fit_never_replaces_a_run_unasked(sim_data: Path, trained: Path,
     def killed(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("model.train._end_epoch", killed)
+    monkeypatch.setattr("model.training.loop._end_epoch", killed)
     with pytest.raises(KeyboardInterrupt):
         _fit(sim_data, run, epochs=1, overwrite=True)
     monkeypatch.undo()
@@ -171,7 +171,7 @@ def test_a_store_sampled_with_other_windows_is_named(sim_data: Path, trained: Pa
     from dataclasses import replace as with_
 
     from pipeline.config import SampleConfig
-    from pipeline.sampler import sample
+    from pipeline.sampling.sampler import sample
 
     other = tmp_path / "staged"
     shutil.copytree(sim_data, other, ignore=shutil.ignore_patterns("samples", "joint_samples", "store",

@@ -13,8 +13,8 @@ import polars as pl
 from pipeline import kinematics
 from pipeline.config import SampleConfig
 from pipeline.frames import to_global
-from pipeline.query import connect
-from pipeline.tensor_store import open_joint, open_store
+from pipeline.sampling.tensor_store import open_joint, open_store
+from pipeline.views.query import connect
 
 REPO = Path(__file__).resolve().parents[1]
 CFG = SampleConfig()

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from pipeline.config import SampleConfig
-from pipeline.sampler import recording_jobs, recording_samples
+from pipeline.sampling.sampler import recording_jobs, recording_samples
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -40,7 +40,7 @@ def test_many_one_frame_tracks_sample_in_bounded_memory(tmp_path: Path) -> None:
     30,000 x 2,400 cells (about 3 GB)."""
     from benchmarks._measure import measure
     from benchmarks.short_tracks import write_release
-    from pipeline.prepare import prepare
+    from pipeline.staging.prepare import prepare
 
     raw = write_release(tmp_path / "raw", 30_000, 4.0)
     staged = tmp_path / "staged"
@@ -49,7 +49,7 @@ def test_many_one_frame_tracks_sample_in_bounded_memory(tmp_path: Path) -> None:
                    "1"], interval=0.01)
     assert run.returncode == 0
     assert run.peak_rss_bytes < 600 * 2**20, f"peak {run.peak_rss_bytes / 2**20:.0f} MB"
-    from pipeline.query import run_query
+    from pipeline.views.query import run_query
 
     # The long car is a target of every window, the one-frame cars neighbours where they stand.
     counts = run_query(staged, "SELECT count(*) AS n, max(num_neighbours) AS most FROM samples")
@@ -76,7 +76,8 @@ def test_tensor_stores_are_built_in_memory_that_does_not_grow_with_the_store(sim
         return data
 
     script = "import sys; from pathlib import Path; from pipeline.config import SampleConfig; " \
-             "from pipeline.tensor_store import build_store; build_store(Path(sys.argv[1]), 'train', SampleConfig())"
+             "from pipeline.sampling.tensor_store import build_store; " \
+             "build_store(Path(sys.argv[1]), 'train', SampleConfig())"
     peaks = {}
     for n in (1, 60):
         data = copies(n)

@@ -16,11 +16,21 @@ import pytest
 from model.data import StoreDataset
 from pipeline.config import SampleConfig
 from pipeline.errors import InputError
-from pipeline.prepare import prepare
-from pipeline.query import connect
-from pipeline.sampler import sample
-from pipeline.samples import sample_schema
-from pipeline.tensor_store import ARRAYS, LAYOUT, SCALAR_INDEX, XY, decoded, dim_sizes, is_current, open_store, scalar
+from pipeline.sampling.sample_tables import sample_schema
+from pipeline.sampling.sampler import sample
+from pipeline.sampling.tensor_store import (
+    ARRAYS,
+    LAYOUT,
+    SCALAR_INDEX,
+    XY,
+    decoded,
+    dim_sizes,
+    is_current,
+    open_store,
+    scalar,
+)
+from pipeline.staging.prepare import prepare
+from pipeline.views.query import connect
 from tests.fakes import HEADER, killed_at_rename, write_interaction_release
 
 REPO = Path(__file__).resolve().parents[1]
@@ -187,7 +197,7 @@ def test_interrupted_sampling_resumes(tmp_path: Path) -> None:
     data = tmp_path / "staged"
     prepare("interaction", raw, data, workers=1)
     # Killed on the second shard's rename: the first shard and its manifest update are complete.
-    script = killed_at_rename(3, f"from pipeline.sampler import sample; sample(r'{data}', workers=1)")
+    script = killed_at_rename(3, f"from pipeline.sampling.sampler import sample; sample(r'{data}', workers=1)")
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, timeout=120)
     assert proc.returncode == -9
     assert not list((data / "samples").rglob("*.parquet")), "a killed run lands nothing"

@@ -14,14 +14,11 @@ import polars as pl
 import pytest
 import shapely
 
-from pipeline.datasets.ind_format import IndRecordingMeta, write_ind_recording
-from pipeline.prepare import prepare
-from pipeline.query import connect
 from pipeline.simulate import routes
 from pipeline.simulate.mapgen import GENERATED
 from pipeline.simulate.realism import _longest_gridlock_s, measure
 from pipeline.simulate.routes import Conflicts, DrivenPaths, build_conflicts, build_routes
-from pipeline.simulate.run import (
+from pipeline.simulate.simulator import (
     FPS,
     NOISE_CLIP_M,
     NOISE_SIGMA_M,
@@ -38,6 +35,9 @@ from pipeline.simulate.run import (
     to_ind_tracks,
 )
 from pipeline.simulate.traffic import OFF_ROAD_TOLERANCE_M, STOP_MARGIN, AgentLog, Traffic, TrafficConfig, Vehicles
+from pipeline.staging.datasets.ind_format import IndRecordingMeta, write_ind_recording
+from pipeline.staging.prepare import prepare
+from pipeline.views.query import connect
 
 REPO = Path(__file__).resolve().parents[1]
 LIMIT = default_config("intersection").speed_limit

@@ -1,4 +1,4 @@
-"""The traffic figures (pipeline.traffic_stats) on made-up motion with known answers,
+"""The traffic figures (pipeline.views.traffic_stats) on made-up motion with known answers,
 and on the real shared INTERACTION recordings against the data README's reference figures."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from pipeline.config import DT, SampleConfig
-from pipeline.traffic_stats import data_figures, grid_figures, map_type, motion_figures, summarize, time_gaps
-from pipeline.windows import Grid
+from pipeline.sampling.windows import Grid
+from pipeline.views.traffic_stats import data_figures, grid_figures, map_type, motion_figures, summarize, time_gaps
 
 CFG = SampleConfig()
 

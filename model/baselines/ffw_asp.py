@@ -13,9 +13,9 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.decoder import ActionDecoder
-from model.encoders import track_encoder
-from pipeline.vectorize import KINDS
+from model.layers.decoder import ActionDecoder
+from model.layers.encoders import track_encoder
+from pipeline.maps.vectorize import KINDS
 
 #: Raster window in the target's frame (metres) and cell size: 24 m behind to 40 m ahead, +-32 m.
 X_RANGE, Y_RANGE, CELL = (-24.0, 40.0), (-32.0, 32.0), 1.0

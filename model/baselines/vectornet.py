@@ -11,8 +11,8 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.decoder import ActionDecoder
-from model.encoders import track_encoder
+from model.layers.decoder import ActionDecoder
+from model.layers.encoders import track_encoder
 from model.starnet import POS_SCALE
 
 

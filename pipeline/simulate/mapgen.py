@@ -18,7 +18,7 @@ import numpy as np
 from lxml import etree
 from pyproj import Transformer
 
-from pipeline.datasets.ind import UTM_ZONE
+from pipeline.staging.datasets.ind import UTM_ZONE
 
 LANE = 3.5
 #: Local origin of the generated maps: a point in Aachen (UTM 32N), like the inD locations.

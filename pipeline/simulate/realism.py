@@ -14,7 +14,7 @@ import numpy as np
 import shapely
 
 from pipeline.geometry import box_corners
-from pipeline.lanelet_map import LaneletMap
+from pipeline.maps.lanelet_map import LaneletMap
 from pipeline.simulate.traffic import AgentLog
 
 

@@ -18,7 +18,7 @@ import numpy as np
 import shapely
 
 from pipeline.geometry import cumulative_length, resample_at
-from pipeline.lanelet_map import LaneletMap
+from pipeline.maps.lanelet_map import LaneletMap
 
 DS = 0.5  # m between route points
 CLEARANCE = 3.3  # m: centrelines closer than this are a conflict (lanes are 3.5 m apart)

@@ -18,7 +18,7 @@ import shapely
 from pipeline import kinematics
 from pipeline.config import DT
 from pipeline.geometry import box_corners, cumulative_length, resample_at
-from pipeline.lanelet_map import LaneletMap
+from pipeline.maps.lanelet_map import LaneletMap
 from pipeline.simulate.routes import DS, LARGEST_CAR_M, LARGEST_TRUCK_M, Conflicts, Route
 
 MAX_STEER = 0.7  # rad (40 degrees)

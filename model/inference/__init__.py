@@ -1,0 +1,1 @@
+"""Trained runs at work: prediction, evaluation and metrics, `starnet predict`, export, pictures."""

@@ -1,0 +1,1 @@
+"""StarNet's building blocks: track encoders, the star graph, the action decoder, the kinematic layer."""

@@ -1,0 +1,1 @@
+"""`starnet fit`: the training loop, its losses, torchrun, the training curve."""

@@ -1,0 +1,1 @@
+"""Shared machinery of every stage: atomic files, partitions, locks, workers, progress, ownership."""

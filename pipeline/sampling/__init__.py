@@ -1,0 +1,1 @@
+"""`starnet sample`: windows, sample tables, the tensor store; predict's inference windows."""

@@ -1,0 +1,1 @@
+"""`starnet prepare`: raw releases (one adapter per layout) -> staged Parquet tables."""

@@ -1,0 +1,1 @@
+"""Reading staged data: DuckDB queries, sample pictures, animations, traffic statistics."""
