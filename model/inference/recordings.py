@@ -32,11 +32,10 @@ from model.run import LoadedRun, RunConfig, load_run_weights
 from pipeline.config import DT, SAMPLE_SCHEMA_VERSION, SampleConfig, config_hash
 from pipeline.errors import InputError
 from pipeline.frames import to_global
+from pipeline.infra.incremental import Freshness, plan, run_recorded
 from pipeline.infra.lock import folder_lock
 from pipeline.infra.ownership import check_output
-from pipeline.infra.parallel import run_jobs
 from pipeline.infra.partitions import Partition
-from pipeline.infra.progress import human_rate, progress_bar
 from pipeline.infra.store import Inputs, Manifest, remove_stale_temporaries, stamp_files, write_parquet
 from pipeline.sampling.inference_windows import (
     PREDICTIONS_SCHEMA,
@@ -107,31 +106,32 @@ def predict_recordings(run: Path, data: Path, out: Path | None = None,
         remove_stale_temporaries(out)
         manifest = Manifest(out, MANIFEST)
         report.removed = _prune(out, run, staged, manifest)
-        todo = [j for j in jobs if not manifest.is_current(_file(run, j), chash, _inputs(j, data), empty_ok=True)]
-        report.current = len(jobs) - len(todo)
-        with progress_bar() as bar:
-            task = bar.add_task(f"predict {run.name}", total=len(todo), rate="")
-            # A worker process cuts the next recordings' windows while this one predicts.
-            cut = partial(_stamped_windows, data=data, cfg=cfg, every=every, joint=config.model in JOINT)
-            for job, result in run_jobs(cut, todo, settings.workers, size=lambda j: j.tracks.stat().st_size,
-                                        ahead=1, inline=False):
-                if isinstance(result, InputError):
-                    raise result
-                stamps, windows = result
-                table = _predict_one(model, config, windows, cfg, settings)
-                rel = _file(run, job)
-                if table is not None:
-                    write_parquet(table, out / rel, cfg.row_group_bytes)
-                    report.files.append(rel)
-                else:
-                    (out / rel).unlink(missing_ok=True)
-                rows = 0 if table is None else table.num_rows
-                manifest.record(rel, chash, stamps, meta={"rows": rows})
-                manifest.save()
-                report.recordings += 1
-                report.rows += rows
-                report.targets += 0 if windows.samples is None else windows.samples.num_rows
-                bar.update(task, advance=1, rate=human_rate(report.targets, time.perf_counter() - t_start, "targets"))
+        fresh = Freshness(chash, outputs=lambda j: (_file(run, j),), inputs=lambda j: _inputs(j, data), empty_ok=True)
+        planned = plan(jobs, fresh, manifest)
+        report.current = len(planned.current)
+
+        def record(job: RecordingJob, result: tuple[dict[str, list], InferenceWindows]) -> int:
+            stamps, windows = result
+            table = _predict_one(model, config, windows, cfg, settings)
+            rel = _file(run, job)
+            if table is not None:
+                write_parquet(table, out / rel, cfg.row_group_bytes)
+                report.files.append(rel)
+            else:
+                (out / rel).unlink(missing_ok=True)
+            rows = 0 if table is None else table.num_rows
+            manifest.record(rel, chash, stamps, meta={"rows": rows})
+            manifest.save()
+            report.recordings += 1
+            report.rows += rows
+            targets = 0 if windows.samples is None else windows.samples.num_rows
+            report.targets += targets
+            return targets
+
+        # A worker process cuts the next recordings' windows while this one predicts.
+        cut = partial(_stamped_windows, data=data, cfg=cfg, every=every, joint=config.model in JOINT)
+        run_recorded(planned.todo, cut, record, label=f"predict {run.name}", unit="targets", workers=settings.workers,
+                     size=lambda j: j.tracks.stat().st_size, ahead=1, inline=False)
     report.seconds = time.perf_counter() - t_start
     return report
 

@@ -23,10 +23,9 @@ import pyarrow as pa
 
 from pipeline.config import SAMPLE_SCHEMA_VERSION, PrepareConfig, SampleConfig, config_hash
 from pipeline.errors import InputError
+from pipeline.infra.incremental import Freshness, plan, run_recorded
 from pipeline.infra.lock import folder_lock
-from pipeline.infra.parallel import run_jobs
 from pipeline.infra.partitions import SAMPLE_TABLES, Partition, RecordingInfo, find, table_files
-from pipeline.infra.progress import human_rate, progress_bar
 from pipeline.infra.store import (
     MANIFEST,
     Inputs,
@@ -176,24 +175,25 @@ def _outputs(job: RecordingJob, joint: bool) -> tuple[str, ...]:
 def _run_all(todo: list[RecordingJob], data: Path, staging: StagingArea, chash: str, workers: int | None,
              cfg: SampleConfig, report: SampleReport) -> None:
     """Sample ``todo`` into the staging area, recording each finished job in its manifest."""
-    t0 = time.perf_counter()
-    with progress_bar() as bar:
-        task = bar.add_task("sample", total=len(todo), rate="")
-        done = 0
-        run = partial(_run, root=staging.folder, cfg=cfg, data=data)
-        for job, result in run_jobs(run, todo, workers, size=lambda j: j.tracks.stat().st_size):
-            if isinstance(result, InputError):
-                raise result
-            single_out, joint_out = job.outputs()
-            staging.manifest.record(single_out, chash, result["stamps"], meta={"rows": result["samples"]})
-            if job.joint:
-                staging.manifest.record(joint_out, chash, result["stamps"], meta={"rows": result["joint_samples"]})
-            staging.manifest.save()
-            report.staged += 1
-            report.samples += result["samples"]
-            report.joint_samples += result["joint_samples"]
-            done += result["samples"] + result["joint_samples"]
-            bar.update(task, advance=1, rate=human_rate(done, time.perf_counter() - t0, "samples"))
+    def record(job: RecordingJob, result: dict) -> int:
+        single_out, joint_out = job.outputs()
+        staging.manifest.record(single_out, chash, result["stamps"], meta={"rows": result["samples"]})
+        if job.joint:
+            staging.manifest.record(joint_out, chash, result["stamps"], meta={"rows": result["joint_samples"]})
+        staging.manifest.save()
+        report.staged += 1
+        report.samples += result["samples"]
+        report.joint_samples += result["joint_samples"]
+        return result["samples"] + result["joint_samples"]
+
+    run_recorded(todo, partial(_run, root=staging.folder, cfg=cfg, data=data), record, label="sample",
+                 unit="samples", workers=workers, size=lambda j: j.tracks.stat().st_size)
+
+
+def _count(report: SampleReport, manifest: Manifest, outputs: tuple[str, ...]) -> None:
+    """Add a finished job's sample counts (from its manifest entries) to the report."""
+    report.samples += manifest.entries[outputs[0]]["meta"]["rows"]
+    report.joint_samples += manifest.entries[outputs[1]]["meta"]["rows"] if len(outputs) > 1 else 0
 
 
 def _prune(data: Path, jobs: list[RecordingJob], manifest: Manifest, chash: str) -> list[str]:
@@ -221,21 +221,17 @@ def _sample(data: Path, joint: bool, split: str, workers: int | None, cfg: Sampl
     chash = config_hash(cfg, schema_version=SAMPLE_SCHEMA_VERSION)
     manifest, staging = Manifest(data, SAMPLES_MANIFEST), StagingArea(data, SAMPLES_MANIFEST)
     report = SampleReport()
-    todo, landing = [], []
-    for job in jobs:
-        outputs = _outputs(job, joint)
-        if all(manifest.is_current(o, chash, job.inputs(data), empty_ok=True) for o in outputs):
-            report.current += 1
-            report.samples += manifest.entries[outputs[0]]["meta"]["rows"]
-            report.joint_samples += manifest.entries[outputs[1]]["meta"]["rows"] if joint else 0
-        elif all(staging.manifest.is_current(o, chash, job.inputs(data), empty_ok=True) for o in outputs):
-            landing += outputs  # finished by a killed run: adopted
-            report.staged += 1
-            report.resumed += 1
-            report.samples += staging.manifest.entries[outputs[0]]["meta"]["rows"]
-            report.joint_samples += staging.manifest.entries[outputs[1]]["meta"]["rows"] if joint else 0
-        else:
-            todo.append(job)
+    fresh = Freshness(chash, outputs=lambda j: _outputs(j, joint), inputs=lambda j: j.inputs(data), empty_ok=True)
+    planned = plan(jobs, fresh, manifest, staging.manifest)
+    for job in planned.current:
+        report.current += 1
+        _count(report, manifest, _outputs(job, joint))
+    landing = [o for job in planned.adopted for o in _outputs(job, joint)]  # finished by a killed run
+    for job in planned.adopted:
+        report.staged += 1
+        report.resumed += 1
+        _count(report, staging.manifest, _outputs(job, joint))
+    todo = planned.todo
     try:
         _run_all(todo, data, staging, chash, workers, cfg, report)
     except InputError:

@@ -29,11 +29,11 @@ import pyarrow as pa
 from pipeline.config import PrepareConfig, config_hash
 from pipeline.errors import InputError
 from pipeline.geometry import polyline_length
+from pipeline.infra.incremental import Freshness, plan, run_recorded
 from pipeline.infra.lock import folder_lock
 from pipeline.infra.ownership import check_output
-from pipeline.infra.parallel import run_jobs
 from pipeline.infra.partitions import STAGED_TABLES, Partition, find
-from pipeline.infra.progress import console, human_rate, labelled, progress_bar
+from pipeline.infra.progress import console, labelled
 from pipeline.infra.store import (
     MANIFEST,
     Inputs,
@@ -232,41 +232,26 @@ def prepare(dataset: str, raw: Path, out: Path, workers: int | None = None, skip
         return _prepare(dataset, Path(raw), out, workers, skip_bad, cfg or PrepareConfig())
 
 
-def _plan(jobs: list[_Job], out: Path, chash: str, manifest: Manifest, staging: StagingArea,
-          report: PrepareReport) -> list[_Job]:
-    """The jobs to run: not current in ``out`` and not finished in the staging area by a killed
-    run (those are adopted: they land without running again)."""
-    todo = []
-    for job in jobs:
-        if all(manifest.is_current(o, chash, job.inputs, job.settings) for o in job.outputs):
-            report.current.append(job.output)
-        elif all(staging.manifest.is_current(o, chash, job.inputs, job.settings) for o in job.outputs):
-            report.resumed.append(job.output)
-        else:
-            todo.append(job)
-    return todo
+def _freshness(chash: str) -> Freshness[_Job]:
+    """A prepare job is current when each output was recorded with these settings (the config
+    hash and the job's own source settings) from inputs of the same content."""
+    return Freshness(chash, outputs=lambda j: j.outputs, inputs=lambda j: j.inputs, source=lambda j: j.settings)
 
 
 def _run_all(todo: list[_Job], name: str, staging: StagingArea, chash: str, workers: int | None,
              skip: Callable[[Exception], None] | None, cfg: PrepareConfig, report: PrepareReport) -> None:
     """Run ``todo`` into the staging area, recording each finished job in its manifest."""
-    t0 = time.perf_counter()
-    with progress_bar() as bar:
-        task = bar.add_task(f"prepare {name}", total=len(todo), rate="")
-        run = partial(_run_job, root=staging.folder, cfg=cfg)
-        for job, result in run_jobs(run, todo, workers, size=lambda j: sum(p.stat().st_size for p in j.inputs.paths)):
-            if isinstance(result, InputError):
-                if skip is None:
-                    raise result
-                skip(result)
-            else:
-                stamps, meta = result
-                for output in job.outputs:
-                    staging.manifest.record(output, chash, stamps, job.settings, meta)
-                staging.manifest.save()
-                report.staged.append(job.output)
-                report.rows += int(meta.get("num_rows", 0))
-            bar.update(task, advance=1, rate=human_rate(report.rows, time.perf_counter() - t0, "rows"))
+    def record(job: _Job, result: tuple[dict, dict]) -> int:
+        stamps, meta = result
+        for output in job.outputs:
+            staging.manifest.record(output, chash, stamps, job.settings, meta)
+        staging.manifest.save()
+        report.staged.append(job.output)
+        report.rows += int(meta.get("num_rows", 0))
+        return int(meta.get("num_rows", 0))
+
+    run_recorded(todo, partial(_run_job, root=staging.folder, cfg=cfg), record, label=f"prepare {name}",
+                 unit="rows", workers=workers, size=lambda j: sum(p.stat().st_size for p in j.inputs.paths), skip=skip)
 
 
 def _prepare(dataset: str, raw: Path, out: Path, workers: int | None, skip_bad: bool, cfg: PrepareConfig
@@ -286,7 +271,10 @@ def _prepare(dataset: str, raw: Path, out: Path, workers: int | None, skip_bad: 
     manifest, staging = Manifest(out), StagingArea(out, MANIFEST)
     jobs = [_Job("map", map_outputs(m)[0], Inputs(raw, (m.path, *m.depends_on)), m) for m in maps]
     jobs += [_Job("recording", track_output(r), Inputs(raw, r.files), r) for r in recs]
-    todo = _plan(jobs, out, chash, manifest, staging, report)
+    planned = plan(jobs, _freshness(chash), manifest, staging.manifest)
+    report.current += [j.output for j in planned.current]
+    report.resumed += [j.output for j in planned.adopted]
+    todo = planned.todo
     try:
         _run_all(todo, name, staging, chash, workers, skip if skip_bad else None, cfg, report)
     except BaseException as exc:
