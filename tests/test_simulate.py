@@ -619,15 +619,16 @@ def test_a_walker_appears_only_where_no_vehicle_blocks_its_start(ind_maps: Path,
     normal = np.array([-np.sin(veh.psi[0]), np.cos(veh.psi[0])])
     beside = np.array([veh.x[0], veh.y[0]]) + (veh.width[0] / 2 + 0.5) * normal
     far = beside + 1000.0
-    assert traffic._start_blocked(np.stack([beside, far])).tolist() == [True, False]
-    walkers, drawn = len(traffic.walkers), len(traffic.arriving)
-    traffic.arriving.append(("pedestrian", np.stack([beside, beside + 5 * normal]), 1.2))
-    traffic._spawn_walkers(-1.0)  # before any scheduled arrival: only the waiting ones
-    assert len(traffic.walkers) == walkers and len(traffic.arriving) == drawn + 1
+    crowd = traffic.crowd
+    assert crowd.start_blocked(np.stack([beside, far]), traffic).tolist() == [True, False]
+    walkers, drawn = len(crowd.walkers), len(crowd.arriving)
+    crowd.arriving.append(("pedestrian", np.stack([beside, beside + 5 * normal]), 1.2))
+    crowd.spawn(-1.0, traffic)  # before any scheduled arrival: only the waiting ones
+    assert len(crowd.walkers) == walkers and len(crowd.arriving) == drawn + 1
     veh.x = veh.x + 1000.0  # every vehicle gone from the start
-    traffic._spawn_walkers(-1.0)
-    assert len(traffic.walkers) == walkers + drawn + 1 and not traffic.arriving
-    assert np.allclose(traffic.walkers[-1].xy, beside)
+    crowd.spawn(-1.0, traffic)
+    assert len(crowd.walkers) == walkers + drawn + 1 and not crowd.arriving
+    assert np.allclose(crowd.walkers[-1].xy, beside)
 
 
 def _overlaps_and_gridlock(spec: str, folder: Path, kind: str, minutes: float, seed: int) -> tuple[int, float]:

@@ -17,9 +17,10 @@ import shapely
 
 from pipeline import kinematics
 from pipeline.config import DT
-from pipeline.geometry import box_corners, cumulative_length, resample_at
+from pipeline.geometry import box_corners
 from pipeline.maps.lanelet_map import LaneletMap
 from pipeline.simulate.routes import DS, LARGEST_CAR_M, LARGEST_TRUCK_M, Conflicts, Route
+from pipeline.simulate.walkers import WALKER_AHEAD, WALKER_CLEARANCE_M, WALKER_KERB_M, WALKER_STOP_M, Walkers
 
 MAX_STEER = 0.7  # rad (40 degrees)
 STOP_MARGIN = 4.5  # m between a yielding vehicle's front and the conflict zone
@@ -56,15 +57,6 @@ CLEAR_MARGIN_S = 2.0
 STANDING = 0.1
 #: m before its give-way line by which a minor approach's desired speed is down to its give-way speed.
 GIVE_WAY_RUN_IN_M = 4.0
-#: Walkers: a vehicle keeps this much room beside its side for a walker on its path, stops this
-#: far short of the walker, and looks this far ahead along its path for walkers.
-WALKER_CLEARANCE_M = 0.6
-WALKER_STOP_M = 2.0
-WALKER_LOOKAHEAD_M = 30.0
-_WALKER_AHEAD = np.arange(0.0, WALKER_LOOKAHEAD_M, 1.0)  # m ahead of a front, where its path is tested
-#: m a walker keeps from the side of a vehicle's path when it waits for the vehicle: more than
-#: the vehicle's own room, since a turning car's inner corners sweep inside its path.
-WALKER_KERB_M = 1.2
 #: A vehicle enters a junction box only if its leader is faster than this (m/s) or leaves it
 #: room past the box's exit (don't block the box).
 BOX_LEADER_SPEED = 3.0
@@ -190,18 +182,6 @@ class Vehicles:
             setattr(self, f.name, getattr(self, f.name)[mask])
 
 
-@dataclass
-class Walker:
-    """A pedestrian or cyclist walking a path at a constant speed."""
-
-    id: int
-    path: np.ndarray  # (P, 2)
-    cum: np.ndarray  # (P,) cumulative length along the path
-    speed: float
-    s: float = 0.0
-    xy: np.ndarray = field(default_factory=lambda: np.zeros(2))  # where it is now
-
-
 @dataclass(frozen=True)
 class _Pairs:
     """(N, N) arrays over the active vehicle pairs (i, j) at their next shared conflict zone,
@@ -274,9 +254,7 @@ class Traffic:
         self.entry_routes = {e: [i for i, r in enumerate(routes) if r.lanelets[0] == e] for e in entries}
         self.next_arrival = {e: self._arrival_gap() for e in entries}
         self.give_way = _give_way_lines(conflicts)
-        self.walks = _walk_paths(lmap)
-        self.next_walker = rng.exponential(60.0 / max(cfg.pedestrians_per_minute, 1e-9)) if self.walks else np.inf
-        self.next_bike = rng.exponential(60.0 / max(cfg.bicycles_per_minute, 1e-9)) if self.walks else np.inf
+        self.crowd = Walkers(lmap, cfg, rng)  # the walkers' arrivals draw here, in the same order
         self.drivable = lmap.drivable_area()
         shapely.prepare(self.drivable)
         self.veh = Vehicles()
@@ -294,9 +272,6 @@ class Traffic:
         #: either is committed), +-3: i let past j, which stands in their zone (until released).
         self.gap_order = np.zeros((0, 0), dtype=np.int8)
         self.logs: dict[int, AgentLog] = {}
-        self.walkers: list[Walker] = []
-        #: Walkers drawn but not yet out: (kind, path, speed), waiting for their start to clear.
-        self.arriving: list[tuple[str, np.ndarray, float]] = []
         self.step_index = 0
         self._next_id = 0
 
@@ -334,7 +309,7 @@ class Traffic:
             length, width = self.rng.uniform(l0, l1), self.rng.uniform(w0, w1)
             driver = {f.name: self.rng.uniform(*getattr(DRIVERS, f.name)) for f in fields(DriverRanges)}
             veh.append(x=self.rxy[k, 0], y=self.rxy[k, 1], psi=self.rhead[k], v=v0, s=0.0, route=r, length=length,
-                       width=width, waited=0.0, ids=self._new_agent(cls, length, width), **driver)
+                       width=width, waited=0.0, ids=self.new_agent(cls, length, width), **driver)
             self.order = np.pad(self.order, ((0, 1), (0, 1)))
             self.gap_order = np.pad(self.gap_order, ((0, 1), (0, 1)))
 
@@ -370,7 +345,7 @@ class Traffic:
         gaps = np.fmin(*self._rear_distances(np.array([r]), np.array([0.0])))[0]
         return float(np.nanmin(np.where(gaps > 0, gaps, np.nan), initial=np.inf))
 
-    def _new_agent(self, cls: str, length: float, width: float) -> int:
+    def new_agent(self, cls: str, length: float, width: float) -> int:
         """A fresh agent id, with its (empty) log."""
         vid = self._next_id
         self._next_id += 1
@@ -427,9 +402,9 @@ class Traffic:
 
         stop = np.fmin(self._yield_stop_gaps(half, g < 10.0, following),
                        self._box_stop_gaps(half, g, v_lead))
-        if self.walkers:  # yield to a walker in my path (on a crosswalk: walkways are off my path)
-            here = np.array([w.xy for w in self.walkers])
-            stop = np.fmin(stop, self._walker_distances(half, here).min(axis=1) - WALKER_STOP_M)
+        if self.crowd.walkers:  # yield to a walker in my path (on a crosswalk: walkways are off my path)
+            here = np.array([w.xy for w in self.crowd.walkers])
+            stop = np.fmin(stop, self.path_distances(half, here).min(axis=1) - WALKER_STOP_M)
         use_stop = stop < g
         g = np.where(use_stop, stop, g)
         v_lead = np.where(use_stop, 0.0, v_lead)
@@ -452,13 +427,13 @@ class Traffic:
         acc = a * (1 - (veh.v / v0) ** 4 - interaction)
         return _clip(acc, -8.0, a)
 
-    def _walker_distances(self, half: np.ndarray, points: np.ndarray,
-                          clearance: float | np.ndarray = WALKER_CLEARANCE_M) -> np.ndarray:
+    def path_distances(self, half: np.ndarray, points: np.ndarray,
+                       clearance: float | np.ndarray = WALKER_CLEARANCE_M) -> np.ndarray:
         """(N, M): distance from each vehicle's front along its path (up to WALKER_LOOKAHEAD_M)
         to where the path comes within ``clearance`` (a float, or (M,): one per point) of its
         side of each point (M, 2); inf where it does not."""
         veh = self.veh
-        ahead = _WALKER_AHEAD
+        ahead = WALKER_AHEAD
         probe = self._index((veh.s + half)[:, None] + ahead[None, :], veh.route[:, None])  # (N, K)
         diff = self.rxy[probe][:, :, None, :] - points[None, None, :, :]  # (N, K, M, 2)
         # On a curve the body's corners swing out of the path's band by about half-length^2 *
@@ -618,7 +593,7 @@ class Traffic:
         path = self.rxy[points]  # (K, 2) where i's centre runs
         if veh.length[i] > LONG_VEHICLE_M and self.truck_route[route]:
             path = self.truck_drive.poses[route][points - self.offset[route], :2]
-        side = self._side_distances(path)[j]
+        side = self.side_distances(path)[j]
         swing = 0.5 * (veh.length[i] / 2) ** 2 * np.abs(self.rcurv[points])
         return bool((side - swing).min() > (veh.width[i] + veh.width[j]) / 2 + WALKER_CLEARANCE_M)
 
@@ -801,6 +776,26 @@ class Traffic:
         blocked = ahead.any(axis=1) & np.isfinite(gap) & (room < 2 * half + IDM.s0) & (v_lead < BOX_LEADER_SPEED)
         return np.where(blocked & (b_in - front < HORIZON), b_in - front - 1.0, np.inf)
 
+    # ---------------------------------------------------------------- what walkers see
+    def stopping_m(self) -> np.ndarray:
+        """(N,) how far ahead of its front a vehicle needs a walker's path clear: its comfortable
+        stopping distance, the room it keeps, and 1 m."""
+        return self.veh.v**2 / (2 * COMFORT_DECEL) + WALKER_STOP_M + 1.0
+
+    def beside(self, points: np.ndarray) -> np.ndarray:
+        """(N, M) whether each point (M, 2) is within WALKER_KERB_M of a vehicle's side: its
+        distance to the vehicle's centre line, rear to front."""
+        return self.side_distances(points) < (self.veh.width / 2 + WALKER_KERB_M)[:, None]
+
+    def side_distances(self, points: np.ndarray) -> np.ndarray:
+        """(N, M) distance from each point (M, 2) to each vehicle's centre line, rear to front."""
+        veh = self.veh
+        half = veh.length / 2
+        ux, uy = np.cos(veh.psi), np.sin(veh.psi)
+        dx, dy = points[None, :, 0] - veh.x[:, None], points[None, :, 1] - veh.y[:, None]  # (N, M)
+        along = _clip(dx * ux[:, None] + dy * uy[:, None], -half[:, None], half[:, None])
+        return np.hypot(dx - along * ux[:, None], dy - along * uy[:, None])
+
     # ---------------------------------------------------------------- motion
     def _would_intrude(self, acc: np.ndarray, steer: np.ndarray) -> np.ndarray:
         """Vehicles that must stop now, or their body would come within CLEARANCE_M of another's.
@@ -843,13 +838,12 @@ class Traffic:
                 stop[a] = stop[b] = True
         return stop
 
-    def _steering(self) -> np.ndarray:
-        """Steer so that this step's velocity direction (psi + beta) points along the path.
+    def _steering(self, veh: Vehicles) -> np.ndarray:
+        """Steer ``veh`` so that this step's velocity direction (psi + beta) points along the path.
 
         The slip angle acts within the step, so the target direction is the path heading half a
         step ahead, turned towards the path to remove lateral offset within about a second.
         """
-        veh = self.veh
         here = self._index(veh.s, veh.route)
         ahead = self._index(veh.s + 0.5 * veh.v * DT, veh.route)
         h = self.rhead[here]
@@ -860,9 +854,8 @@ class Traffic:
         steer = np.arctan(2.0 * np.tan(_clip(beta, -1.2, 1.2)))
         return _clip(steer, -MAX_STEER, MAX_STEER)
 
-    def _advance_s(self) -> None:
-        """Project positions back onto the route near the predicted arc length."""
-        veh = self.veh
+    def _advance_s(self, veh: Vehicles) -> None:
+        """Project ``veh``'s positions back onto their routes near the predicted arc length."""
         base = ((veh.s + veh.v * DT) / DS).astype(np.int64)
         window = np.arange(-6, 10)
         cand = base[:, None] + window[None, :]
@@ -877,32 +870,28 @@ class Traffic:
         at the route's speed profile (the fastest driver's): how far it gets outside the drivable
         lanelets (where a curve is tighter than its steering bound allows, it runs wide by
         metres), and its pose as it passes each route point."""
-        active, n = self.veh, len(self.routes)
-        start = self.offset[:-1]
-        solo = Vehicles(**{f.name: np.zeros(n, dtype=getattr(active, f.name).dtype) for f in fields(Vehicles)})
+        n, start = len(self.routes), self.offset[:-1]
+        solo = Vehicles(**{f.name: np.zeros(n, dtype=getattr(self.veh, f.name).dtype) for f in fields(Vehicles)})
         solo.x, solo.y, solo.psi = self.rxy[start, 0], self.rxy[start, 1], self.rhead[start]
         solo.v, solo.route, solo.length = self.rspeed[start].copy(), np.arange(n), np.full(n, float(length))
-        self.veh, worst, where = solo, np.zeros(n), np.zeros(n)
+        worst, where = np.zeros(n), np.zeros(n)
         states = [np.stack([solo.s, solo.x, solo.y, solo.psi])]
-        try:
-            for _ in range(max_steps):
-                driving = solo.s < self.rlen - 1.0
-                if not driving.any():
-                    break
-                target = DRIVERS.speed_factor[1] * self.rspeed[self._index(solo.s, solo.route)]
-                acc = _clip((target - solo.v) / DT, -IDM.b * 2, DRIVERS.accel[1])
-                solo.x, solo.y, solo.psi, solo.v = kinematics.step(solo.x, solo.y, solo.psi, solo.v, acc,
-                                                                   self._steering(), solo.length / 2)
-                self._advance_s()
-                states.append(np.stack([solo.s, solo.x, solo.y, solo.psi]))
-                out = driving & ~shapely.contains_xy(self.drivable, solo.x, solo.y)
-                if out.any():
-                    gone = np.zeros(n)
-                    gone[out] = shapely.distance(self.drivable, shapely.points(solo.x[out], solo.y[out]))
-                    where = np.where(gone > worst, solo.s, where)
-                    worst = np.maximum(worst, gone)
-        finally:
-            self.veh = active
+        for _ in range(max_steps):
+            driving = solo.s < self.rlen - 1.0
+            if not driving.any():
+                break
+            target = DRIVERS.speed_factor[1] * self.rspeed[self._index(solo.s, solo.route)]
+            acc = _clip((target - solo.v) / DT, -IDM.b * 2, DRIVERS.accel[1])
+            solo.x, solo.y, solo.psi, solo.v = kinematics.step(solo.x, solo.y, solo.psi, solo.v, acc,
+                                                               self._steering(solo), solo.length / 2)
+            self._advance_s(solo)
+            states.append(np.stack([solo.s, solo.x, solo.y, solo.psi]))
+            out = driving & ~shapely.contains_xy(self.drivable, solo.x, solo.y)
+            if out.any():
+                gone = np.zeros(n)
+                gone[out] = shapely.distance(self.drivable, shapely.points(solo.x[out], solo.y[out]))
+                where = np.where(gone > worst, solo.s, where)
+                worst = np.maximum(worst, gone)
         track = np.stack(states)  # (T, 4, R): s, x, y, heading per step and route
         poses = []
         for r, route in enumerate(self.routes):
@@ -913,16 +902,16 @@ class Traffic:
     def step(self) -> None:
         t = self.step_index * DT
         self._spawn_vehicles(t)
-        self._spawn_walkers(t)
+        self.crowd.spawn(t, self)
         veh = self.veh
         if len(veh):
             acc = self._accelerations()
-            steer = self._steering()
+            steer = self._steering(veh)
             acc = np.maximum(acc, -veh.v / DT)  # never reverse
             acc = np.where(self._would_intrude(acc, steer), -veh.v / DT, acc)
             veh.x, veh.y, veh.psi, veh.v = kinematics.step(veh.x, veh.y, veh.psi, veh.v, acc, steer, veh.length / 2)
             veh.psi = (veh.psi + np.pi) % (2 * np.pi) - np.pi
-            self._advance_s()
+            self._advance_s(veh)
             veh.waited = np.where(veh.v < STANDING, veh.waited + DT, 0.0)
             # A vehicle at the end of its route leaves before this state is logged: at speed a
             # step takes it up to 1.4 m on, past the end of the last lanelet.
@@ -940,118 +929,8 @@ class Traffic:
                 veh.keep(~done)
                 self.order = self.order[np.ix_(~done, ~done)]
                 self.gap_order = self.gap_order[np.ix_(~done, ~done)]
-        self._move_walkers()
+        self.crowd.move(self)
         self.step_index += 1
-
-    # ---------------------------------------------------------------- pedestrians and bicycles
-    def _spawn_walkers(self, t: float) -> None:
-        """Walkers arrive at the rates of the config; one whose start a vehicle blocks (its
-        footprint beside the start, or its path there and too fast to stop) arrives once it is
-        clear, in the order drawn."""
-        for kind, attr, rate, speed in (("pedestrian", "next_walker", self.cfg.pedestrians_per_minute, (1.0, 1.6)),
-                                        ("bicycle", "next_bike", self.cfg.bicycles_per_minute, (3.0, 5.0))):
-            if t < getattr(self, attr):
-                continue
-            setattr(self, attr, t + self.rng.exponential(60.0 / max(rate, 1e-9)))
-            path = self.walks[int(self.rng.integers(len(self.walks)))]
-            if self.rng.random() < 0.5:
-                path = path[::-1]
-            self.arriving.append((kind, path, self.rng.uniform(*speed)))
-        if not self.arriving:
-            return
-        blocked = self._start_blocked(np.array([walk[0] for _, walk, _ in self.arriving]))
-        waiting = []
-        for (kind, path, speed), block in zip(self.arriving, blocked, strict=True):
-            if block:
-                waiting.append((kind, path, speed))
-                continue
-            length, width = (0.5, 0.5) if kind == "pedestrian" else (1.8, 0.6)
-            vid = self._new_agent(kind, length, width)
-            self.walkers.append(Walker(vid, path, cumulative_length(path), speed, xy=path[0]))
-        self.arriving = waiting
-
-    def _start_blocked(self, starts: np.ndarray) -> np.ndarray:
-        """(M,) whether a walker may not appear at each start point (M, 2) now: a vehicle's side
-        is within WALKER_KERB_M of it, or its path comes that near and it could no longer stop."""
-        veh = self.veh
-        if not len(veh):
-            return np.zeros(len(starts), dtype=bool)
-        in_path = self._walker_distances(veh.length / 2, starts, WALKER_KERB_M) < self._stopping_m()[:, None]
-        return (in_path | self._beside(starts)).any(axis=0)
-
-    def _stopping_m(self) -> np.ndarray:
-        """(N,) how far ahead of its front a vehicle needs a walker's path clear: its comfortable
-        stopping distance, the room it keeps, and 1 m."""
-        return self.veh.v**2 / (2 * COMFORT_DECEL) + WALKER_STOP_M + 1.0
-
-    def _beside(self, points: np.ndarray) -> np.ndarray:
-        """(N, M) whether each point (M, 2) is within WALKER_KERB_M of a vehicle's side: its
-        distance to the vehicle's centre line, rear to front."""
-        return self._side_distances(points) < (self.veh.width / 2 + WALKER_KERB_M)[:, None]
-
-    def _side_distances(self, points: np.ndarray) -> np.ndarray:
-        """(N, M) distance from each point (M, 2) to each vehicle's centre line, rear to front."""
-        veh = self.veh
-        half = veh.length / 2
-        ux, uy = np.cos(veh.psi), np.sin(veh.psi)
-        dx, dy = points[None, :, 0] - veh.x[:, None], points[None, :, 1] - veh.y[:, None]  # (N, M)
-        along = _clip(dx * ux[:, None] + dy * uy[:, None], -half[:, None], half[:, None])
-        return np.hypot(dx - along * ux[:, None], dy - along * uy[:, None])
-
-    def _move_walkers(self) -> None:
-        """Advance each walker along its path, except one whose next step would put it in the path
-        of a vehicle that could no longer stop for it (it waits at the kerb; once in a path,
-        it goes on and the vehicle waits)."""
-        steps = self._walker_steps()
-        waits = self._walkers_waiting(steps)
-        alive = []
-        for w, wait, step in zip(self.walkers, waits, steps, strict=True):
-            if not wait:
-                w.s += w.speed * DT
-            if w.s >= w.cum[-1]:
-                continue
-            # Walking on, it is where _walker_steps put it (the same arc length, w.s < its end).
-            p = resample_at(w.path, np.array([w.s, min(w.s + 0.5, w.cum[-1])]), w.cum) if wait else step
-            w.xy = p[0]
-            log = self.logs[w.id]
-            log.x.append(float(p[0, 0]))
-            log.y.append(float(p[0, 1]))
-            log.psi.append(float(np.arctan2(p[1, 1] - p[0, 1], p[1, 0] - p[0, 0] + 1e-12)))
-            log.v.append(0.0 if wait else w.speed)
-            alive.append(w)
-        self.walkers = alive
-
-    def _walker_steps(self) -> list[np.ndarray]:
-        """Per walker (2, 2): where this step's walk would take it, and 0.5 m further on (its
-        heading), along its path."""
-        steps = []
-        for w in self.walkers:
-            s1 = min(w.s + w.speed * DT, w.cum[-1])
-            steps.append(resample_at(w.path, np.array([s1, min(s1 + 0.5, w.cum[-1])]), w.cum))
-        return steps
-
-    def _walkers_waiting(self, steps: list[np.ndarray]) -> list[bool]:
-        """Per walker, whether it waits this step (``steps``: from :meth:`_walker_steps`)."""
-        veh = self.veh
-        if not self.walkers or not len(veh):
-            return [False] * len(self.walkers)
-        half = veh.length / 2
-        here = np.array([w.xy for w in self.walkers])
-        nxt = np.array([step[0] for step in steps])
-        # In a path: within the room its vehicle keeps (that vehicle stops for the walker). A
-        # walker does not step nearer than WALKER_KERB_M to the path of one that could no longer
-        # stop, and one already in the path of such a vehicle walks on out of it, whatever else
-        # passes: standing there would be the collision.
-        m = len(here)
-        both = self._walker_distances(half, np.concatenate([here, nxt]),
-                                      np.repeat([WALKER_CLEARANCE_M, WALKER_KERB_M], m))
-        now_in, next_in = both[:, :m], both[:, m:]
-        stopping = self._stopping_m()[:, None]
-        cannot_stop = next_in < stopping
-        clearing = (now_in < stopping).any(axis=0)
-        # ... nor into the side of a vehicle passing by.
-        return (((cannot_stop & np.isinf(now_in)) | self._beside(nxt)).any(axis=0) & ~clearing).tolist()
-
 
 def junction_boxes(enter: np.ndarray, leave: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each route's conflict zones (R, K) (against every route and contact, in its own arc
@@ -1080,11 +959,3 @@ def _give_way_lines(c: Conflicts) -> np.ndarray:
     give-way line, in its arc length); inf on a route that never has to give way."""
     yields = c.priority.transpose(1, 0, 2) & np.isfinite(c.enter)  # [r, b, k]: b has priority over r
     return np.where(yields, c.enter, np.inf).min(axis=(1, 2))
-
-
-def _walk_paths(lmap: LaneletMap) -> list[np.ndarray]:
-    """Centrelines of the map's walkways, crosswalks and bicycle lanes (none: no walkers)."""
-    kinds = {"walkway", "crosswalk", "bicycle_lane", "shared_walkway"}
-    return [ll.centerline for ll in lmap.lanelets.values()
-            if ll.subtype in kinds and len(ll.centerline) >= 2 and cumulative_length(ll.centerline)[-1] > 5.0]
-
