@@ -62,6 +62,34 @@ GIVE_WAY_RUN_IN_M = 4.0
 BOX_LEADER_SPEED = 3.0
 
 
+#: The decisions of Traffic.order and Traffic.gap_order: [i, j] > 0: i goes first, < 0: j does, 0:
+#: undecided; the size says how firm. DECIDED: a decision that the next step may change (order:
+#: any but a final turn; gap_order: i was let go before j last step). FINAL: a final turn (order:
+#: of :meth:`Traffic._turn_round` and the cycle breakers, kept until released; gap_order: the
+#: cycle breaker's turn, lapsing once either is committed). LET_PAST: i let past j, which stands
+#: in their zone (until released).
+DECIDED, FINAL, LET_PAST = 1, 2, 3
+
+
+def _wait_key(waited: np.ndarray) -> np.ndarray:
+    """(N,) the cycle breakers' order: who has waited longest, ties going to the later arrival."""
+    return waited + 1e-6 * np.arange(len(waited))
+
+
+def _first_of_each_cycle(reach: np.ndarray, can: np.ndarray, key: np.ndarray) -> np.ndarray:
+    """(N,) the vehicle that goes first in each cycle of waits (``reach`` (N, N): i's waits lead to
+    j; i and j share a cycle where both lead to the other): of those that ``can``, the highest key."""
+    best = np.where(reach & reach.T & can[None, :], key[None, :], -np.inf).max(axis=1)
+    return can & (key >= best)
+
+
+def _decide_pairs(order: np.ndarray, first: np.ndarray, firmness: int) -> None:
+    """Record in ``order`` that each (i, j) of ``first`` (N, N) has i go first, as firm as
+    ``firmness`` (its negation: j goes first), and the mirror decision of (j, i)."""
+    order[first] = firmness
+    order[first.T] = -firmness
+
+
 #: m, the least room kept between two vehicle bodies (Traffic._would_intrude).
 CLEARANCE_M = 0.05
 #: m, fronts this much equally near each other's bodies meet head on: both stop.
@@ -263,13 +291,13 @@ class Traffic:
         #: driven before on these routes).
         self.truck_drive = self.solo_drive(LARGEST_TRUCK_M[0]) if truck_drive is None else truck_drive
         self.truck_route = self.truck_drive.excursion <= OFF_ROAD_TOLERANCE_M
-        #: order[i, j] > 0: i goes first at our zone, < 0: j does, 0: undecided; +-2: final turns
-        #: of :meth:`_turn_round` (deadlock breaker, inside over outside, car following; kept until
-        #: released), +-1: any other decision.
+        #: order[i, j]: who goes first at i's and j's zone (DECIDED, FINAL, LET_PAST for a pair
+        #: with a long vehicle): final turns are :meth:`_turn_round`'s (deadlock breaker, inside
+        #: over outside, car following) and the cycle breakers'.
         self.order = np.zeros((0, 0), dtype=np.int8)
-        #: Gap acceptance's memory between cars (:meth:`_gap_waits`): gap_order[i, j] 1: i was let
-        #: go before j last step, -1: i waited for j; +-2: the cycle breaker's turn (lapses once
-        #: either is committed), +-3: i let past j, which stands in their zone (until released).
+        #: Gap acceptance's memory between cars (:meth:`_gap_waits`): gap_order[i, j] DECIDED: i
+        #: was let go before j last step (-DECIDED: i waited for j), FINAL: the cycle breaker's
+        #: turn, LET_PAST: i let past j, which stands in their zone.
         self.gap_order = np.zeros((0, 0), dtype=np.int8)
         self.logs: dict[int, AgentLog] = {}
         self.step_index = 0
@@ -537,11 +565,13 @@ class Traffic:
         # Turned by the cycle breaker, until the pair is released or one of the two is committed
         # all the same (the one told to wait went on: it may not wait for the other any longer).
         # (3: let past one that stands in the zone, clear of its body: kept until released.)
-        forced = ((np.abs(self.gap_order) == 2) & ~committed & ~committed.T) | (np.abs(self.gap_order) == 3)
+        firm = np.abs(self.gap_order)
+        forced = ((firm == FINAL) & ~committed & ~committed.T) | (firm == LET_PAST)
         wait = np.where(forced, self.gap_order < 0, wait) & live
         wait &= ~following.follows.T  # never wait for one's own follower
         wait &= ~(following.behind.T & inside[:, None])  # inside: nor for one behind on my lanelets
-        self.gap_order = np.where(live, np.where(forced, self.gap_order, np.where(wait, -1, 1)), 0).astype(np.int8)
+        decided = np.where(forced, self.gap_order, np.where(wait, -DECIDED, DECIDED))
+        self.gap_order = np.where(live, decided, 0).astype(np.int8)
         return wait
 
     def _break_mixed_cycles(self, p: _Pairs, must: np.ndarray, follows: np.ndarray) -> np.ndarray:
@@ -567,14 +597,12 @@ class Traffic:
         can = (flippable | past).any(axis=1)
         if not can.any():
             return must
-        key = veh.waited + 1e-6 * np.arange(len(veh.s))
-        best = np.where(reach & reach.T & can[None, :], key[None, :], -np.inf).max(axis=1)
-        chosen = (can & (key >= best))[:, None]
+        chosen = _first_of_each_cycle(reach, can, _wait_key(veh.waited))[:, None]
         flip, past = flippable & chosen, past & chosen & ~flippable
-        for order, mine, value in ((self.gap_order, flip & ~p.long, 2), (self.order, flip & p.long, 2),
-                                   (self.gap_order, past & ~p.long, 3), (self.order, past & p.long, 3)):
-            order[mine] = value
-            order[mine.T] = -value
+        for order, mine, firmness in ((self.gap_order, flip & ~p.long, FINAL), (self.order, flip & p.long, FINAL),
+                                      (self.gap_order, past & ~p.long, LET_PAST),
+                                      (self.order, past & p.long, LET_PAST)):
+            _decide_pairs(order, mine, firmness)
         flip |= past
         return (must & ~flip) | flip.T
 
@@ -645,7 +673,6 @@ class Traffic:
         that car following and the junction make final.
         """
         veh = self.veh
-        n = len(veh.s)
         standing = veh.v < STANDING
         d_in_t = p.d_in.T
         in_zone = (p.valid & (p.d_in <= 0) & (p.d_out > 0)).any(axis=1)
@@ -653,21 +680,19 @@ class Traffic:
         may_flip &= ~(p.inside[None, :] & ~p.inside[:, None])  # never hold up one inside for one outside
         over_me = p.prio.T & ~p.prio  # j has priority over i
         waiting = (self.order < 0) & may_flip
-        soft = waiting & (self.order > -2)
+        soft = waiting & (self.order > -FINAL)
         held = ((self.order < 0) & (p.d_in > 0)).sum(axis=1)  # the zones each vehicle waits at
         held_elsewhere = held[None, :] - ((self.order.T < 0) & (d_in_t > 0))  # ... other than ours
         late = p.t_go <= p.t_clear.T + CLEAR_MARGIN_S
         before_line = veh.v[None, :] ** 2 / (2 * COMFORT_DECEL) + 1.0 < p.d_in.T - STOP_MARGIN
-        turn = (self.order == -1) & p.prio & ~p.prio.T & before_line & late
+        turn = (self.order == -DECIDED) & p.prio & ~p.prio.T & before_line & late
         turn |= soft & ~over_me & (held_elsewhere > 0) & (p.t_clear < p.t_start.T) & (p.d_in > 0)
         turn &= ~turn.T
-        self.order[turn] = 1
-        self.order[turn.T] = -1
-        key = veh.waited + 1e-6 * np.arange(n)
+        _decide_pairs(self.order, turn, DECIDED)
+        key = _wait_key(veh.waited)
         stuck = (self.order < 0) & may_flip & (veh.waited[:, None] > PATIENCE_S) & (key[:, None] > key[None, :])
         stuck &= ~stuck.T
-        self.order[stuck] = 2
-        self.order[stuck.T] = -2
+        _decide_pairs(self.order, stuck, FINAL)
         self._break_cycles(p, may_flip, following.follows, key, standing)
         self._settle(p, following, standing)
 
@@ -694,19 +719,15 @@ class Traffic:
             beyond = p.d_in[:, :, None] > (following.rear - half[:, None])[:, None, :]  # (J, I, K)
             blocked = (queues[:, None, :] & waits_for.T[None, :, :] & beyond).any(axis=2)  # (J, I)
             release = (self.order < 0) & blocked.T & p.can_stop.T
-            self.order[release] = 1
-            self.order[release.T] = -1
+            _decide_pairs(self.order, release, DECIDED)
         d_in_t = p.d_in.T
         entered = (self.order < 0) & p.inside[:, None] & ~p.inside[None, :] & standing[None, :] & (d_in_t > 0)
-        self.order[entered] = 2
-        self.order[entered.T] = -2
+        _decide_pairs(self.order, entered, FINAL)
         behind = following.behind
         tail = behind & ~behind.T & p.valid & p.inside[None, :]
-        self.order[tail] = -2
-        self.order[tail.T] = 2
+        _decide_pairs(self.order, tail, -FINAL)
         ahead_waits = following.follows.T & (self.order < 0)
-        self.order[ahead_waits] = 2
-        self.order[ahead_waits.T] = -2
+        _decide_pairs(self.order, ahead_waits, FINAL)
 
     def _break_cycles(self, p: _Pairs, may_flip: np.ndarray, follows: np.ndarray, key: np.ndarray,
                       standing: np.ndarray) -> None:
@@ -726,12 +747,9 @@ class Traffic:
         can = flippable.any(axis=1)
         if not can.any():
             return
-        cycle_mates = reach & reach.T  # i and j lie on one cycle
-        best = np.where(cycle_mates & can[None, :], key[None, :], -np.inf).max(axis=1)
-        chosen = can & (key >= best)
+        chosen = _first_of_each_cycle(reach, can, key)
         flip = flippable & chosen[:, None]
-        self.order[flip] = 2
-        self.order[flip.T] = -2
+        _decide_pairs(self.order, flip, FINAL)
 
     def _pair_zones(self, half: np.ndarray, long: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(N, N) zone entry, exit and priority of every vehicle pair at the next contact of
