@@ -377,8 +377,8 @@ def _two_vehicles(traffic: Traffic, placed: list[tuple[int, float, float]], went
     traffic.veh = Vehicles()
     for route, front, v in placed:
         _place_car(traffic, route, front - 2.25, v)
-    traffic.order = np.zeros((2, 2), dtype=np.int8)
-    traffic.gap_order = np.array([[0, 1], [-1, 0]], dtype=np.int8) if went else np.zeros((2, 2), dtype=np.int8)
+    traffic.junction.order = np.zeros((2, 2), dtype=np.int8)
+    traffic.junction.gap_order = np.array([[0, 1], [-1, 0]], dtype=np.int8) if went else np.zeros((2, 2), dtype=np.int8)
 
 
 def test_a_minor_car_takes_a_gap_and_a_committed_one_is_let_through(tmp_path: Path) -> None:
@@ -401,7 +401,7 @@ def test_a_minor_car_takes_a_gap_and_a_committed_one_is_let_through(tmp_path: Pa
                     went: bool = False) -> tuple[bool, bool]:
         _two_vehicles(traffic, [(minor, minor_front, minor_v), (major, major_front, v)], went)
         traffic._accelerations()
-        return bool(traffic.gap_order[0, 1] < 0), bool(traffic.gap_order[1, 0] < 0)
+        return bool(traffic.junction.gap_order[0, 1] < 0), bool(traffic.junction.gap_order[1, 0] < 0)
 
     at_line = entry - STOP_MARGIN - 1.0  # outside a junction one waits at its entry
     assert minor_waits(zone_major - 80.0, 8.0, at_line) == (False, False)  # 10 s away: it goes
@@ -437,7 +437,7 @@ def test_a_merging_car_goes_when_it_is_ahead_where_the_lanes_join(tmp_path: Path
         assert (c.enter[major, minor, k] - major_front) / 5.0 < t_front_out + 1.0  # at the zone before
         _two_vehicles(traffic, [(minor, minor_front, 0.0), (major, major_front, 5.0)])
         traffic._accelerations()
-        return bool(traffic.gap_order[0, 1] < 0)
+        return bool(traffic.junction.gap_order[0, 1] < 0)
 
     assert not minor_waits(1.5)
     assert minor_waits(0.5)
@@ -488,9 +488,9 @@ def test_a_truck_passes_a_standing_car_only_where_its_driven_path_is_clear(ind_m
     _place_car(traffic, turning, 120.5, 0.0, length=6.9, width=2.4)
     _place_car(traffic, route[(1771935, 1771933, 1771890, 1771940, 1771852, 1771905, 1771930, 1771955, 1771844,
                                1771909)], 73.0, 0.0, length=4.3, width=1.8)
-    pairs = traffic._pairs(traffic.veh.length / 2, np.zeros(2, dtype=bool))
+    pairs = traffic.junction._pairs(traffic.veh.length / 2, np.zeros(2, dtype=bool))
     assert np.isfinite(pairs.zone[0, 1]) and pairs.d_out[0, 1] > 0  # the truck has its zone with the car ahead
-    assert not traffic._passes_clear(0, 1, pairs)
+    assert not traffic.junction._passes_clear(0, 1, pairs)
 
 
 @pytest.mark.parametrize("folder", ["01_bendplatz", "02_frankenburg", "03_heckstrasse", "04_aseag"])
