@@ -8,7 +8,6 @@ Checkpoints hold only tensors and plain values and are loaded with weights_only=
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
 import math
 import time
@@ -28,14 +27,16 @@ from model.inference.predict import open_split, validate
 from model.registry import JOINT, build_model
 from model.run import RunConfig, check_run_folder, load_checkpoint, load_weights, save_checkpoint, warm_start
 from model.starnet import StarNet
+from model.training.budget import Budget
 from model.training.curve import draw_training_curve
 from model.training.distributed import World, any_rank, barrier, epoch_batches, join, leave
+from model.training.log import best_row, log_epoch, tensorboard
 from model.training.losses import joint_wta_loss, wta_loss
 from pipeline.errors import InputError
 from pipeline.infra.lock import folder_lock, weights_lock
 from pipeline.infra.ownership import check_output
 from pipeline.infra.progress import console, labelled, progress_bar
-from pipeline.infra.store import remove_stale_temporaries, written_atomically
+from pipeline.infra.store import remove_stale_temporaries
 from pipeline.sampling.tensor_store import store_dir
 
 
@@ -142,42 +143,6 @@ def fit(data: Path, out: Path, model_name: str = "starnet", model_cfg: ModelConf
 
 
 @dataclass
-class _Clock:
-    """Wall and CPU seconds of a run, counting what it spent before a resume, against its budgets."""
-
-    spent: float = 0.0  # wall seconds before this process
-    cpu_spent: float = 0.0  # CPU seconds (this process, all threads) before this process
-    budget: float = 0.0  # wall seconds; 0: none
-    cpu_budget: float = 0.0
-    # Looked up at each call, not bound at import, so a test's fake clock reaches the start too.
-    t_start: float = dataclasses.field(default_factory=lambda: time.perf_counter())
-    cpu_start: float = dataclasses.field(default_factory=lambda: time.process_time())
-
-    def wall_s(self) -> float:
-        return self.spent + time.perf_counter() - self.t_start
-
-    def cpu_s(self) -> float:
-        return self.cpu_spent + time.process_time() - self.cpu_start
-
-    def _shares(self) -> tuple[float, float]:
-        """Shares of the wall and of the CPU budget used so far (0 for a budget not set)."""
-        wall = self.wall_s() / self.budget if self.budget else 0.0
-        cpu = self.cpu_s() / self.cpu_budget if self.cpu_budget else 0.0
-        return wall, cpu
-
-    def reached(self) -> str:
-        """Which budget ended the run, as a user set it."""
-        wall, cpu = self._shares()
-        if cpu >= wall:
-            return f"CPU budget reached ({self.cpu_s() / 60:.1f} of {self.cpu_budget / 60:g} CPU-minutes)"
-        return f"time budget reached ({self.wall_s() / 60:.1f} of {self.budget / 60:g} minutes)"
-
-    def used(self) -> float:
-        """Share of the tighter of the wall and CPU budgets used so far (0 without budgets)."""
-        return max(self._shares())
-
-
-@dataclass
 class _Run:
     """What one training process works with: model, optimiser, schedule, data, and where it stands."""
 
@@ -209,7 +174,7 @@ def _check(train_ds: Dataset, data: Path, model_name: str, train_cfg: TrainConfi
         raise InputError("--scene-wta", f"only joint models predict scenes, not {model_name}")
 
 
-def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, int, _Clock]:
+def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, int, Budget]:
     """(first epoch, best val minFDE, its epoch, clock) from RUN/last.pt, or a fresh start."""
     last = out / "last.pt"
     if resume and last.is_file():
@@ -229,12 +194,12 @@ def _start_or_resume(run: _Run, out: Path, resume: bool) -> tuple[int, float, in
         run.context_start = state.get("context_start")
         if run.world.main:
             console.print(f"resuming {out} after epoch {state['epoch'] + 1}")
-        clock = _Clock(state["spent_s"], state["cpu_s"])
+        clock = Budget(state["spent_s"], state["cpu_s"])
         return state["epoch"] + 1, state["best"], state["best_epoch"], clock
     if run.world.main and resume:
         console.print(labelled("warning:", "yellow", f"nothing to resume in {out}; starting fresh"))
     # A folder's old run (--overwrite) stays whole until this run's first epoch replaces its files.
-    return 0, float("inf"), -1, _Clock()
+    return 0, float("inf"), -1, Budget()
 
 
 def _initialise(run: _Run, out: Path, init: Path | None, fresh: bool) -> dict | None:
@@ -273,7 +238,7 @@ def _set_learning_rates(run: _Run, progress: float) -> None:
             group["lr"] = _learning_rate(run.cfg, fresh)
 
 
-def _train_epoch(run: _Run, epoch: int, clock: _Clock) -> tuple[int, dict[str, float], bool]:
+def _train_epoch(run: _Run, epoch: int, clock: Budget) -> tuple[int, dict[str, float], bool]:
     """One epoch (or until the budget ends): (steps, summed losses, stopped by the budget)."""
     cfg = run.cfg
     train_ds, net = run.train_ds, run.net
@@ -321,27 +286,6 @@ def _batch_loss(run: _Run, net: torch.nn.Module, batch: dict[str, torch.Tensor]
     return wta_loss(pred, logits, batch["future"], run.cfg.beta)
 
 
-def _log_epoch(out: Path, row: dict, board, fresh: bool = False) -> None:
-    """metrics.csv (``fresh``: a new one in place of a replaced run's), TensorBoard (when
-    installed) and the console line of one epoch."""
-    _append_csv(out / "metrics.csv", row, fresh)
-    if board is not None:
-        for k, v in row.items():
-            if k != "epoch":
-                board.add_scalar(k, v, row["epoch"])
-        board.flush()
-    console.print(epoch_line(row))
-
-
-def epoch_line(row: dict) -> str:
-    """One epoch as one console line of at most 100 columns (metrics.csv keeps every column)."""
-    parts = [f"epoch {row['epoch']:>3}", f"loss {row['train_loss']:.4f}"]
-    if "val_minFDE" in row:
-        parts.append(f"val minADE {row['val_minADE']:.3f} minFDE {row['val_minFDE']:.3f} MR {row['val_MR']:.3f}")
-    parts += [f"lr {row['lr']:.1e}", f"{row['cpu_s']:.0f} CPU-s"]
-    return "  ".join(parts)
-
-
 @dataclass
 class _Best:
     """The best validation so far: its minFDE and epoch (1-based; -1: none yet)."""
@@ -385,7 +329,7 @@ def _run_record(run: _Run, out: Path, data: Path, model_name: str, init_record: 
 
 
 def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | None, val_idx: np.ndarray | None,
-               best: _Best, clock: _Clock, board) -> None:
+               best: _Best, clock: Budget, board) -> None:
     """Fresh BatchNorm statistics, validation, the plateau rule, best.pt and last.pt, the log row."""
     cfg = run.cfg
     kept = stopped(epoch)
@@ -418,7 +362,7 @@ def _end_epoch(run: _Run, out: Path, epoch: int, row: dict, val_ds: Dataset | No
                          "best_epoch": best.epoch, "rng": torch.get_rng_state(), "spent_s": clock.wall_s(),
                          "cpu_s": clock.cpu_s(), "context_start": run.context_start, "run_id": run_id},
                         out / "last.pt")
-    _log_epoch(out, row, board, fresh=epoch == run.first_epoch == 0)
+    log_epoch(out, row, board, fresh=epoch == run.first_epoch == 0)
 
 
 def _end_of_epoch_sets(run: _Run, val_ds: Dataset | None) -> tuple[torch.nn.Module, Dataset, Dataset | None]:
@@ -451,7 +395,7 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
     run.record = _run_record(run, out, data, model_name, _initialise(run, out, init, fresh=start_epoch == 0),
                              fresh=start_epoch == 0)
     val_idx = val_indices(len(val_ds), train_cfg.max_val_samples, train_cfg.seed) if val_ds else None
-    board = _tensorboard(out) if world.main else None
+    board = tensorboard(out) if world.main else None
     # A run resumed after its budget was spent has nothing left to do (and must not train a step).
     spent_already = start_epoch > 0 and clock.used() >= 1.0
     train_time, by_budget, epoch = 0.0, spent_already, start_epoch - 1
@@ -469,36 +413,5 @@ def _fit(data: Path, out: Path, model_name: str, model_cfg: ModelConfig, train_c
     if world.main and (out / "metrics.csv").is_file():
         draw_training_curve(out / "metrics.csv", out / "curve.png")
     barrier(world)  # rank 0's files are complete before any rank returns
-    return FitReport(epoch + 1, best.epoch, _best_row(out / "metrics.csv", best.epoch),
+    return FitReport(epoch + 1, best.epoch, best_row(out / "metrics.csv", best.epoch),
                      run.seen / max(train_time, 1e-9), by_budget, reason)
-
-
-def _tensorboard(out: Path):
-    """A SummaryWriter when tensorboard is installed (it is optional), else None."""
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        return None
-    return SummaryWriter(str(out / "tensorboard"))
-
-
-def _append_csv(path: Path, row: dict, fresh: bool = False) -> None:
-    """One row appended; ``fresh`` (or no file yet): a new file with its header, atomically."""
-    if fresh or not path.is_file():
-        with written_atomically(path) as tmp, tmp.open("w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(row))
-            writer.writeheader()
-            writer.writerow(row)
-        return
-    with path.open("a", newline="") as fh:
-        csv.DictWriter(fh, fieldnames=list(row)).writerow(row)
-
-
-def _best_row(path: Path, epoch: int) -> dict[str, float]:
-    if not path.is_file():
-        return {}
-    with path.open() as fh:
-        for row in csv.DictReader(fh):
-            if int(row["epoch"]) == epoch:
-                return {k: float(v) for k, v in row.items() if k.startswith("val_")}
-    return {}

@@ -110,12 +110,9 @@ def _tags(elem: etree._Element) -> dict[str, str]:
     return {t.get("k", ""): t.get("v", "") for t in elem.iterfind("tag")}
 
 
-def read_osm(path: Path, projector: Projector) -> OsmData:
-    """Parse an OSM file, check every reference, project the nodes.
-
-    Elements JOSM marked ``action='delete'`` are dropped; ``action='modify'`` is kept as it is.
-    """
-    path = Path(path)
+def _osm_root(path: Path) -> etree._Element:
+    """The <osm> root of the file, parsed by the hardened parser; a missing, empty or malformed
+    file, or one that declares a DOCTYPE (entities, DTDs), is one line."""
     if not path.is_file():
         raise InputError(path, "map file not found")
     if path.stat().st_size == 0:
@@ -134,7 +131,16 @@ def read_osm(path: Path, projector: Projector) -> OsmData:
     root = tree.getroot()
     if root.tag != "osm":
         raise InputError(path, f"root element is <{root.tag}>, expected <osm>")
+    return root
 
+
+def read_osm(path: Path, projector: Projector) -> OsmData:
+    """Parse an OSM file, check every reference, project the nodes.
+
+    Elements JOSM marked ``action='delete'`` are dropped; ``action='modify'`` is kept as it is.
+    """
+    path = Path(path)
+    root = _osm_root(path)
     data = OsmData(path=path)
     ids: list[int] = []
     lons: list[float] = []
