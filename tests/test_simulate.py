@@ -15,6 +15,8 @@ import pytest
 import shapely
 
 from pipeline.simulate import routes
+from pipeline.simulate.arrivals import Arrivals
+from pipeline.simulate.junction import pairs_at_zones
 from pipeline.simulate.mapgen import GENERATED
 from pipeline.simulate.realism import _longest_gridlock_s, measure
 from pipeline.simulate.routes import Conflicts, DrivenPaths, build_conflicts, build_routes
@@ -323,9 +325,8 @@ def test_minor_approaches_slow_at_their_give_way_line(tmp_path: Path) -> None:
 
 def test_arrivals_keep_their_rate_and_come_in_platoons() -> None:
     cfg = TrafficConfig(arrivals_per_minute=3.0)
-    arrivals = Traffic.__new__(Traffic)  # only the arrival process: no map needed
-    arrivals.cfg, arrivals.rng = cfg, np.random.default_rng(0)
-    gaps = np.array([arrivals._arrival_gap() for _ in range(20000)])
+    arrivals = Arrivals(cfg, np.random.default_rng(0), {})  # only the arrival process: no map needed
+    gaps = np.array([arrivals.arrival_gap() for _ in range(20000)])
     assert abs(gaps.mean() - 20.0) < 0.5
     short = (gaps >= cfg.burst_gap_s[0]) & (gaps <= cfg.burst_gap_s[1])
     assert cfg.burst_share <= short.mean() < cfg.burst_share + 0.05
@@ -488,7 +489,7 @@ def test_a_truck_passes_a_standing_car_only_where_its_driven_path_is_clear(ind_m
     _place_car(traffic, turning, 120.5, 0.0, length=6.9, width=2.4)
     _place_car(traffic, route[(1771935, 1771933, 1771890, 1771940, 1771852, 1771905, 1771930, 1771955, 1771844,
                                1771909)], 73.0, 0.0, length=4.3, width=1.8)
-    pairs = traffic.junction._pairs(traffic.veh.length / 2, np.zeros(2, dtype=bool))
+    pairs = pairs_at_zones(traffic, traffic.veh.length / 2, np.zeros(2, dtype=bool))
     assert np.isfinite(pairs.zone[0, 1]) and pairs.d_out[0, 1] > 0  # the truck has its zone with the car ahead
     assert not traffic.junction._passes_clear(0, 1, pairs)
 
@@ -524,7 +525,7 @@ def test_no_arrival_appears_in_a_zone_a_coming_vehicle_cannot_stop_for(ind_maps:
     def taken_with_one_at(s: float, v: float) -> bool:
         traffic.veh = Vehicles()
         _place_car(traffic, passing, s, v)
-        return traffic._zone_taken_at_entry(entering, 2.0)
+        return traffic.arrivals.zone_taken_at_entry(entering, 2.0, traffic)
 
     assert taken_with_one_at(enter - 10.0, 8.0)  # 10 m short at 8 m/s: it needs 12.7 m to stop
     assert taken_with_one_at(enter + 1.0, 0.0)  # standing in the zone

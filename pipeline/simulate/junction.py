@@ -132,7 +132,7 @@ class Junction:
         vehicle gives way at its entry, never half-way through it.
         """
         n = len(self.traffic.veh.s)
-        pairs = self._pairs(half, queued)
+        pairs = pairs_at_zones(self.traffic, half, queued)
         front = (self.traffic.veh.s + half)[:, None]
         must = self._gap_waits(pairs, following)
         if pairs.long.any():  # a long vehicle's wide zones run along whole approaches: kept decisions
@@ -146,37 +146,6 @@ class Junction:
         gap = np.where(must, stop_at - STOP_MARGIN, np.inf)
         return gap.min(axis=1) if n else np.zeros(0)
 
-    def _pairs(self, half: np.ndarray, queued: np.ndarray) -> _Pairs:
-        veh = self.traffic.veh
-        n = len(veh.s)
-        s_i, h_i, v_i = veh.s[:, None], half[:, None], veh.v[:, None]
-        long = (veh.length[:, None] > LONG_VEHICLE_M) | (veh.length[None, :] > LONG_VEHICLE_M)
-        zone, leave, prio, merge = self._pair_zones(half, long)
-        d_in = zone - (s_i + h_i)
-        d_out = leave - (s_i - h_i)
-        # Merging, i is ahead of j once its front has passed the exit (j then follows it).
-        d_exit = leave - (s_i + h_i)
-        d_ahead = np.where(merge, d_exit, d_out)
-        a = veh.accel[:, None]
-        first_zone = np.where(veh.length > LONG_VEHICLE_M, self.traffic.first_conflict_wide[veh.route],
-                              self.traffic.first_conflict[veh.route])
-        v2, two_a, pace = v_i**2, 2 * a, np.maximum(v_i, 1.0)
-        to_in, to_exit = np.maximum(d_in, 0.0), np.maximum(d_exit, 0.0)
-
-        def accelerating(d: np.ndarray) -> np.ndarray:  # s to drive d >= 0 accelerating from v_i
-            return (np.sqrt(v2 + two_a * d) - v_i) / a
-
-        return _Pairs(zone=zone, prio=prio, d_in=d_in, d_out=d_out,
-                      valid=np.isfinite(zone) & ~np.eye(n, dtype=bool), long=long,
-                      parked=queued & (veh.v < STANDING),
-                      t_arrive=to_in / pace,
-                      t_clear=accelerating(np.maximum(d_out, 0.0)),
-                      t_ahead=accelerating(np.maximum(d_ahead, 0.0)),
-                      t_start=np.sqrt(2 * to_in / a),
-                      t_go=accelerating(to_in),
-                      merge=merge, t_exit=np.where(v_i < STANDING, np.sqrt(2 * to_exit / a), to_exit / pace),
-                      can_stop=d_in > v2 / (2 * COMFORT_DECEL) + 1.0,
-                      first_zone=first_zone, inside=veh.s + half > first_zone)
 
     def _gap_waits(self, p: _Pairs, following: Following) -> np.ndarray:
         """(N, N) bool: i waits for j at their zone, decided afresh every step (gap acceptance).
@@ -400,31 +369,6 @@ class Junction:
         flip = flippable & chosen[:, None]
         _decide_pairs(self.order, flip, FINAL)
 
-    def _pair_zones(self, half: np.ndarray, long: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(N, N) zone entry, exit and priority of every vehicle pair at the next contact of
-        their routes that neither has cleared yet, and whether i merges onto j's lanelets past
-        it (wide zones where ``long``, (N, N): a pair with a long vehicle; NaN / False where none
-        is left)."""
-        veh = self.traffic.veh
-        ri, rj = veh.route[:, None], veh.route[None, :]
-        spans, flags = self.traffic.close_spans[ri, rj], self.traffic.close_flags[ri, rj]  # (N, N, Z, 2)
-        if long.any():
-            spans = np.where(long[..., None, None], self.traffic.wide_spans[ri, rj], spans)
-            flags = np.where(long[..., None, None], self.traffic.wide_flags[ri, rj], flags)
-        enter, leave, prio, merge = spans[..., 0], spans[..., 1], flags[..., 0], flags[..., 1]
-        with np.errstate(invalid="ignore"):
-            d_out = leave - (veh.s - half)[:, None, None]
-            live = np.isfinite(enter) & (d_out > 0) & (d_out.transpose(1, 0, 2) > 0)
-            d_in = enter - (veh.s + half)[:, None, None]
-            # Of the contacts both still have to clear, the one the later of the two reaches
-            # first: where two routes meet twice, the order along one route is not the other's.
-            later = np.where(live, np.fmax(d_in, d_in.transpose(1, 0, 2)), np.inf)
-        k = np.argmin(later, axis=2)
-        some = live.any(axis=2)
-        rows = np.arange(len(k))[:, None]
-        cols = rows.T
-        pick = [a[rows, cols, k] for a in (enter, leave, prio, merge)]
-        return np.where(some, pick[0], np.nan), np.where(some, pick[1], np.nan), some & pick[2], some & pick[3]
 
     def box_stop_gaps(self, half: np.ndarray, gap: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
         """Distance to the entry of the next junction box of every vehicle whose leader (at
@@ -442,3 +386,66 @@ class Junction:
             room = front + gap - b_out  # from the box exit to the leader rear
         blocked = ahead.any(axis=1) & np.isfinite(gap) & (room < 2 * half + IDM.s0) & (v_lead < BOX_LEADER_SPEED)
         return np.where(blocked & (b_in - front < HORIZON), b_in - front - 1.0, np.inf)
+
+
+def pairs_at_zones(traffic: Traffic, half: np.ndarray, queued: np.ndarray) -> _Pairs:
+    """Every pair of active vehicles at their next shared conflict zone, as :class:`_Pairs`
+    (``half``: the vehicles' half lengths; ``queued``: those close behind a leader)."""
+    veh = traffic.veh
+    n = len(veh.s)
+    s_i, h_i, v_i = veh.s[:, None], half[:, None], veh.v[:, None]
+    long = (veh.length[:, None] > LONG_VEHICLE_M) | (veh.length[None, :] > LONG_VEHICLE_M)
+    zone, leave, prio, merge = pair_zones(traffic, half, long)
+    d_in = zone - (s_i + h_i)
+    d_out = leave - (s_i - h_i)
+    # Merging, i is ahead of j once its front has passed the exit (j then follows it).
+    d_exit = leave - (s_i + h_i)
+    d_ahead = np.where(merge, d_exit, d_out)
+    a = veh.accel[:, None]
+    first_zone = np.where(veh.length > LONG_VEHICLE_M, traffic.first_conflict_wide[veh.route],
+                          traffic.first_conflict[veh.route])
+    v2, two_a, pace = v_i**2, 2 * a, np.maximum(v_i, 1.0)
+    to_in, to_exit = np.maximum(d_in, 0.0), np.maximum(d_exit, 0.0)
+
+    def accelerating(d: np.ndarray) -> np.ndarray:  # s to drive d >= 0 accelerating from v_i
+        return (np.sqrt(v2 + two_a * d) - v_i) / a
+
+    return _Pairs(zone=zone, prio=prio, d_in=d_in, d_out=d_out,
+                  valid=np.isfinite(zone) & ~np.eye(n, dtype=bool), long=long,
+                  parked=queued & (veh.v < STANDING),
+                  t_arrive=to_in / pace,
+                  t_clear=accelerating(np.maximum(d_out, 0.0)),
+                  t_ahead=accelerating(np.maximum(d_ahead, 0.0)),
+                  t_start=np.sqrt(2 * to_in / a),
+                  t_go=accelerating(to_in),
+                  merge=merge, t_exit=np.where(v_i < STANDING, np.sqrt(2 * to_exit / a), to_exit / pace),
+                  can_stop=d_in > v2 / (2 * COMFORT_DECEL) + 1.0,
+                  first_zone=first_zone, inside=veh.s + half > first_zone)
+
+
+def pair_zones(traffic: Traffic, half: np.ndarray, long: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(N, N) zone entry, exit and priority of every vehicle pair at the next contact of
+    their routes that neither has cleared yet, and whether i merges onto j's lanelets past
+    it (wide zones where ``long``, (N, N): a pair with a long vehicle; NaN / False where none
+    is left)."""
+    veh = traffic.veh
+    ri, rj = veh.route[:, None], veh.route[None, :]
+    spans, flags = traffic.close_spans[ri, rj], traffic.close_flags[ri, rj]  # (N, N, Z, 2)
+    if long.any():
+        spans = np.where(long[..., None, None], traffic.wide_spans[ri, rj], spans)
+        flags = np.where(long[..., None, None], traffic.wide_flags[ri, rj], flags)
+    enter, leave, prio, merge = spans[..., 0], spans[..., 1], flags[..., 0], flags[..., 1]
+    with np.errstate(invalid="ignore"):
+        d_out = leave - (veh.s - half)[:, None, None]
+        live = np.isfinite(enter) & (d_out > 0) & (d_out.transpose(1, 0, 2) > 0)
+        d_in = enter - (veh.s + half)[:, None, None]
+        # Of the contacts both still have to clear, the one the later of the two reaches
+        # first: where two routes meet twice, the order along one route is not the other's.
+        later = np.where(live, np.fmax(d_in, d_in.transpose(1, 0, 2)), np.inf)
+    k = np.argmin(later, axis=2)
+    some = live.any(axis=2)
+    rows = np.arange(len(k))[:, None]
+    cols = rows.T
+    pick = [a[rows, cols, k] for a in (enter, leave, prio, merge)]
+    return np.where(some, pick[0], np.nan), np.where(some, pick[1], np.nan), some & pick[2], some & pick[3]

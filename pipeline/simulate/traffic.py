@@ -19,22 +19,19 @@ from pipeline import kinematics
 from pipeline.config import DT
 from pipeline.geometry import box_corners
 from pipeline.maps.lanelet_map import LaneletMap
+from pipeline.simulate.arrivals import Arrivals
 from pipeline.simulate.driving import (
     CLEARANCE_M,
     COMFORT_DECEL,
     CURVE_ANTICIPATION_S,
     DRIVERS,
-    ENTRY_CLEARANCE_M,
     GIVE_WAY_RUN_IN_M,
     IDM,
     MAX_STEER,
     OFF_ROAD_TOLERANCE_M,
-    SPAWN_CLEARANCE_M,
     STANDING,
     STOP_MARGIN,
-    VEHICLE_TYPES,
     AgentLog,
-    DriverRanges,
     Following,
     SoloDrive,
     TrafficConfig,
@@ -75,7 +72,7 @@ class Traffic:
                                                    conflicts.wide_leave.reshape(r, -1))
         entries = sorted({r.lanelets[0] for r in routes})
         self.entry_routes = {e: [i for i, r in enumerate(routes) if r.lanelets[0] == e] for e in entries}
-        self.next_arrival = {e: self._arrival_gap() for e in entries}
+        self.arrivals = Arrivals(cfg, rng, self.entry_routes)  # the first arrivals draw here, in the same order
         self.give_way = _give_way_lines(conflicts)
         self.crowd = Walkers(lmap, cfg, rng)  # the walkers' arrivals draw here, in the same order
         self.drivable = lmap.drivable_area()
@@ -100,66 +97,6 @@ class Traffic:
         past = self.index(np.nan_to_num(leave, nan=0.0) + 1.0, a)
         return np.isfinite(leave) & np.isfinite(self.c.lanelet_start[b, self.rlane[past]])
 
-    # ---------------------------------------------------------------- spawning
-    def _spawn_vehicles(self, t: float) -> None:
-        veh = self.veh
-        for entry, due in list(self.next_arrival.items()):
-            if t < due:
-                continue
-            r = int(self.rng.choice(self.entry_routes[entry]))
-            same_entry = np.array([self.routes[k].lanelets[0] == entry for k in veh.route], dtype=bool)
-            if same_entry.size and (same_entry & (veh.s < ENTRY_CLEARANCE_M)).any():
-                continue  # entry blocked: the arrival waits (queues upstream)
-            start = self.rxy[self.offset[r]]
-            if (np.hypot(veh.x - start[0], veh.y - start[1]) < SPAWN_CLEARANCE_M).any():
-                continue  # a vehicle of another route passes the entry point: the arrival waits too
-            k = self.offset[r]
-            v0 = min(self.rspeed[k], max(0.0, self._entry_gap(r) - 4.0) / 2.0)
-            if self._zone_taken_at_entry(r, v0):
-                continue  # ... and while it would appear in a zone that a coming vehicle cannot stop for
-            self.next_arrival[entry] = t + self._arrival_gap()
-            cls = "truck_bus" if self.rng.random() < self.cfg.truck_share else "car"
-            (l0, l1), (w0, w1) = VEHICLE_TYPES[cls]
-            if cls == "truck_bus" and not self.truck_route[r]:
-                cls, ((l0, l1), (w0, w1)) = "car", VEHICLE_TYPES["car"]  # a truck would run wide off the road
-            length, width = self.rng.uniform(l0, l1), self.rng.uniform(w0, w1)
-            driver = {f.name: self.rng.uniform(*getattr(DRIVERS, f.name)) for f in fields(DriverRanges)}
-            veh.append(x=self.rxy[k, 0], y=self.rxy[k, 1], psi=self.rhead[k], v=v0, s=0.0, route=r, length=length,
-                       width=width, waited=0.0, ids=self.new_agent(cls, length, width), **driver)
-            self.junction.arrived()
-
-    def _zone_taken_at_entry(self, r: int, v0: float) -> bool:
-        """Whether an arrival on route ``r`` at ``v0`` would be in, or unable to stop before, a
-        zone that a vehicle on the map is in or can no longer stop before (the new one could
-        not give way, and the other could not either)."""
-        veh = self.veh
-        if not len(veh):
-            return False
-        mine = self.c.wide_enter[r][veh.route]  # (N, Z): the zones in r's arc length
-        theirs_in, theirs_out = self.c.wide_enter[veh.route, r], self.c.wide_leave[veh.route, r]
-        half = veh.length / 2
-        mine_near = mine < v0**2 / (2 * COMFORT_DECEL) + 2.0
-        their_stop = (veh.v**2 / (2 * COMFORT_DECEL) + 2.0)[:, None]
-        with np.errstate(invalid="ignore"):  # NaN: no zone, never near
-            theirs_near = (theirs_in - (veh.s + half)[:, None] < their_stop) & (theirs_out > (veh.s - half)[:, None])
-        return bool((mine_near & theirs_near).any())
-
-    def _arrival_gap(self) -> float:
-        """Seconds to an entry's next arrival: a platoon follower (``burst_share`` of them, a
-        short gap) or else an exponential gap, so that the mean rate is ``arrivals_per_minute``."""
-        cfg = self.cfg
-        mean = 60.0 / cfg.arrivals_per_minute
-        burst = cfg.burst_share * float(np.mean(cfg.burst_gap_s))
-        if burst >= mean or self.rng.random() >= cfg.burst_share:
-            return float(self.rng.exponential(max(mean - burst, 1e-3) / (1.0 - cfg.burst_share)))
-        return float(self.rng.uniform(*cfg.burst_gap_s))
-
-    def _entry_gap(self, r: int) -> float:
-        if not len(self.veh):
-            return np.inf
-        gaps = np.fmin(*self._rear_distances(np.array([r]), np.array([0.0])))[0]
-        return float(np.nanmin(np.where(gaps > 0, gaps, np.nan), initial=np.inf))
-
     def new_agent(self, cls: str, length: float, width: float) -> int:
         """A fresh agent id, with its (empty) log."""
         vid = self._next_id
@@ -172,7 +109,7 @@ class Traffic:
         """Global route-point index of arc length ``s`` on ``route`` (clamped to the route)."""
         return self.offset[route] + clip((s / DS).astype(np.int64), 0, self.last_point[route])
 
-    def _rear_distances(self, routes: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def rear_distances(self, routes: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(len(routes), N) twice: distance along each given route from ``s`` to the rear of
         every active vehicle whose body occupies one of its lanelets, and of every vehicle about
         to merge onto one of them (NaN where none does; the leader is the nearer of the two).
@@ -200,7 +137,7 @@ class Traffic:
         veh = self.veh
         n = len(veh.s)
         half = veh.length / 2
-        body, merging = self._rear_distances(veh.route, veh.s)
+        body, merging = self.rear_distances(veh.route, veh.s)
         along = np.fmin(body, merging)
         np.fill_diagonal(along, np.nan)
         ahead = along + half[None, :] > 0.0  # the other's centre is ahead of mine
@@ -384,7 +321,7 @@ class Traffic:
 
     def step(self) -> None:
         t = self.step_index * DT
-        self._spawn_vehicles(t)
+        self.arrivals.spawn(t, self)
         self.crowd.spawn(t, self)
         veh = self.veh
         if len(veh):
