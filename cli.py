@@ -15,13 +15,13 @@ from typing import TYPE_CHECKING
 import typer
 from typer.core import TyperGroup
 
-from pipeline.errors import InputError
+from model.config import DEMO_EPOCHS
+from pipeline.errors import InputError, os_error_line
 from pipeline.infra.progress import console, labelled
 
 if TYPE_CHECKING:
-    import polars
-
     from model.config import Recipe
+    from model.training.loop import FitReport
 
 #: The commands in the order a user runs them (click would sort them by name).
 PIPELINE_ORDER = ("simulate", "prepare", "sample", "query", "fit", "evaluate", "predict", "export", "plot", "animate",
@@ -307,7 +307,7 @@ def fit(
     console.print(fit_summary(report, out))
 
 
-def fit_summary(report: object, out: Path) -> str:
+def fit_summary(report: FitReport, out: Path) -> str:
     """fit's last lines: why it stopped, the best epoch's figures, where the run is and what next."""
     val = {k[4:]: v for k, v in report.best_val.items() if k.startswith("val_")}
     samples = int(val.pop("samples", 0))
@@ -387,7 +387,7 @@ def demo(
     out: Path = typer.Option(Path("demo-out"), "--out", help="Folder for everything the demo makes."),
     minutes: float = typer.Option(4.0, "--minutes", max=1440, callback=_positive,
                                   help="Simulated minutes per recording (3 recordings)."),
-    epochs: int = typer.Option(50, "--epochs", min=1, max=10_000,
+    epochs: int = typer.Option(DEMO_EPOCHS, "--epochs", min=1, max=10_000,
                                help="Epochs of StarNet (about a CPU-minute; the same figures every time)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulation, the sampling order and the training."),
     train_minutes: float | None = typer.Option(None, "--train-minutes", callback=_positive, hidden=True,
@@ -653,7 +653,7 @@ def query(
 
       starnet query "SELECT run, count(*) FROM predictions GROUP BY run" --predictions /tmp/preds
     """
-    from pipeline.views.query import head, open_query, write_result
+    from pipeline.views.query import head, open_query, terminal_table, write_result
 
     _check_output_file(output, "--output")
     if output is not None:
@@ -663,7 +663,7 @@ def query(
     result = open_query(data, sql, unsafe, memory_limit, predictions)
     if fmt is OutputFormat.table:
         first = head(result, rows, data)
-        text = _terminal_table(first.rows)
+        text = terminal_table(first.rows)
         if first.total > first.rows.height:
             more = "more than " if first.capped else ""
             text += (f"\n({first.rows.height:,} rows shown, {more}{first.total - first.rows.height:,} left out: "
@@ -682,29 +682,6 @@ def query(
             fh.write(text if text.endswith("\n") else text + "\n")
         else:
             write_result(result, fmt.value, fh, data)
-
-
-#: A result this wide or wider is printed one row at a time, a column per line.
-VERTICAL_COLUMNS = 8
-
-
-def _terminal_table(df: polars.DataFrame) -> str:
-    """A query result for a terminal: a table (lists cut to their first 4 items, strings to 40
-    characters), or, for a few rows of many columns, each row vertically (column, value)."""
-    import polars as pl
-
-    with pl.Config(tbl_rows=50, tbl_cols=-1, fmt_str_lengths=40, fmt_table_cell_list_len=4, tbl_width_chars=200,
-                   tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True):
-        if df.width < VERTICAL_COLUMNS or df.height > 5:
-            return str(df)
-        rows = []
-        for i, row in enumerate(df.iter_rows(named=True)):
-            rows.append(f"-- row {i + 1} --")
-            width = max(len(c) for c in df.columns)
-            for name, value in row.items():
-                shown = str(value if not isinstance(value, list) or len(value) <= 4 else [*value[:4], "..."])
-                rows.append(f"{name:<{width}}  {shown[:100]}")
-        return "\n".join(rows)
 
 
 try:  # the click that typer uses: its own copy in recent releases
@@ -729,22 +706,6 @@ RESUME_HINTS = {
 
 def _interrupt(signum: int, frame: object) -> None:
     raise Interrupted
-
-
-def _os_error_line(err: OSError) -> str:
-    """One line for a failed write or read of the machine's files: which file, and what to do."""
-    import errno
-
-    where = err.filename or "a file"
-    if err.errno == errno.ENOSPC:
-        return f"no space left on device while writing {where}; free some and rerun (finished outputs are kept)"
-    if err.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
-        return f"{where}: cannot write here ({err.strerror}); choose a writable folder"
-    if err.errno in (errno.EEXIST, errno.ENOTDIR):
-        return f"{where}: is a file, not a folder (or lies under one); choose a folder"
-    if err.errno == errno.EISDIR:
-        return f"{where}: is a folder; name the file to write"
-    return f"{where}: {err.strerror or err}"
 
 
 #: fit's options of the previous release that are ``--set`` keys now (flag pairs: key=true/false).
@@ -835,7 +796,7 @@ def main() -> None:
         console.print(labelled("error:", "red", _default_named(exc, sys.argv[1:])))  # user data: literally
         sys.exit(1)
     except OSError as exc:  # a full disk, a read-only folder, a path that is a file
-        console.print(labelled("error:", "red", _os_error_line(exc)))
+        console.print(labelled("error:", "red", os_error_line(exc)))
         sys.exit(1)
     except Interrupted:
         command = next((a for a in sys.argv[1:] if a in PIPELINE_ORDER), "")

@@ -168,6 +168,11 @@ RECIPES = {
 }
 
 
+#: Epochs of `starnet demo`'s StarNet: about a CPU-minute on a laptop core, and the same figures
+#: every time (a CPU budget would end at another step on a busier machine).
+DEMO_EPOCHS = 50
+
+
 #: A cosine recipe's epoch cap when a CPU or wall budget is given without ``--epochs``: so many
 #: that the budget always ends the run first.
 BUDGET_EPOCHS = 10_000

@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 import torch
 
 from model.baselines import cv
-from model.config import RECIPES
+from model.config import DEMO_EPOCHS, RECIPES
 from model.inference.evaluate import evaluate_cv, evaluate_run, format_table
 from model.inference.prediction_plot import plot_prediction
 from model.inference.recordings import predict_recording
@@ -30,8 +30,6 @@ from pipeline.views.animate import load_scene, render
 
 #: Steps (10 Hz) the demo's animation starts before the pictured sample's t0.
 DEMO_LEAD_STEPS = 150
-#: Epochs of the demo's StarNet: about a CPU-minute on a laptop core, and the same figures every time.
-DEMO_EPOCHS = 50
 
 
 def demo(out: Path, minutes: float = 4.0, epochs: int = DEMO_EPOCHS, seed: int = 0, workers: int | None = None

@@ -13,12 +13,13 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 from pipeline.errors import InputError
 from pipeline.infra.parallel import run_jobs
 from pipeline.infra.progress import human_rate, progress_bar
-from pipeline.infra.store import Inputs, Manifest
+from pipeline.infra.store import Inputs, Manifest, StagingArea
 
 J = TypeVar("J")
 
@@ -53,6 +54,12 @@ class Plan(Generic[J]):
     current: list[J] = field(default_factory=list)
     adopted: list[J] = field(default_factory=list)
     todo: list[J] = field(default_factory=list)
+
+
+def open_staged(root: Path, manifest_name: str) -> tuple[Manifest, StagingArea]:
+    """A staged run's two manifests: the folder's own, and the staging area's beside it, where
+    the run's outputs wait (and a killed run's finished ones are found) until they land."""
+    return Manifest(root, manifest_name), StagingArea(root, manifest_name)
 
 
 def plan(jobs: list[J], fresh: Freshness[J], manifest: Manifest, staged: Manifest | None = None) -> Plan[J]:

@@ -23,7 +23,7 @@ import pyarrow as pa
 
 from pipeline.config import SAMPLE_SCHEMA_VERSION, PrepareConfig, SampleConfig, config_hash
 from pipeline.errors import InputError
-from pipeline.infra.incremental import Freshness, plan, run_recorded
+from pipeline.infra.incremental import Freshness, open_staged, plan, run_recorded
 from pipeline.infra.lock import folder_lock
 from pipeline.infra.partitions import SAMPLE_TABLES, Partition, RecordingInfo, find, table_files
 from pipeline.infra.store import (
@@ -219,7 +219,7 @@ def _sample(data: Path, joint: bool, split: str, workers: int | None, cfg: Sampl
     every = recording_jobs(data, joint)
     jobs = [j for j in every if split in ("all", j.info.split)]
     chash = config_hash(cfg, schema_version=SAMPLE_SCHEMA_VERSION)
-    manifest, staging = Manifest(data, SAMPLES_MANIFEST), StagingArea(data, SAMPLES_MANIFEST)
+    manifest, staging = open_staged(data, SAMPLES_MANIFEST)
     report = SampleReport()
     fresh = Freshness(chash, outputs=lambda j: _outputs(j, joint), inputs=lambda j: j.inputs(data), empty_ok=True)
     planned = plan(jobs, fresh, manifest, staging.manifest)

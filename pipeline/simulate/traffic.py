@@ -10,8 +10,6 @@ step. Every per-step operation works on arrays of all active vehicles at once.
 
 from __future__ import annotations
 
-from dataclasses import fields
-
 import numpy as np
 import shapely
 
@@ -24,7 +22,6 @@ from pipeline.simulate.driving import (
     CLEARANCE_M,
     COMFORT_DECEL,
     CURVE_ANTICIPATION_S,
-    DRIVERS,
     GIVE_WAY_RUN_IN_M,
     IDM,
     MAX_STEER,
@@ -39,6 +36,7 @@ from pipeline.simulate.driving import (
     clip,
 )
 from pipeline.simulate.junction import Junction
+from pipeline.simulate.lone_drive import drive_alone
 from pipeline.simulate.routes import DS, LARGEST_TRUCK_M, Conflicts, Route
 from pipeline.simulate.walkers import WALKER_AHEAD, WALKER_CLEARANCE_M, WALKER_KERB_M, WALKER_STOP_M, Walkers
 
@@ -258,7 +256,7 @@ class Traffic:
                 stop[a] = stop[b] = True
         return stop
 
-    def _steering(self, veh: Vehicles) -> np.ndarray:
+    def steering(self, veh: Vehicles) -> np.ndarray:
         """Steer ``veh`` so that this step's velocity direction (psi + beta) points along the path.
 
         The slip angle acts within the step, so the target direction is the path heading half a
@@ -274,7 +272,7 @@ class Traffic:
         steer = np.arctan(2.0 * np.tan(clip(beta, -1.2, 1.2)))
         return clip(steer, -MAX_STEER, MAX_STEER)
 
-    def _advance_s(self, veh: Vehicles) -> None:
+    def advance_s(self, veh: Vehicles) -> None:
         """Project ``veh``'s positions back onto their routes near the predicted arc length."""
         base = ((veh.s + veh.v * DT) / DS).astype(np.int64)
         window = np.arange(-6, 10)
@@ -286,38 +284,9 @@ class Traffic:
         veh.s = np.maximum(veh.s, best * DS)
 
     def solo_drive(self, length: float, max_steps: int = 4000) -> SoloDrive:
-        """A lone vehicle of ``length`` driven along every route by this simulator's own steering,
-        at the route's speed profile (the fastest driver's): how far it gets outside the drivable
-        lanelets (where a curve is tighter than its steering bound allows, it runs wide by
-        metres), and its pose as it passes each route point."""
-        n, start = len(self.routes), self.offset[:-1]
-        solo = Vehicles(**{f.name: np.zeros(n, dtype=getattr(self.veh, f.name).dtype) for f in fields(Vehicles)})
-        solo.x, solo.y, solo.psi = self.rxy[start, 0], self.rxy[start, 1], self.rhead[start]
-        solo.v, solo.route, solo.length = self.rspeed[start].copy(), np.arange(n), np.full(n, float(length))
-        worst, where = np.zeros(n), np.zeros(n)
-        states = [np.stack([solo.s, solo.x, solo.y, solo.psi])]
-        for _ in range(max_steps):
-            driving = solo.s < self.rlen - 1.0
-            if not driving.any():
-                break
-            target = DRIVERS.speed_factor[1] * self.rspeed[self.index(solo.s, solo.route)]
-            acc = clip((target - solo.v) / DT, -IDM.b * 2, DRIVERS.accel[1])
-            solo.x, solo.y, solo.psi, solo.v = kinematics.step(solo.x, solo.y, solo.psi, solo.v, acc,
-                                                               self._steering(solo), solo.length / 2)
-            self._advance_s(solo)
-            states.append(np.stack([solo.s, solo.x, solo.y, solo.psi]))
-            out = driving & ~shapely.contains_xy(self.drivable, solo.x, solo.y)
-            if out.any():
-                gone = np.zeros(n)
-                gone[out] = shapely.distance(self.drivable, shapely.points(solo.x[out], solo.y[out]))
-                where = np.where(gone > worst, solo.s, where)
-                worst = np.maximum(worst, gone)
-        track = np.stack(states)  # (T, 4, R): s, x, y, heading per step and route
-        poses = []
-        for r, route in enumerate(self.routes):
-            k = np.searchsorted(track[:, 0, r], route.s).clip(0, len(track) - 1)
-            poses.append(track[k, 1:, r])
-        return SoloDrive(worst, where, poses)
+        """A lone vehicle of ``length`` on every route, driven by this traffic's steering
+        (:func:`pipeline.simulate.lone_drive.drive_alone`)."""
+        return drive_alone(self, length, max_steps)
 
     def step(self) -> None:
         t = self.step_index * DT
@@ -326,12 +295,12 @@ class Traffic:
         veh = self.veh
         if len(veh):
             acc = self._accelerations()
-            steer = self._steering(veh)
+            steer = self.steering(veh)
             acc = np.maximum(acc, -veh.v / DT)  # never reverse
             acc = np.where(self._would_intrude(acc, steer), -veh.v / DT, acc)
             veh.x, veh.y, veh.psi, veh.v = kinematics.step(veh.x, veh.y, veh.psi, veh.v, acc, steer, veh.length / 2)
             veh.psi = (veh.psi + np.pi) % (2 * np.pi) - np.pi
-            self._advance_s(veh)
+            self.advance_s(veh)
             veh.waited = np.where(veh.v < STANDING, veh.waited + DT, 0.0)
             # A vehicle at the end of its route leaves before this state is logged: at speed a
             # step takes it up to 1.4 m on, past the end of the last lanelet.

@@ -29,7 +29,7 @@ import pyarrow as pa
 from pipeline.config import PrepareConfig, config_hash
 from pipeline.errors import InputError
 from pipeline.geometry import polyline_length
-from pipeline.infra.incremental import Freshness, plan, run_recorded
+from pipeline.infra.incremental import Freshness, open_staged, plan, run_recorded
 from pipeline.infra.lock import folder_lock
 from pipeline.infra.ownership import check_output
 from pipeline.infra.partitions import STAGED_TABLES, Partition, find
@@ -37,7 +37,6 @@ from pipeline.infra.progress import console, labelled
 from pipeline.infra.store import (
     MANIFEST,
     Inputs,
-    Manifest,
     StagingArea,
     remove_stale_temporaries,
     stamp_files,
@@ -268,7 +267,7 @@ def _prepare(dataset: str, raw: Path, out: Path, workers: int | None, skip_bad: 
                       skip=skip if skip_bad else None)
     name, maps, recs = ds.name, ds.maps(), ds.recordings()
     chash = config_hash(cfg)
-    manifest, staging = Manifest(out), StagingArea(out, MANIFEST)
+    manifest, staging = open_staged(out, MANIFEST)
     jobs = [_Job("map", map_outputs(m)[0], Inputs(raw, (m.path, *m.depends_on)), m) for m in maps]
     jobs += [_Job("recording", track_output(r), Inputs(raw, r.files), r) for r in recs]
     planned = plan(jobs, _freshness(chash), manifest, staging.manifest)

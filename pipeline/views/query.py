@@ -209,3 +209,24 @@ def write_result(result: duckdb.DuckDBPyRelation | None, fmt: str, out: TextIO, 
     except duckdb.Error as exc:
         raise _explained(exc, data) from None
     return written
+
+
+#: A result this wide or wider is printed one row at a time, a column per line.
+VERTICAL_COLUMNS = 8
+
+
+def terminal_table(df: pl.DataFrame) -> str:
+    """A query result for a terminal: a table (lists cut to their first 4 items, strings to 40
+    characters), or, for a few rows of many columns, each row vertically (column, value)."""
+    with pl.Config(tbl_rows=50, tbl_cols=-1, fmt_str_lengths=40, fmt_table_cell_list_len=4, tbl_width_chars=200,
+                   tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True):
+        if df.width < VERTICAL_COLUMNS or df.height > 5:
+            return str(df)
+        rows = []
+        for i, row in enumerate(df.iter_rows(named=True)):
+            rows.append(f"-- row {i + 1} --")
+            width = max(len(c) for c in df.columns)
+            for name, value in row.items():
+                shown = str(value if not isinstance(value, list) or len(value) <= 4 else [*value[:4], "..."])
+                rows.append(f"{name:<{width}}  {shown[:100]}")
+        return "\n".join(rows)
