@@ -12,6 +12,7 @@ lives in its own module; nothing is defined here).
     starnet.fit("staged", "runs/starnet", "starnet", cpu.model, replace(cpu.train, cpu_budget_min=10))
     model, config = starnet.load_run("runs/starnet")
     ds = starnet.StoreDataset("staged/store/val")
+    batch = ds.__getitems__([0, 1])  # a starnet.Batch of named tensors: batch.tracks (2, N, 3, H), batch.to("cuda")
     positions, probabilities = starnet.predict(model, ds, np.arange(len(ds)))  # (S, 3, 30, 2), (S, 3)
     df = starnet.predict_frame(model, ds)             # the same in the map frame, a polars DataFrame
     starnet.predict_recordings("runs/starnet", "staged")  # `starnet predict`: staged/predictions/
@@ -25,6 +26,7 @@ metres. Every function here has a docstring example that the tests run
 
 from __future__ import annotations
 
+from model.batch import Batch, SceneBatch
 from model.config import RECIPES
 from model.data import JointStoreDataset, StoreDataset
 from model.inference.evaluate import evaluate_run
@@ -39,6 +41,6 @@ from pipeline.staging.prepare import prepare
 from pipeline.views.query import run_query as query
 from pipeline.views.sample_plot import plot_sample
 
-__all__ = ["RECIPES", "JointStoreDataset", "StoreDataset", "evaluate_run", "fit", "load_run", "plot_prediction",
-           "plot_sample", "predict", "predict_frame", "predict_recordings", "predict_scenes", "prepare", "query",
-           "sample", "simulate"]
+__all__ = ["RECIPES", "Batch", "JointStoreDataset", "SceneBatch", "StoreDataset", "evaluate_run", "fit", "load_run",
+           "plot_prediction", "plot_sample", "predict", "predict_frame", "predict_recordings", "predict_scenes",
+           "prepare", "query", "sample", "simulate"]

@@ -34,7 +34,7 @@ def per_batch(fn, batches: list[dict], kernels: bool) -> float:
         t0 = time.perf_counter()
         for b in batches:
             if kernels:
-                with inference_kernels(len(b["future"])):
+                with inference_kernels(len(b.future)):
                     fn(b)
             else:
                 fn(b)
@@ -62,7 +62,7 @@ def main() -> None:
         starts = np.linspace(0, len(ds) - size, reps).astype(int)
         batches = [ds.__getitems__(list(range(s, s + size))) for s in starts]
         eager = per_batch(model, batches, kernels=True)
-        graph = per_batch(lambda b: exported(*(b[k] for k in INPUTS)), batches, kernels=False)
+        graph = per_batch(lambda b: exported(*(getattr(b, k) for k in INPUTS)), batches, kernels=False)
         print(f"| {size} | {eager * 1e3:.2f} | {graph * 1e3:.2f} |")
 
 

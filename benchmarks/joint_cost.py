@@ -122,14 +122,14 @@ def starnet_against_joint(single: StoreDataset, joint: JointStoreDataset, recipe
             batches = [t.data.__getitems__(rng.integers(0, len(t.data), batch).tolist()) for _ in range(2)]
             for b in batches:
                 pred, logits, _ = t.model(b)
-                loss, _ = wta_loss(pred, logits, b["future"])
+                loss, _ = wta_loss(pred, logits, b.future)
                 t.opt.zero_grad()
                 loss.backward()
                 t.opt.step()
             if round_:
                 t.spent += time.process_time() - t0
                 t.items += batch * len(batches)
-                t.rows += sum(len(b["future"]) for b in batches)
+                t.rows += sum(len(b.future) for b in batches)
     return {name: (t.items / t.spent, t.rows / t.spent) for name, t in timed.items()}
 
 
@@ -148,22 +148,22 @@ def joint_mha_forms(ds: JointStoreDataset, cfg, batch: int, steps: int) -> tuple
             mix = (lambda z, b: full_mix(model, z, b)) if full else model.mix
             t0 = time.process_time()
             for b in batches:
-                z, w = model.encode(b, b["context"].clamp(min=0))
+                z, w = model.encode(b, b.context.clamp(min=0))
                 pred, logits, _ = model.decode(mix(z, b), w, b)
-                loss, _ = wta_loss(pred, logits, b["future"])
+                loss, _ = wta_loss(pred, logits, b.future)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
             if round_:
                 spent[full] += time.process_time() - t0
-                rows[full] += sum(len(b["future"]) for b in batches)
+                rows[full] += sum(len(b.future) for b in batches)
     return rows[True] / spent[True], rows[False] / spent[False]
 
 
 def measure(model: JointStarNet, b: dict[str, torch.Tensor], reps: int) -> tuple[float, ...]:
     """Seconds: whole model, single-agent part, Joint MHA, decoder; bytes saved for backward: single-agent
     part, Joint MHA."""
-    queries = b["context"].clamp(min=0)
+    queries = b.context.clamp(min=0)
     with torch.inference_mode(), inference_kernels(1):
         z, w = model.encode(b, queries)
         own = model.mix(z, b)

@@ -61,11 +61,11 @@ def train_rate(ds, cfg: ModelConfig, batch: int, steps: int, name: str = "starne
             t0, rows = clock(), 0  # after warm-up
         b = ds.__getitems__(rng.integers(0, len(ds), batch).tolist())
         pred, logits, _ = model(b)
-        loss, _ = wta_loss(pred, logits, b["future"])
+        loss, _ = wta_loss(pred, logits, b.future)
         opt.zero_grad()
         loss.backward()
         opt.step()
-        rows += len(b["future"])
+        rows += len(b.future)
     dt = clock() - t0
     return steps * batch / dt, rows / dt
 

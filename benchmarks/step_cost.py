@@ -23,8 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import torch
 
+from model.batch import Batch
 from model.config import RECIPES, SIZES
-from model.data import StoreDataset, TargetOnlyDataset, without_context
+from model.data import StoreDataset, TargetOnlyDataset
 from model.inference.predict import validate
 from model.registry import build_model
 from model.training.loop import make_optimizer, refresh_batchnorm, val_indices
@@ -45,15 +46,15 @@ VARIANTS = {
     "MLP track encoders, nearest 16 chunks / 8 neighbours": (
         "starnet", replace(BASE, track_encoder="mlp", map_chunks=16, neighbours=8), None),
     "the same, warm-up step (batch cut to the target)": (
-        "starnet", replace(BASE, track_encoder="mlp", map_chunks=16, neighbours=8), without_context),
+        "starnet", replace(BASE, track_encoder="mlp", map_chunks=16, neighbours=8), Batch.target_only),
     "MLP track encoders, map and neighbours masked": (
         "starnet", replace(BASE, track_encoder="mlp", use_map=False, use_neighbours=False), None),
     "mlp (the map-less baseline)": ("mlp", BASE, None),
     # The decoder's share: the cpu recipe's model on target-only batches, the GRU halved,
     # and the baseline with a direct position head instead of the decoder and kinematic layer.
-    "cpu recipe, warm-up step (target only)": ("starnet", RECIPES["cpu"].model, without_context),
+    "cpu recipe, warm-up step (target only)": ("starnet", RECIPES["cpu"].model, Batch.target_only),
     "cpu recipe, warm-up step, decoder GRU 128": ("starnet", replace(RECIPES["cpu"].model, gru_hidden=128),
-                                                  without_context),
+                                                  Batch.target_only),
     "mlp, decoder GRU 128": ("mlp", replace(BASE, gru_hidden=128), None),
     "mlp, decoder 128/64, GRU 128": ("mlp", replace(BASE, decoder_widths=(128, 64), gru_hidden=128), None),
     "mlp-xy (direct position head)": ("mlp-xy", BASE, None),
@@ -70,7 +71,7 @@ def step_ms(name: str, cfg, cut, batches: list[dict]) -> float:
     def step(batch: dict) -> None:
         batch = cut(batch) if cut else batch
         pred, logits, _ = model(batch)
-        loss, _ = wta_loss(pred, logits, batch["future"])
+        loss, _ = wta_loss(pred, logits, batch.future)
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -40,7 +40,7 @@ model.train()
 def step():
     batch = ds.__getitems__(sorted(rng.integers(0, len(ds), recipe.train.batch_size).tolist()))
     pred, logits, _ = model(batch)
-    loss, _ = wta_loss(pred, logits, batch["future"])
+    loss, _ = wta_loss(pred, logits, batch.future)
     opt.zero_grad(); loss.backward(); opt.step()
 for _ in range(3):
     step()

@@ -14,9 +14,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from model.batch import Batch, SceneBatch
 from pipeline.sampling.tensor_store import LAYOUT, open_joint, open_store
-
-Batch = dict[str, torch.Tensor]
 
 
 def store_scale(name: str) -> np.float32:
@@ -29,14 +28,19 @@ class StoreDataset(Dataset):
 
     A sample's rows beyond its context (its joint-only rows: joint co-candidates chosen with
     knowledge of the future) are padding unless ``joint_rows``; only joint models read them.
+    What callers read of either dataset kind is the same (``joint``, ``meta``, ``arrays``,
+    ``label_rows``), so no caller asks which kind it holds.
     """
+
+    #: Items are joint scenes (JointStoreDataset), not samples.
+    joint = False
 
     def __init__(self, path: Path | None, joint_rows: bool = False) -> None:
         """The store of ``path`` (``store/<split>`` of a sampled data folder).
 
         >>> ds = starnet.StoreDataset(data / "store" / "val")
         >>> batch = ds.__getitems__([0, 1, 2])  # what a DataLoader with a batch sampler fetches
-        >>> tuple(batch["tracks"].shape), tuple(batch["future"].shape)
+        >>> tuple(batch.tracks.shape), tuple(batch.future.shape)
         ((3, 32, 3, 25), (3, 30, 2))
         """
         self.path = None if path is None else Path(path)
@@ -56,7 +60,12 @@ class StoreDataset(Dataset):
         return int(self.meta["count"])
 
     def __getitem__(self, i: int) -> Batch:
-        return {k: v[0] for k, v in self.__getitems__([i]).items()}
+        """Sample ``i`` as a batch of one."""
+        return self.__getitems__([i])
+
+    def label_rows(self, indices: np.ndarray) -> np.ndarray:
+        """The store rows whose labels the answers for items ``indices`` are scored against."""
+        return np.asarray(indices)
 
     def __getitems__(self, indices: list[int]) -> Batch:
         idx = np.asarray(indices, dtype=np.int64)
@@ -73,29 +82,20 @@ class StoreDataset(Dataset):
         np.multiply(a["map_xy"], store_scale("map_xy"), out=map_t[..., :4])  # padding is stored as zeros
         for k in range(self.kinds):
             map_t[..., 4 + k] = vec_valid & (kind == k)[..., None]
-        return {
-            "tracks": torch.from_numpy(tracks),
-            "actions": torch.from_numpy(a["actions"].astype(np.float32)),
-            "future": torch.from_numpy(a["future"].astype(np.float32) * store_scale("future")),
-            "map": torch.from_numpy(map_t),
-            "map_mask": torch.from_numpy(vec_valid),
-            "agent_mask": torch.from_numpy(tracks[:, :, 2].any(axis=-1)),
-            "scalars": torch.from_numpy(a["scalars"]),
-            "origin": torch.from_numpy(a["origin"]),
-        }
+        return Batch(
+            tracks=torch.from_numpy(tracks),
+            actions=torch.from_numpy(a["actions"].astype(np.float32)),
+            map=torch.from_numpy(map_t),
+            map_mask=torch.from_numpy(vec_valid),
+            agent_mask=torch.from_numpy(tracks[:, :, 2].any(axis=-1)),
+            scalars=torch.from_numpy(a["scalars"]),
+            future=torch.from_numpy(a["future"].astype(np.float32) * store_scale("future")),
+            origin=torch.from_numpy(a["origin"]),
+        )
 
 
-def without_context(batch: Batch) -> Batch:
-    """The batch cut to the target's own past: its track alone and one empty map chunk, so a
-    model costs a fraction of a step (``TrainConfig.context_warmup``). Models are invariant to
-    padding, so this equals masking every other agent and map vector out."""
-    map_mask = batch["map_mask"][:, :1]
-    return batch | {"tracks": batch["tracks"][:, :1], "agent_mask": batch["agent_mask"][:, :1],
-                    "map": batch["map"][:, :1], "map_mask": torch.zeros_like(map_mask)}
-
-
-class TargetOnlyDataset(Dataset):
-    """A single-agent dataset whose batches are cut to the target's own past (:func:`without_context`).
+class TargetOnlyDataset(StoreDataset):
+    """A single-agent dataset whose batches are cut to the target's own past (:meth:`Batch.target_only`).
 
     Why: while a context warm-up lasts, a StarNet with ``context_residual`` adds exactly 0 for
     its context (the MHA's output projection is still zero), so its BatchNorm refresh and its
@@ -104,14 +104,11 @@ class TargetOnlyDataset(Dataset):
     """
 
     def __init__(self, ds: StoreDataset) -> None:
-        self.ds = ds
-        self.meta, self.arrays = ds.meta, ds.arrays
-
-    def __len__(self) -> int:
-        return len(self.ds)
+        super().__init__(None, ds.joint_rows)
+        self.path, self.meta, self.arrays, self.kinds = ds.path, ds.meta, ds.arrays, ds.kinds
 
     def __getitems__(self, indices: list[int]) -> Batch:
-        return without_context(self.ds.__getitems__(indices))
+        return super().__getitems__(indices).target_only()
 
 
 def identity_collate(batch: Batch) -> Batch:
@@ -131,22 +128,25 @@ class SceneRows:
     rows: np.ndarray  # (R,)
     context: np.ndarray  # (R, max K)
 
-    def tensors(self) -> Batch:
-        """The scene structure a joint batch carries (model/joint.py)."""
-        return {"scene": torch.from_numpy(self.scene), "cand": torch.from_numpy(self.cand),
-                "context": torch.from_numpy(self.context), "joint_k": torch.from_numpy(self.k)}
+    def of(self, rows: Batch) -> SceneBatch:
+        """The joint batch of these scenes, whose candidate rows are ``rows`` (model/joint.py)."""
+        return SceneBatch(**vars(rows), scene=torch.from_numpy(self.scene), cand=torch.from_numpy(self.cand),
+                          context=torch.from_numpy(self.context), joint_k=torch.from_numpy(self.k),
+                          row=torch.from_numpy(self.rows))
 
 
 class JointStoreDataset(Dataset):
-    """Joint scenes of one split's store: an item is a scene, a batch the flat list of its
-    candidates' rows (see :mod:`model.joint`) with ``scene``, ``cand``, ``context``, ``joint_k``."""
+    """Joint scenes of one split's store: an item is a scene, a batch (:class:`SceneBatch`) the
+    flat list of its candidates' rows (see :mod:`model.joint`)."""
+
+    joint = True
 
     def __init__(self, path: Path | None) -> None:
         """The joint scenes of ``path`` (a store sampled with ``--joint``).
 
         >>> scenes = starnet.JointStoreDataset(data / "store" / "val")
         >>> batch = scenes.__getitems__([0, 1])  # the scenes' candidate rows, flat
-        >>> int(batch["joint_k"].sum()) == len(batch["future"])
+        >>> int(batch.joint_k.sum()) == len(batch)
         True
         """
         if path is not None:
@@ -167,7 +167,19 @@ class JointStoreDataset(Dataset):
     def __len__(self) -> int:
         return len(self.rows)
 
-    def __getitem__(self, i: int) -> Batch:
+    @property
+    def meta(self) -> dict:
+        return self.rows_ds.meta
+
+    @property
+    def arrays(self) -> dict[str, np.ndarray]:
+        return self.rows_ds.arrays
+
+    def label_rows(self, indices: np.ndarray) -> np.ndarray:
+        """The store rows of the virtual egos of scenes ``indices`` (what a scene's answer is scored on)."""
+        return self.rows[indices, 0]
+
+    def __getitem__(self, i: int) -> SceneBatch:
         return self.__getitems__([i])
 
     def scene_rows(self, indices: list[int]) -> SceneRows:
@@ -179,7 +191,6 @@ class JointStoreDataset(Dataset):
         return SceneRows(k, scene, cand, self.rows[idx[scene], cand].astype(np.int64),
                          self.context[idx[scene], cand, :int(k.max())].astype(np.int64))
 
-    def __getitems__(self, indices: list[int]) -> Batch:
+    def __getitems__(self, indices: list[int]) -> SceneBatch:
         layout = self.scene_rows(indices)
-        batch = self.rows_ds.__getitems__(layout.rows.tolist())
-        return batch | layout.tensors() | {"row": torch.from_numpy(layout.rows)}
+        return layout.of(self.rows_ds.__getitems__(layout.rows.tolist()))

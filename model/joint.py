@@ -13,6 +13,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from model.batch import SceneBatch
 from model.config import ModelConfig
 from model.starnet import StarNet
 
@@ -35,11 +36,11 @@ def joint_attention_mask(agent_of: torch.Tensor, valid: torch.Tensor, masked: bo
     return allowed | (eye & ~real[:, :, None])
 
 
-def scene_tokens(z: torch.Tensor, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+def scene_tokens(z: torch.Tensor, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
     """The rows' local features (R, K', D) as each scene's tokens (S, K, K, D), indexed (scene,
     frame, agent), and which are real (S, K, K)."""
-    context, scene, cand = batch["context"], batch["scene"], batch["cand"]
-    k, s = context.shape[1], int(batch["joint_k"].shape[0])
+    context, scene, cand = batch.context, batch.scene, batch.cand
+    k, s = context.shape[1], int(batch.joint_k.shape[0])
     tokens = z.new_zeros(s, k, k, z.shape[-1])
     tokens[scene, cand] = z
     valid = torch.zeros(s, k, k, dtype=torch.bool, device=z.device)
@@ -57,11 +58,11 @@ class JointStarNet(StarNet):
             nn.init.zeros_(self.joint.out_proj.weight)
             nn.init.zeros_(self.joint.out_proj.bias)
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        z, w = self.encode(batch, batch["context"].clamp(min=0))  # (R, K', D): z^k_j of row r's frame k
+    def forward(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        z, w = self.encode(batch, batch.context.clamp(min=0))  # (R, K', D): z^k_j of row r's frame k
         return self.decode(self.mix(z, batch), w, batch)
 
-    def mix(self, z: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def mix(self, z: torch.Tensor, batch: SceneBatch) -> torch.Tensor:
         """The Joint MHA: (R, K', D) local features -> (R, D) z^k_k in the implicit global frame.
 
         Only the rows z^k_k of its output are decoded, so only they are computed: each row's
@@ -71,7 +72,7 @@ class JointStarNet(StarNet):
         full masked one, a K-th (K^2-th without the mask) of its queries and no (S, K^2, K^2)
         mask: the full form took ~12 % of a training step's forward at K = 8.
         """
-        scene, cand = batch["scene"], batch["cand"]
+        scene, cand = batch.scene, batch.cand
         tokens, valid = scene_tokens(z, batch)
         rows = torch.arange(len(cand), device=z.device)
         query = z[rows, cand][:, None]  # (R, 1, D): z^k_k
@@ -84,11 +85,11 @@ class JointStarNet(StarNet):
         return query[:, 0] + mixed if self.cfg.joint_residual else mixed
 
 
-def full_mix(model: JointStarNet, z: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+def full_mix(model: JointStarNet, z: torch.Tensor, batch: SceneBatch) -> torch.Tensor:
     """The Joint MHA as the paper draws it (Figure 4): all K^2 tokens of each scene as queries
     under the (S, K^2, K^2) mask of ``joint_attention_mask``, then the rows z^k_k selected. The
     reference that ``JointStarNet.mix`` is tested and timed against (benchmarks/joint_cost.py)."""
-    scene, cand = batch["scene"], batch["cand"]
+    scene, cand = batch.scene, batch.cand
     tokens, valid = scene_tokens(z, batch)
     s, k = valid.shape[:2]
     allowed = joint_attention_mask(torch.arange(k, device=z.device).expand(s, k, k), valid, model.cfg.joint_mask)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from model.batch import Batch
 from model.config import ModelConfig
 from model.layers.decoder import ActionDecoder
 from model.layers.encoders import track_encoder
@@ -29,14 +30,14 @@ def track_features(tracks: torch.Tensor) -> torch.Tensor:
     return torch.cat([xy * POS_SCALE, step, present], dim=-2)
 
 
-def nearest_context(batch: dict[str, torch.Tensor], cfg: ModelConfig, queries: torch.Tensor | None = None
+def nearest_context(batch: Batch, cfg: ModelConfig, queries: torch.Tensor | None = None
                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Tracks (B, N', 3, H), agent mask (B, N'), map (B, Q', L, F), map mask (B, Q', L): the first
     ``cfg.neighbours`` other agents and ``cfg.map_chunks`` chunks of a batch (0: all; both are
     stored nearest first). Rows that ``queries`` (B, K) ask for are always kept (a joint model's
     candidates, whose joint-only rows come after the whole context): rows between the cap and
     them are masked out, not read."""
-    tracks, agents, vectors, vec_valid = batch["tracks"], batch["agent_mask"], batch["map"], batch["map_mask"]
+    tracks, agents, vectors, vec_valid = batch.tracks, batch.agent_mask, batch.map, batch.map_mask
     if cfg.neighbours:
         cap = n = 1 + cfg.neighbours
         if queries is not None and queries.numel():
@@ -71,7 +72,7 @@ class StarNet(nn.Module):
         """The modules only a step with context trains (a context warm-up step leaves them alone)."""
         return self.star, self.mha
 
-    def encode(self, batch: dict[str, torch.Tensor], queries: torch.Tensor | None = None
+    def encode(self, batch: Batch, queries: torch.Tensor | None = None
                ) -> tuple[torch.Tensor, torch.Tensor]:
         """Agent embeddings after map-dependent interaction and the target's action embedding.
 
@@ -84,7 +85,7 @@ class StarNet(nn.Module):
         agents[:, 0] = True
         if not self.cfg.use_neighbours:
             agents[:, 1:] = False
-        z, w = self._embed(tracks, agents, batch["actions"])
+        z, w = self._embed(tracks, agents, batch.actions)
         vec_valid = vec_valid & self.cfg.use_map
         if self.cfg.context_residual and not self.dense and not (agents[:, 1:].any() or vec_valid.any()):
             # Nothing to add (a context warm-up batch): exactly what the MHA below would give.
@@ -130,12 +131,12 @@ class StarNet(nn.Module):
         z[agents] = self.tracks(track_features(tracks[agents])).to(z.dtype)
         return z, self.actions(actions.transpose(1, 2))
 
-    def decode(self, z: torch.Tensor, w: torch.Tensor, batch: dict[str, torch.Tensor]
+    def decode(self, z: torch.Tensor, w: torch.Tensor, batch: Batch
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Positions (B, m, F, 2), mode logits (B, m), actions (B, m, F, 2) of each row's target."""
-        return self.decoder.decode(z, w, batch["scalars"])
+        return self.decoder.decode(z, w, batch.scalars)
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Predicted positions (B, m, F, 2), mode logits (B, m) and actions (B, m, F, 2)."""
         z, w = self.encode(batch)
         return self.decode(z[:, 0], w, batch)

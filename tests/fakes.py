@@ -122,11 +122,11 @@ def fit_batch(model, batch: dict, steps: int, lr: float = 3e-3) -> float:
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     for _ in range(steps):
         pred, logits, _ = model(batch)
-        loss, _info = wta_loss(pred, logits, batch["future"])
+        loss, _info = wta_loss(pred, logits, batch.future)
         opt.zero_grad()
         loss.backward()
         opt.step()
     model.eval()
     with torch.no_grad():
         pred = model(batch)[0]
-    return float(torch.linalg.vector_norm(pred - batch["future"][:, None], dim=-1).mean(-1).min(-1).values.mean())
+    return float(torch.linalg.vector_norm(pred - batch.future[:, None], dim=-1).mean(-1).min(-1).values.mean())

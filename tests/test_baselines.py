@@ -37,7 +37,7 @@ def test_raster_puts_vectors_and_tracks_in_their_cells() -> None:
     maps = torch.zeros(1, 1, 2, 6)
     maps[0, 0, 0] = torch.tensor([0.2, 10.2, 2.2, 10.2, 0.0, 1.0])  # one centreline vector, 2 m along x
     valid = torch.tensor([[[True, False]]])
-    raster = rasterize({"tracks": tracks, "map": maps, "map_mask": valid}, kinds=2)
+    raster = rasterize(tracks, maps, valid, kinds=2)
     assert raster.shape == (1, 4, int(64 / CELL), int(64 / CELL))
     centre = raster[0, 1]
     assert {tuple(map(int, c)) for c in torch.nonzero(centre)} == {_cell(0.2, 10.2), _cell(1.2, 10.2),
@@ -63,22 +63,22 @@ def test_padding_and_ablation_flags(sim_data: Path, name: str) -> None:
     torch.manual_seed(0)
     batch = _batch(sim_data)
     model = build_model(name, SMALL).eval()
-    padded = dict(batch)
-    agents = batch["agent_mask"]
-    tracks = batch["tracks"].clone()
+    padded = replace(batch)
+    agents = batch.agent_mask
+    tracks = batch.tracks.clone()
     tracks[~agents] = torch.randn_like(tracks[~agents]) * 50
     tracks[..., 2, :][~agents] = 0.0  # garbage positions, still marked absent
-    padded["tracks"] = tracks
-    mp = batch["map"].clone()
-    mp[~batch["map_mask"]] = torch.randn_like(mp[~batch["map_mask"]]) * 50
-    padded["map"] = mp
+    padded = replace(padded, tracks=tracks)
+    mp = batch.map.clone()
+    mp[~batch.map_mask] = torch.randn_like(mp[~batch.map_mask]) * 50
+    padded = replace(padded, map=mp)
     with torch.no_grad():
         torch.testing.assert_close(model(batch)[0], model(padded)[0])
     blind = build_model(name, replace(SMALL, use_map=False, use_neighbours=False)).eval()
-    other = dict(batch)
-    other["map"] = batch["map"] + 7.0
-    other["tracks"] = batch["tracks"].clone()
-    other["tracks"][:, 1:, :2] += 5.0
+    other = replace(batch)
+    other = replace(other, map=batch.map + 7.0)
+    other = replace(other, tracks=batch.tracks.clone())
+    other.tracks[:, 1:, :2] += 5.0
     with torch.no_grad():
         torch.testing.assert_close(blind(batch)[0], blind(other)[0])
         assert not torch.allclose(model(batch)[0], model(other)[0])

@@ -6,7 +6,7 @@ import csv
 import json
 import subprocess
 import sys
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+from model.batch import Batch
 from model.config import TrainConfig
 from model.data import JointStoreDataset, StoreDataset
 from model.inference.evaluate import evaluate_joint_run, evaluate_run, evaluate_table
@@ -65,7 +66,7 @@ def test_mix_computes_the_full_masked_attentions_rows_z_kk(sim_data: Path, maske
     model = JointStarNet(replace(SMALL, joint_mask=masked, joint_residual=residual)).eval()
     torch.nn.init.normal_(model.joint.out_proj.weight, std=0.1)  # the residual form's zeros would hide it
     with torch.no_grad():
-        z, _ = model.encode(batch, batch["context"].clamp(min=0))
+        z, _ = model.encode(batch, batch.context.clamp(min=0))
         torch.testing.assert_close(model.mix(z, batch), full_mix(model, z, batch), atol=1e-5, rtol=1e-5)
 
 
@@ -89,10 +90,9 @@ def test_joint_outputs_are_equivariant_to_renumbering_the_agents(sim_data: Path)
     scene = _scenes(ds, [k])
     batch = ds.__getitems__(scene)
     perm = torch.roll(torch.arange(k), 1).flip(0)  # new candidate c is old candidate perm[c]
-    renum = {key: (v[perm] if v.shape[:1] == (k,) and key not in ("joint_k",) else v) for key, v in batch.items()}
-    renum["cand"] = batch["cand"]
-    renum["scene"] = batch["scene"]
-    renum["context"] = batch["context"][perm][:, perm]
+    # Every per-row tensor permuted; the scene structure stays, the context index renumbered.
+    per_row = {f.name: getattr(batch, f.name)[perm] for f in fields(Batch)}
+    renum = replace(batch, **per_row, row=batch.row[perm], context=batch.context[perm][:, perm])
     for masked, residual in ((True, False), (False, False), (True, True)):
         model = _model(masked, residual)
         with torch.no_grad():
@@ -213,7 +213,7 @@ def test_warm_start_from_a_starnet_run(sim_data: Path, tmp_path: Path) -> None:
     table = evaluate_table([tmp_path / "single"], "val", sim_data)
     scene_rows = ds.rows[ds.rows >= 0]
     pos, _ = predict(single, StoreDataset(sim_data / "store" / "val"), np.arange(len(ds.rows_ds)))
-    gt = ds.rows_ds.__getitems__(scene_rows.tolist())["future"].numpy()
+    gt = ds.rows_ds.__getitems__(scene_rows.tolist()).future.numpy()
     expected = joint_metrics(pos[scene_rows], gt, np.repeat(np.arange(len(ds)), ds.k), pos[scene_rows],
                              np.ones(len(scene_rows)))
     assert table[1]["scenes"] == len(ds) and table[1]["minJointADE"] == pytest.approx(expected["minJointADE"], rel=1e-4)

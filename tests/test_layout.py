@@ -22,7 +22,7 @@ ALLOWED = {
 #: The model side in import order: a unit (a folder, or a module of the top level) imports only
 #: units of its rank or lower. Configs, data and the finite checks first; demo.py, the whole tool,
 #: last.
-MODEL_RANK = {"config": 0, "data": 0, "finite": 0, "layers": 1, "starnet": 2, "joint": 2, "baselines": 3,
+MODEL_RANK = {"batch": 0, "config": 0, "data": 0, "finite": 0, "layers": 1, "starnet": 2, "joint": 2, "baselines": 3,
               "registry": 4, "run": 4, "inference": 5, "training": 6, "demo": 7}
 
 

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 import torch
 
+from model.batch import Batch
 from model.config import RECIPES, SIZES, ModelConfig, TrainConfig, apply_recipe
-from model.data import StoreDataset, without_context
+from model.data import StoreDataset
 from model.registry import build_model
 from model.run import load_run
 from model.starnet import StarNet
@@ -111,14 +112,14 @@ def test_mlp_reads_the_targets_own_past_only(sim_data: Path, name: str) -> None:
     torch.manual_seed(0)
     model = build_model(name, SMALL).eval()
     batch = _batch(sim_data)
-    other = dict(batch)
-    other["map"] = batch["map"] + 7.0
-    other["map_mask"] = torch.ones_like(batch["map_mask"])
-    other["tracks"] = batch["tracks"].clone()
-    other["tracks"][:, 1:, :2] += 5.0
-    past = dict(batch)
-    past["tracks"] = batch["tracks"].clone()
-    past["tracks"][:, 0, :2, :10] += 1.0
+    other = replace(batch)
+    other = replace(other, map=batch.map + 7.0)
+    other = replace(other, map_mask=torch.ones_like(batch.map_mask))
+    other = replace(other, tracks=batch.tracks.clone())
+    other.tracks[:, 1:, :2] += 5.0
+    past = replace(batch)
+    past = replace(past, tracks=batch.tracks.clone())
+    past.tracks[:, 0, :2, :10] += 1.0
     with torch.no_grad():
         pos, logits, actions = model(batch)
         torch.testing.assert_close(model(other)[0], pos)
@@ -142,31 +143,31 @@ def test_nearest_context_caps_drop_the_farthest_only(sim_data: Path) -> None:
     capped = StarNet(replace(SMALL, map_chunks=4, neighbours=2)).eval()
     capped.load_state_dict(full.state_dict())
     batch = _batch(sim_data)
-    assert batch["map_mask"][:, 4:].any() and batch["agent_mask"][:, 3:].any()  # there is something to drop
-    far = dict(batch)
-    far["map"] = batch["map"].clone()
-    far["map"][:, 4:, :, :2] += 3.0
-    far["tracks"] = batch["tracks"].clone()
-    far["tracks"][:, 3:, :2] += 3.0
-    near = dict(batch)
-    near["map"] = batch["map"].clone()
-    near["map"][:, :4, :, :2] += 3.0
+    assert batch.map_mask[:, 4:].any() and batch.agent_mask[:, 3:].any()  # there is something to drop
+    far = replace(batch)
+    far = replace(far, map=batch.map.clone())
+    far.map[:, 4:, :, :2] += 3.0
+    far = replace(far, tracks=batch.tracks.clone())
+    far.tracks[:, 3:, :2] += 3.0
+    near = replace(batch)
+    near = replace(near, map=batch.map.clone())
+    near.map[:, :4, :, :2] += 3.0
     with torch.no_grad():
         out = capped(batch)[0]
         torch.testing.assert_close(capped(far)[0], out)  # beyond the caps: ignored
         assert (capped(near)[0] - out).abs().max() > 1e-4  # within them: read
         assert (full(far)[0] - full(batch)[0]).abs().max() > 1e-4  # the uncapped model reads everything
         # Joint queries beyond the neighbour cap are kept (a candidate is never dropped).
-        has5 = batch["agent_mask"][:, 5]
+        has5 = batch.agent_mask[:, 5]
         assert has5.any()
         z, _ = capped.encode(batch, torch.tensor([[0, 5]] * 16))
-        moved = dict(batch)
-        moved["tracks"] = batch["tracks"].clone()
-        moved["tracks"][:, 5, :2] += 3.0
+        moved = replace(batch)
+        moved = replace(moved, tracks=batch.tracks.clone())
+        moved.tracks[:, 5, :2] += 3.0
         z_moved, _ = capped.encode(moved, torch.tensor([[0, 5]] * 16))
-        between = dict(batch)  # rows 3 and 4: beyond the cap and not asked for
-        between["tracks"] = batch["tracks"].clone()
-        between["tracks"][:, 3:5, :2] += 3.0
+        between = replace(batch)  # rows 3 and 4: beyond the cap and not asked for
+        between = replace(between, tracks=batch.tracks.clone())
+        between.tracks[:, 3:5, :2] += 3.0
         torch.testing.assert_close(capped.encode(between, torch.tensor([[0, 5]] * 16))[0], z)
     assert z.shape == (16, 2, SMALL.d_track)
     assert (z_moved[has5, 1] - z[has5, 1]).abs().max() > 1e-4
@@ -180,7 +181,7 @@ def test_without_context_is_the_masked_model(sim_data: Path, name: str) -> None:
     masked.load_state_dict(model.state_dict())
     batch = _batch(sim_data)
     with torch.no_grad():
-        torch.testing.assert_close(model(without_context(batch))[0], masked(batch)[0])
+        torch.testing.assert_close(model(batch.target_only())[0], masked(batch)[0])
         assert (model(batch)[0] - masked(batch)[0]).abs().max() > 1e-4
 
 
@@ -200,11 +201,10 @@ def test_context_warmup_ends_at_its_share_or_its_epoch_cap(sim_data: Path, tmp_p
     with pytest.raises(InputError, match="--set context_warmup_epochs"):
         TrainConfig(context_warmup_epochs=-1)
     # In a run: a warm-up share of the whole run, capped at one epoch, masks exactly one epoch's steps.
-    import model.training.loop as train
 
     masked_steps = []
-    real = train.without_context
-    monkeypatch.setattr(train, "without_context", lambda batch: masked_steps.append(1) or real(batch))
+    real = Batch.target_only
+    monkeypatch.setattr(Batch, "target_only", lambda batch: masked_steps.append(1) or real(batch))
     cfg = TrainConfig(epochs=3, batch_size=16, lr=1e-3, schedule="cosine", context_warmup=1.0,
                       context_warmup_epochs=1)
     fit(sim_data, tmp_path / "capped", "starnet", CHEAP, cfg)
@@ -300,17 +300,17 @@ def test_flat_track_encoder_reads_present_agents_only(sim_data: Path) -> None:
     model = StarNet(cfg).eval()
     assert not any(isinstance(m, torch.nn.Conv1d) for m in model.modules())
     batch = _batch(sim_data)
-    padded = dict(batch)
-    tracks = batch["tracks"].clone()
-    tracks[~batch["agent_mask"]] = torch.randn_like(tracks[~batch["agent_mask"]]) * 50
-    padded["tracks"] = tracks
-    moved = dict(batch)
-    moved["tracks"] = batch["tracks"].clone()
-    moved["tracks"][:, 1, :2] += 2.0
+    padded = replace(batch)
+    tracks = batch.tracks.clone()
+    tracks[~batch.agent_mask] = torch.randn_like(tracks[~batch.agent_mask]) * 50
+    padded = replace(padded, tracks=tracks)
+    moved = replace(batch)
+    moved = replace(moved, tracks=batch.tracks.clone())
+    moved.tracks[:, 1, :2] += 2.0
     with torch.no_grad():
         out = model(batch)[0]
         torch.testing.assert_close(model(padded)[0], out)
-        has1 = batch["agent_mask"][:, 1]
+        has1 = batch.agent_mask[:, 1]
         assert (model(moved)[0][has1] - out[has1]).abs().max() > 1e-4  # a neighbour's track is read
     with pytest.raises(InputError, match="--set track_encoder: unknown value 'lstm'"):
         StarNet(replace(SMALL, track_encoder="lstm"))
@@ -365,13 +365,13 @@ def test_context_residual_adds_context_and_nothing_without_it(sim_data: Path) ->
     fresh = StarNet(cfg).eval()
     batch = _batch(sim_data)
     with torch.no_grad():
-        torch.testing.assert_close(fresh(batch)[0], fresh(without_context(batch))[0])  # zero at init
+        torch.testing.assert_close(fresh(batch)[0], fresh(batch.target_only())[0])  # zero at init
     model = _trained_like(StarNet(cfg)).eval()
-    lonely = batch | {"agent_mask": batch["agent_mask"].clone(), "map_mask": batch["map_mask"].clone()}
-    lonely["agent_mask"][0, 1:] = False
-    lonely["map_mask"][0] = False
+    lonely = replace(batch, agent_mask=batch.agent_mask.clone(), map_mask=batch.map_mask.clone())
+    lonely.agent_mask[0, 1:] = False
+    lonely.map_mask[0] = False
     with torch.no_grad():
-        full, alone = model(lonely)[0], model(without_context(lonely))[0]
+        full, alone = model(lonely)[0], model(lonely.target_only())[0]
         torch.testing.assert_close(full[0], alone[0])
         assert (full[1:] - alone[1:]).abs().amax(dim=(1, 2, 3)).min() > 1e-4  # every other sample reads context
     with pytest.raises(InputError, match="--set star_edges: unknown value 'both'"):

@@ -34,15 +34,15 @@ def test_padding_changes_no_output(sim_data: Path) -> None:
     torch.manual_seed(0)
     model = StarNet(SMALL).eval()
     batch = _batch(sim_data)
-    padded = dict(batch)
+    padded = replace(batch)
     # Garbage in padded agent rows and padded map vectors must not matter.
-    agents = batch["agent_mask"]
-    tracks = batch["tracks"].clone()
+    agents = batch.agent_mask
+    tracks = batch.tracks.clone()
     tracks[~agents] = torch.randn_like(tracks[~agents]) * 50
-    padded["tracks"] = tracks
-    mp = batch["map"].clone()
-    mp[~batch["map_mask"]] = torch.randn_like(mp[~batch["map_mask"]]) * 50
-    padded["map"] = mp
+    padded = replace(padded, tracks=tracks)
+    mp = batch.map.clone()
+    mp[~batch.map_mask] = torch.randn_like(mp[~batch.map_mask]) * 50
+    padded = replace(padded, map=mp)
     with torch.no_grad():
         a, la, _ = model(batch)
         b, lb, _ = model(padded)
@@ -54,10 +54,10 @@ def test_ablation_flags_ignore_map_and_neighbours(sim_data: Path) -> None:
     torch.manual_seed(0)
     model = StarNet(replace(SMALL, use_map=False, use_neighbours=False)).eval()
     batch = _batch(sim_data)
-    other = dict(batch)
-    other["map"] = batch["map"] + 7.0
-    other["tracks"] = batch["tracks"].clone()
-    other["tracks"][:, 1:, :2] += 5.0
+    other = replace(batch)
+    other = replace(other, map=batch.map + 7.0)
+    other = replace(other, tracks=batch.tracks.clone())
+    other.tracks[:, 1:, :2] += 5.0
     with torch.no_grad():
         torch.testing.assert_close(model(batch)[0], model(other)[0])
 

@@ -66,10 +66,10 @@ def test_prediction_picture_lists_what_it_draws_modes_by_probability(sim_data: P
 
     ds = StoreDataset(sim_data / "store" / "val")
     batch = ds.__getitems__(list(range(len(ds))))
-    tracks = batch["tracks"].numpy()  # (S, N, 3, H): x, y, present
+    tracks = batch.tracks.numpy()  # (S, N, 3, H): x, y, present
     others = tracks[:, 1:, 2] > 0.5
     reach = np.where(others, np.linalg.norm(tracks[:, 1:, :2], axis=2), 0.0).max(axis=(1, 2))
-    v0 = batch["scalars"][:, 0].numpy()
+    v0 = batch.scalars[:, 0].numpy()
     alone = int(np.flatnonzero(~others.any(axis=(1, 2)))[0])
     slow_near = int(np.flatnonzero((v0 < 1.0) & (reach < 30.0) & others.any(axis=(1, 2)))[0])
     ids = _val_rows(sim_data)["sample_id"].to_list()
@@ -97,7 +97,7 @@ def test_prediction_picture_lists_what_it_draws_modes_by_probability(sim_data: P
         drew_neighbours = any(ln.get_color() == NEIGHBOUR_STYLE["color"] for ln in ax.lines)
         assert ("other agents' past" in labels) == drew_neighbours == (row != alone)
         kinds = {k.replace("_", " ") for i, k in enumerate(KIND_STYLE)
-                 if (batch["map"][row, :, 0, 4 + i] > 0.5).any()}
+                 if (batch.map[row, :, 0, 4 + i] > 0.5).any()}
         assert {lab for lab in labels if lab in ("road boundary", "centerline")} == kinds
         # The view: square, at least 30 m across, framing the future, the modes and constant velocity.
         (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()

@@ -159,6 +159,7 @@ def test_joint_run_predicts_every_candidate_set_with_common_modes(data: Path, tm
 def test_python_api_docstring_examples_run(data: Path, trained: Path, sim_data: Path, tmp_path: Path) -> None:
     """Every call of starnet.py (the Python API) has a docstring example, and each runs as written
     (doctest; ``data`` a sampled folder, ``raw`` simulated inD recordings, ``run`` a trained run)."""
+    import dataclasses
     import doctest
     from dataclasses import replace
 
@@ -172,7 +173,8 @@ def test_python_api_docstring_examples_run(data: Path, trained: Path, sim_data: 
         obj = getattr(starnet, name)
         if not callable(obj) or isinstance(obj, dict):
             continue
-        target = obj.__init__ if isinstance(obj, type) else obj
+        # A class's example is its constructor's; a dataclass (generated constructor) has it on the class.
+        target = obj.__init__ if isinstance(obj, type) and not dataclasses.is_dataclass(obj) else obj
         tests = [t for t in finder.find(target, name, globs=globs) if t.examples]
         assert tests, f"starnet.{name} has no docstring example"
         for test in tests:
@@ -206,7 +208,7 @@ def test_dense_form_for_export_gives_the_same_outputs(data: Path, encoder: str) 
 
     import torch
 
-    from model.data import StoreDataset, without_context
+    from model.data import StoreDataset
     from model.starnet import StarNet
     from tests.fakes import SMALL
 
@@ -219,9 +221,9 @@ def test_dense_form_for_export_gives_the_same_outputs(data: Path, encoder: str) 
         torch.nn.init.normal_(p)
     dense.mha.out_proj.load_state_dict(sparse.mha.out_proj.state_dict())
     batch = StoreDataset(data / "store" / "val").__getitems__(list(range(40)))
-    assert not batch["agent_mask"].all()  # padding rows are in the batch
+    assert not batch.agent_mask.all()  # padding rows are in the batch
     with torch.no_grad():
-        for b in (batch, without_context(batch)):
+        for b in (batch, batch.target_only()):
             torch.testing.assert_close(dense(b)[0], sparse(b)[0], atol=1e-5, rtol=1e-5)
 
 
@@ -240,7 +242,7 @@ def test_export_gives_eagers_positions_and_probabilities(data: Path, trained: Pa
         for size in (1, 5, 64):
             batch = ds.__getitems__(list(range(30, 30 + size)))
             pos, logits, _ = model(batch)
-            got_pos, got_probs = exported(*(batch[k] for k in INPUTS))
+            got_pos, got_probs = exported(*(getattr(batch, k) for k in INPUTS))
             torch.testing.assert_close(got_pos, pos, atol=1e-4, rtol=1e-4)
             torch.testing.assert_close(got_probs, torch.softmax(logits, -1), atol=1e-5, rtol=1e-5)
     with pytest.raises(InputError, match=r"\.pt2"):
@@ -342,14 +344,14 @@ def test_exported_graph_equals_eager_on_real_batches(sampled_interaction: Path) 
     example = ds.__getitems__(list(range(8)))
     batch_dim = torch.export.Dim("batch", min=1, max=MAX_BATCH)
     with torch.no_grad():
-        program = torch.export.export(exportable(graph_model), tuple(example[k] for k in INPUTS),
+        program = torch.export.export(exportable(graph_model), tuple(getattr(example, k) for k in INPUTS),
                                       dynamic_shapes=tuple({0: batch_dim} for _ in INPUTS))
         graph = program.module()
         for size in (1, 7, 64):
             batch = ds.__getitems__(list(range(500, 500 + 37 * size, 37)))
-            assert not batch["agent_mask"].all() and not batch["map_mask"].all()
+            assert not batch.agent_mask.all() and not batch.map_mask.all()
             pos, logits, _ = eager(batch)
-            got_pos, got_probs = graph(*(batch[k] for k in INPUTS))
+            got_pos, got_probs = graph(*(getattr(batch, k) for k in INPUTS))
             torch.testing.assert_close(got_pos, pos, atol=1e-4, rtol=1e-4)
             torch.testing.assert_close(got_probs, torch.softmax(logits, -1), atol=1e-5, rtol=1e-5)
 

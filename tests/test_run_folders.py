@@ -85,7 +85,7 @@ def test_non_finite_outputs_are_refused_even_with_finite_weights(sim_data: Path,
     model, _ = load_run(trained)
     ds = StoreDataset(sim_data / "store" / "val")
     batch = ds.__getitems__([0, 1])
-    batch["scalars"][:] = float("inf")  # an input no store holds, which no weight check can see
+    batch.scalars[:] = float("inf")  # an input no store holds, which no weight check can see
     ds.__getitems__ = lambda idx: batch
     with pytest.raises(InputError, match="outputs are not finite"):
         predict(model, ds, torch.arange(2).numpy())

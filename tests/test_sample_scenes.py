@@ -112,15 +112,15 @@ def _single_agent_models_do_not_read_joint_only_rows(data: Path, con) -> None:
         return source.__getitems__([row])
 
     base = ds.__getitems__([row])
-    assert base["agent_mask"][0].tolist()[:3] == [True, True, False]
+    assert base.agent_mask[0].tolist()[:3] == [True, True, False]
     with torch.no_grad():
         out = model(base)[0]
         torch.testing.assert_close(model(moved(StoreDataset(data / "store" / "train"), 2))[0], out)
         assert (model(moved(StoreDataset(data / "store" / "train"), 1))[0] - out).abs().max() > 1e-4
     as_stored = joint.rows_ds.__getitems__([row])
     served = moved(joint.rows_ds, 2)
-    assert served["agent_mask"][0].tolist()[:3] == [True, True, True]
-    torch.testing.assert_close(served["tracks"][0, 2, :2] - as_stored["tracks"][0, 2, :2],
+    assert served.agent_mask[0].tolist()[:3] == [True, True, True]
+    torch.testing.assert_close(served.tracks[0, 2, :2] - as_stored.tracks[0, 2, :2],
                                torch.full((2, 25), 3.0), atol=1e-4, rtol=0)
 
 
@@ -146,21 +146,21 @@ def test_store_size_precision_and_staleness(tmp_path: Path) -> None:
     ref = {sid: i for i, sid in enumerate(shard["sample_id"].to_list())}
     rows = [ref[ids[i]] for i in order]
     fut = np.stack(shard["future"].to_numpy())[rows].reshape(-1, 30, 2)
-    assert np.abs(batch["future"].numpy() - fut).max() <= 0.005 + 1e-6  # centimetres: 5 mm at most
+    assert np.abs(batch.future.numpy() - fut).max() <= 0.005 + 1e-6  # centimetres: 5 mm at most
     trk = np.stack(shard["tracks"].to_numpy())[rows].reshape(-1, CFG.max_agents, 3, CFG.history)
-    assert np.abs(batch["tracks"].numpy() - trk).max() <= 0.005 + 1e-6
+    assert np.abs(batch.tracks.numpy() - trk).max() <= 0.005 + 1e-6
     mp = np.stack(shard["map"].to_numpy())[rows].reshape(-1, CFG.max_chunks, CFG.chunk_vectors, 6)
-    assert np.abs(batch["map"].numpy() - mp).max() <= 0.005 + 1e-6
+    assert np.abs(batch.map.numpy() - mp).max() <= 0.005 + 1e-6
     single = ds[3]
-    assert np.array_equal(single["future"].numpy(), batch["future"][len(ds) - 1 - 3].numpy())
+    assert np.array_equal(single.future[0].numpy(), batch.future[len(ds) - 1 - 3].numpy())
     # The layout is declared once: the files are LAYOUT's (shapes, dtypes), decoded() gives what the
     # Dataset gives, the shards are sample_schema's, and data/README.md tables the same arrays.
     for name, spec in LAYOUT.items():
         arr = _arrays[name]
         assert arr.shape == spec.shape(meta["count"], dim_sizes(CFG)), name
         assert arr.dtype == (np.int16 if spec.dtype == XY else np.dtype(spec.dtype)), name
-    assert np.allclose(decoded(_arrays, "future")[order], batch["future"].numpy(), atol=1e-6)
-    assert np.array_equal(scalar(_arrays, "v0")[order], batch["scalars"][:, SCALAR_INDEX["v0"]].numpy())
+    assert np.allclose(decoded(_arrays, "future")[order], batch.future.numpy(), atol=1e-6)
+    assert np.array_equal(scalar(_arrays, "v0")[order], batch.scalars[:, SCALAR_INDEX["v0"]].numpy())
     assert pq.read_schema(shard_path_of(data)).remove_metadata() == sample_schema(CFG)
     store_doc = (REPO / "data" / "README.md").read_text().split("### The tensor store", 1)[1].split("\n## ", 1)[0]
     documented = {c.strip() for row in store_doc.splitlines() if row.startswith("| ")

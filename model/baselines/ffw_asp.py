@@ -12,6 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from model.batch import Batch
 from model.config import ModelConfig
 from model.layers.decoder import ActionDecoder
 from model.layers.encoders import track_encoder
@@ -22,10 +23,10 @@ X_RANGE, Y_RANGE, CELL = (-24.0, 40.0), (-32.0, 32.0), 1.0
 VECTOR_SAMPLES = 5
 
 
-def rasterize(batch: dict[str, torch.Tensor], kinds: int, use_map: bool = True, use_neighbours: bool = True
-              ) -> torch.Tensor:
-    """(B, kinds + 2, H, W) raster: map kinds, the target's past, the other agents' past."""
-    tracks, maps, mvalid = batch["tracks"], batch["map"], batch["map_mask"]
+def rasterize(tracks: torch.Tensor, maps: torch.Tensor, mvalid: torch.Tensor, kinds: int, use_map: bool = True,
+              use_neighbours: bool = True) -> torch.Tensor:
+    """(B, kinds + 2, H, W) raster of a batch's tracks, map and map mask (model.batch.Batch):
+    map kinds, the target's past, the other agents' past."""
     b = tracks.shape[0]
     w = int((X_RANGE[1] - X_RANGE[0]) / CELL)
     h = int((Y_RANGE[1] - Y_RANGE[0]) / CELL)
@@ -73,8 +74,9 @@ class FFWASP(nn.Module):
         self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
         self.decoder = ActionDecoder(cfg)
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        raster = rasterize(batch, self.kinds, self.cfg.use_map, self.cfg.use_neighbours)
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        raster = rasterize(batch.tracks, batch.map, batch.map_mask, self.kinds, self.cfg.use_map,
+                           self.cfg.use_neighbours)
         z = self.cnn(raster)
-        w = self.actions(batch["actions"].transpose(1, 2))
-        return self.decoder.decode(z, w, batch["scalars"])
+        w = self.actions(batch.actions.transpose(1, 2))
+        return self.decoder.decode(z, w, batch.scalars)

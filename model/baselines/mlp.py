@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 
+from model.batch import Batch
 from model.config import ModelConfig
 from model.layers.decoder import ActionDecoder
 from model.layers.encoders import PastEncoder
@@ -26,12 +27,12 @@ class PastMLP(PastEncoder):
         if not direct:
             self.decoder = ActionDecoder(cfg)
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Positions (B, m, F, 2), mode logits (B, m) and actions (B, m, F, 2); the direct head
         predicts no actions: (B, m, 0, 2)."""
-        z, w = super().forward(track_features(batch["tracks"][:, 0]), batch["actions"])
+        z, w = super().forward(track_features(batch.tracks[:, 0]), batch.actions)
         if not self.direct:
-            return self.decoder.decode(z, w, batch["scalars"])
+            return self.decoder.decode(z, w, batch.scalars)
         b, m, f = len(z), self.cfg.modes, self.cfg.future
         pos = z[:, : m * f * 2].reshape(b, m, f, 2) / POSITION_SCALE
         return pos, z[:, m * f * 2:], pos.new_zeros(b, m, 0, 2)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from model.batch import Batch
 from model.config import ModelConfig
 from model.layers.decoder import ActionDecoder
 from model.layers.encoders import track_encoder
@@ -64,8 +65,8 @@ class VectorNet(nn.Module):
         self.actions = track_encoder(cfg, 2, cfg.history - 1, cfg.d_action)
         self.decoder = ActionDecoder(cfg)
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        tracks = batch["tracks"]
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        tracks = batch.tracks
         b, n = tracks.shape[:2]
         vec, vvalid = track_vectors(tracks.reshape(b * n, *tracks.shape[2:]))
         agents = vvalid.reshape(b, n, -1).any(dim=-1)
@@ -75,14 +76,14 @@ class VectorNet(nn.Module):
         flat = agents.reshape(-1)
         z = tracks.new_zeros(b * n, self.cfg.d_track)
         z[flat] = self.agent_graph(vec[flat], vvalid[flat])
-        mvalid = batch["map_mask"] & self.cfg.use_map
+        mvalid = batch.map_mask & self.cfg.use_map
         chunks = mvalid.any(dim=-1)
-        maps = batch["map"]
+        maps = batch.map
         maps = torch.cat([maps[..., :4] * POS_SCALE, maps[..., 4:]], dim=-1)
         q = maps.new_zeros(b, maps.shape[1], self.cfg.d_track)
         q[chunks] = self.map_graph(maps[chunks], mvalid[chunks])
         tokens = torch.cat([z.reshape(b, n, -1), q], dim=1)
         keep = torch.cat([agents, chunks], dim=1)
         out, _ = self.glob(tokens[:, :1], tokens, tokens, key_padding_mask=~keep, need_weights=False)
-        w = self.actions(batch["actions"].transpose(1, 2))
-        return self.decoder.decode(out[:, 0], w, batch["scalars"])
+        w = self.actions(batch.actions.transpose(1, 2))
+        return self.decoder.decode(out[:, 0], w, batch.scalars)

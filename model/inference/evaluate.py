@@ -8,7 +8,6 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from model.baselines import cv
-from model.data import JointStoreDataset
 from model.inference.metrics import joint_metrics, joint_metrics_by_k, summarize
 from pipeline.errors import InputError
 from pipeline.sampling.tensor_store import decoded, open_joint, open_store, scalar, store_dir
@@ -75,7 +74,7 @@ def evaluate_run_and_scenes(run: Path, data: Path, split: str, device: str = "cp
     pred, _ = predict(model, ds, scenes, device=device, label=f"predict {Path(run).name} ({split})")
     rows = sample_rows(ds, scenes)
     per_agent = _grouped(path, arrays, pred, rows, by=by)
-    if isinstance(ds, JointStoreDataset) or not (path / "joint_rows.npy").is_file():
+    if ds.joint or not (path / "joint_rows.npy").is_file():
         return per_agent, None
     joint_rows, _ = open_joint(path)
     k = (joint_rows >= 0).sum(axis=1)

@@ -20,6 +20,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from model.batch import Batch
 from model.inference.predict import open_run_split
 from model.registry import JOINT
 from model.run import load_run
@@ -41,8 +42,7 @@ class Exportable(nn.Module):
 
     def forward(self, tracks: torch.Tensor, actions: torch.Tensor, map: torch.Tensor, map_mask: torch.Tensor,
                 agent_mask: torch.Tensor, scalars: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        batch = {"tracks": tracks, "actions": actions, "map": map, "map_mask": map_mask, "agent_mask": agent_mask,
-                 "scalars": scalars}
+        batch = Batch(tracks, actions, map, map_mask, agent_mask, scalars)
         pos, logits, _ = self.model(batch)
         return pos, torch.softmax(logits, dim=-1)
 
@@ -73,7 +73,7 @@ def export_run(run: Path, out: Path, data: Path | None = None) -> Path:
     batch = examples.__getitems__(list(range(min(8, len(examples)))))
     batch_dim = torch.export.Dim("batch", min=1, max=MAX_BATCH)
     with torch.no_grad():
-        program = torch.export.export(exportable(model), tuple(batch[k] for k in INPUTS),
+        program = torch.export.export(exportable(model), tuple(getattr(batch, k) for k in INPUTS),
                                       dynamic_shapes=tuple({0: batch_dim} for _ in INPUTS))
     out.parent.mkdir(parents=True, exist_ok=True)
     sweep_dead_temporaries(out)
@@ -87,7 +87,7 @@ def export_run(run: Path, out: Path, data: Path | None = None) -> Path:
 
 
 def load_exported(path: Path) -> nn.Module:
-    """An exported file's module: ``module(*(batch[k] for k in INPUTS)) -> (positions, probabilities)``."""
+    """An exported file's module: ``module(*(getattr(batch, k) for k in INPUTS)) -> (positions, probabilities)``."""
     try:
         return torch.export.load(Path(path)).module()
     except Exception as err:  # not a torch.export archive, truncated, or of another torch

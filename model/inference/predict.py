@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from model.batch import Batch
 from model.config import ModelConfig
 from model.data import JointStoreDataset, StoreDataset
 from model.finite import check_outputs
@@ -44,7 +45,7 @@ class BatchOutput:
     mode probabilities (B, m) and actions (B, m, F, 2; F = 0 without the kinematic layer)."""
 
     start: int
-    batch: dict[str, torch.Tensor]
+    batch: Batch
     pos: torch.Tensor
     probs: torch.Tensor
     actions: torch.Tensor
@@ -60,8 +61,8 @@ def forward_batches(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, si
         task = bar.add_task(label or "", total=len(indices), rate="")
         t0 = time.perf_counter()
         for start in range(0, len(indices), size):
-            batch = {k: v.to(device) for k, v in ds.__getitems__(indices[start:start + size].tolist()).items()}
-            with inference_kernels(len(batch["future"]), device):
+            batch = ds.__getitems__(indices[start:start + size].tolist()).to(device)
+            with inference_kernels(len(batch), device):
                 pos, logits, actions = model(batch)
             check_outputs(label or "the model", pos, logits)
             yield BatchOutput(start, batch, pos, torch.softmax(logits, dim=-1), actions)
@@ -82,8 +83,8 @@ def predict_scenes(model: torch.nn.Module, ds: JointStoreDataset, scenes: np.nda
     ((3, 30, 2), [0, 1, 2, 3])
     """
     parts = [(out.pos.cpu().numpy(), out.probs.cpu().numpy(), out.actions.cpu().numpy(),
-              out.batch["row"].cpu().numpy(), out.batch["scene"].cpu().numpy() + out.start,
-              out.batch["cand"].cpu().numpy())
+              out.batch.row.cpu().numpy(), out.batch.scene.cpu().numpy() + out.start,
+              out.batch.cand.cpu().numpy())
              for out in forward_batches(model, ds, scenes, batch_scenes, device, label, "scenes")]
     return ScenePrediction(*(np.concatenate(column) for column in zip(*parts, strict=True)))
 
@@ -101,7 +102,7 @@ def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size
     >>> positions.shape, bool(np.allclose(probabilities.sum(axis=1), 1.0))
     ((8, 3, 30, 2), True)
     """
-    if isinstance(ds, JointStoreDataset):
+    if ds.joint:
         out = predict_scenes(model, ds, indices, max(1, batch_size // 4), device, label)  # ~4 rows a scene
         ego = out.cand == 0
         return out.pos[ego], out.probs[ego]
@@ -112,7 +113,7 @@ def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size
 
 def sample_rows(ds: Dataset, indices: np.ndarray) -> np.ndarray:
     """Store rows whose labels :func:`predict` answers for ``indices``."""
-    return ds.rows[indices, 0] if isinstance(ds, JointStoreDataset) else indices
+    return ds.label_rows(indices)
 
 
 def open_split(model_name: str, path: Path) -> Dataset:
@@ -124,7 +125,7 @@ def open_run_split(model_name: str, model_config: ModelConfig, path: Path, run: 
     """:func:`open_split` for a trained run, refused in one line when the store was sampled with
     windows other than the run's (its model reads a fixed number of past and future steps)."""
     ds = open_split(model_name, path)
-    stored = (ds.rows_ds if isinstance(ds, JointStoreDataset) else ds).meta["config"]
+    stored = ds.meta["config"]
     for name in ("history", "future"):
         if int(stored[name]) != getattr(model_config, name):
             raise InputError(path, f"sampled with {name} = {stored[name]} steps, and the run {run} reads "
@@ -135,6 +136,6 @@ def open_run_split(model_name: str, model_config: ModelConfig, path: Path, run: 
 def validate(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, device: str) -> dict[str, float]:
     pred, _ = predict(model, ds, indices, device=device)
     rows = sample_rows(ds, indices)
-    arrays = ds.rows_ds.arrays if isinstance(ds, JointStoreDataset) else ds.arrays
+    arrays = ds.arrays
     return summarize(pred, decoded(arrays, "future", rows), scalar(arrays, "heading_end_local", rows),
                      scalar(arrays, "speed_end", rows))

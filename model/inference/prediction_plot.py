@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from model.baselines import cv
-from model.data import JointStoreDataset, StoreDataset
+from model.data import StoreDataset
 from model.inference.predict import open_run_split, predict
 from model.run import load_run
 from pipeline.errors import InputError
@@ -44,19 +44,19 @@ def draw_prediction(ax, run: Path, data: Path, sample_id: str) -> None:
     store, row = find_sample(data, sample_id)
     model, config = load_run(run)
     source = open_run_split(config.model, config.model_config, store, run)
-    ds = StoreDataset(store, joint_rows=isinstance(source, JointStoreDataset))  # draw what the model reads
+    ds = StoreDataset(store, joint_rows=source.joint)  # draw what the model reads
     batch = ds.__getitems__([row])
-    if isinstance(source, JointStoreDataset):  # the scene whose virtual ego this sample is
+    if source.joint:  # the scene whose virtual ego this sample is
         scenes = np.flatnonzero(source.rows[:, 0] == row)
         if not len(scenes):
             raise InputError(sample_id, "is no joint scene's virtual ego (sample with --joint)")
         pred, prob = predict(model, source, scenes[:1])
     else:
         pred, prob = predict(model, ds, np.array([row]))
-    gt = batch["future"][0].numpy()
-    handles, points = draw_local(ax, batch["tracks"][0].numpy(), gt, batch["map"][0].numpy())
+    gt = batch.future[0].numpy()
+    handles, points = draw_local(ax, batch.tracks[0].numpy(), gt, batch.map[0].numpy())
     sample = sample_row(data, sample_id)  # the agents of its context (joint runs: and its joint rows) at t0
-    joint_rows = sample["num_joint_only"] if isinstance(source, JointStoreDataset) else 0
+    joint_rows = sample["num_joint_only"] if source.joint else 0
     boxes = draw_agent_boxes(ax, data, sample, 1 + sample["num_neighbours"] + joint_rows)
     handles["past"].set_label("target: past 2.5 s")
     handles["future"].set_label("recorded future 3 s")

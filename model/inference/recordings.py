@@ -225,7 +225,7 @@ def _predict_one(model: torch.nn.Module, config: RunConfig, windows: InferenceWi
 def _forecast(model: torch.nn.Module, ds: StoreDataset, indices: np.ndarray, settings: PredictSettings) -> Forecast:
     parts = []
     for out in forward_batches(model, ds, indices, settings.batch_size, settings.device, None, "samples"):
-        speed, heading = speed_heading(out.pos, out.actions, out.batch["scalars"])
+        speed, heading = speed_heading(out.pos, out.actions, out.batch.scalars)
         parts.append((out.pos.cpu().numpy(), out.probs.cpu().numpy(), speed.cpu().numpy(), heading.cpu().numpy()))
     return Forecast(*(np.concatenate(column) for column in zip(*parts, strict=True)))
 

@@ -20,8 +20,9 @@ import torch
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 
+from model.batch import Batch
 from model.config import BUDGET_EPOCHS, ModelConfig, TrainConfig
-from model.data import JointStoreDataset, TargetOnlyDataset, identity_collate, without_context
+from model.data import TargetOnlyDataset, identity_collate
 from model.finite import NonFiniteTraining, check_step, check_weights, stopped
 from model.inference.predict import open_split, validate
 from model.registry import JOINT, build_model
@@ -74,7 +75,7 @@ def refresh_batchnorm(model: torch.nn.Module, ds: Dataset, batch_size: int, batc
     with torch.no_grad():
         for _ in range(min(batches, -(-len(ds) // batch_size))):
             idx = rng.integers(0, len(ds), batch_size).tolist()
-            model({k: v.to(device) for k, v in ds.__getitems__(idx).items()})
+            model(ds.__getitems__(idx).to(device))
     for m, momentum in zip(norms, momenta, strict=True):
         m.momentum = momentum
     model.eval()
@@ -85,11 +86,6 @@ def val_indices(n: int, cap: int, seed: int) -> np.ndarray:
     if cap <= 0 or cap >= n:
         return np.arange(n)
     return np.sort(np.random.default_rng(seed).choice(n, cap, replace=False))
-
-
-def store_meta(ds: Dataset) -> dict:
-    """meta.json of the store a dataset reads."""
-    return (ds.rows_ds if isinstance(ds, JointStoreDataset) else ds).meta
 
 
 def make_optimizer(model: torch.nn.Module, lr: float, context_group: bool = False) -> torch.optim.Optimizer:
@@ -252,10 +248,10 @@ def _train_epoch(run: _Run, epoch: int, clock: Budget) -> tuple[int, dict[str, f
         of = "" if cfg.epochs >= BUDGET_EPOCHS else f"/{cfg.epochs}"
         task = bar.add_task(f"epoch {epoch + 1}{of}", total=len(sampler), rate="")
         for batch in loader:
-            batch = {k: v.to(run.device) for k, v in batch.items()}
+            batch = batch.to(run.device)
             progress = max(run.done_steps / run.total_steps, clock.used())
             if cfg.warming_up(progress, run.done_steps / run.steps_per_epoch):
-                batch = without_context(batch)
+                batch = batch.target_only()
             elif run.context_start is None:
                 run.context_start = progress
             _set_learning_rates(run, progress)
@@ -266,7 +262,7 @@ def _train_epoch(run: _Run, epoch: int, clock: Budget) -> tuple[int, dict[str, f
             run.opt.step()
             steps += 1
             run.done_steps += 1
-            run.seen += len(batch["future"])
+            run.seen += len(batch.future)
             for k in sums:
                 sums[k] += info[k]
             rate = steps * cfg.batch_size / (time.perf_counter() - t_epoch)
@@ -276,14 +272,14 @@ def _train_epoch(run: _Run, epoch: int, clock: Budget) -> tuple[int, dict[str, f
     return steps, sums, False
 
 
-def _batch_loss(run: _Run, net: torch.nn.Module, batch: dict[str, torch.Tensor]
+def _batch_loss(run: _Run, net: torch.nn.Module, batch: Batch
                 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The training loss of a batch through ``net``: each target's best mode, or with
     ``scene_wta`` partly the scene's."""
     pred, logits, _ = net(batch)
     if run.cfg.scene_wta:
-        return joint_wta_loss(pred, logits, batch["future"], batch["scene"], run.cfg.beta, run.cfg.scene_wta)
-    return wta_loss(pred, logits, batch["future"], run.cfg.beta)
+        return joint_wta_loss(pred, logits, batch.future, batch.scene, run.cfg.beta, run.cfg.scene_wta)
+    return wta_loss(pred, logits, batch.future, run.cfg.beta)
 
 
 @dataclass
@@ -302,7 +298,7 @@ def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: Train
     val_ds = open_split(model_name, val_path) if (val_path / "meta.json").is_file() else None
     _check(train_ds, data, model_name, train_cfg)
     # The store decides how many past steps a model reads (the map-less mlp's input size).
-    model_cfg = dataclasses.replace(model_cfg, history=int(store_meta(train_ds)["config"]["history"]))
+    model_cfg = dataclasses.replace(model_cfg, history=int(train_ds.meta["config"]["history"]))
     torch.manual_seed(train_cfg.seed)  # the same initial weights on every rank
     model = build_model(model_name, model_cfg).to(device)
     # --no-map leaves the star graph unused, which DDP must be told about.
