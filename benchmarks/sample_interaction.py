@@ -28,6 +28,7 @@ READER = r"""
 import json, sys, time
 import numpy as np
 import pyarrow.parquet as pq
+from pipeline.sampling.layout import TENSOR_COLUMNS
 from pathlib import Path
 data, mode, batches = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
 rng = np.random.default_rng(0)
@@ -54,7 +55,7 @@ else:  # the same random batches straight from the Parquet shards (row-group rea
             while row >= m.metadata.row_group(g).num_rows:
                 row -= m.metadata.row_group(g).num_rows
                 g += 1
-            m.read_row_group(g, columns=["tracks", "actions", "future", "map"]).slice(row, 1)
+            m.read_row_group(g, columns=list(TENSOR_COLUMNS)).slice(row, 1)
 print(json.dumps({"samples_per_s": batches * 64 / (time.perf_counter() - t0)}))
 """
 

@@ -15,12 +15,8 @@ import torch
 from torch.utils.data import Dataset
 
 from model.batch import Batch, SceneBatch
-from pipeline.sampling.tensor_store import LAYOUT, open_joint, open_store
-
-
-def store_scale(name: str) -> np.float32:
-    """The store's factor from stored values of array ``name`` to metres, as float32 (the batch dtype)."""
-    return np.float32(LAYOUT[name].scale)
+from pipeline.sampling.layout import decode_map, decode_tracks, metres32
+from pipeline.sampling.tensor_store import open_joint, open_store
 
 
 class StoreDataset(Dataset):
@@ -51,7 +47,7 @@ class StoreDataset(Dataset):
 
     @classmethod
     def from_arrays(cls, meta: dict, arrays: dict[str, np.ndarray], joint_rows: bool = False) -> StoreDataset:
-        """A Dataset over arrays encoded in memory (pipeline.sampling.tensor_store.encode_in_memory)."""
+        """A Dataset over arrays in memory (pipeline.sampling.tensor_store.in_memory)."""
         ds = cls(None, joint_rows)
         ds.meta, ds.arrays, ds.kinds = meta, arrays, len(meta["kinds"])
         return ds
@@ -70,28 +66,13 @@ class StoreDataset(Dataset):
     def __getitems__(self, indices: list[int]) -> Batch:
         idx = np.asarray(indices, dtype=np.int64)
         a = {k: v[idx] for k, v in self.arrays.items()}
-        b, n, h, _ = a["tracks_xy"].shape
-        tracks = np.empty((b, n, 3, h), dtype=np.float32)
-        np.multiply(a["tracks_xy"].transpose(0, 1, 3, 2), store_scale("tracks_xy"), out=tracks[:, :, :2])
-        tracks[:, :, 2] = a["tracks_mask"]
-        if not self.joint_rows:
-            tracks[np.arange(n)[None, :] >= a["context_rows"][:, None].astype(np.int64)] = 0.0
-        q_len, kind = a["map_len"], a["map_kind"]
-        vec_valid = np.arange(a["map_xy"].shape[2])[None, None, :] < q_len[..., None]  # (B, Q, L)
-        map_t = np.empty((*a["map_xy"].shape[:3], 4 + self.kinds), dtype=np.float32)
-        np.multiply(a["map_xy"], store_scale("map_xy"), out=map_t[..., :4])  # padding is stored as zeros
-        for k in range(self.kinds):
-            map_t[..., 4 + k] = vec_valid & (kind == k)[..., None]
-        return Batch(
-            tracks=torch.from_numpy(tracks),
-            actions=torch.from_numpy(a["actions"].astype(np.float32)),
-            map=torch.from_numpy(map_t),
-            map_mask=torch.from_numpy(vec_valid),
-            agent_mask=torch.from_numpy(tracks[:, :, 2].any(axis=-1)),
-            scalars=torch.from_numpy(a["scalars"]),
-            future=torch.from_numpy(a["future"].astype(np.float32) * store_scale("future")),
-            origin=torch.from_numpy(a["origin"]),
-        )
+        tracks = decode_tracks(a, self.joint_rows)
+        vectors, vec_valid = decode_map(a, self.kinds)
+        return Batch(tracks=torch.from_numpy(tracks), actions=torch.from_numpy(metres32(a, "actions")),
+                     map=torch.from_numpy(vectors), map_mask=torch.from_numpy(vec_valid),
+                     agent_mask=torch.from_numpy(tracks[:, :, 2].any(axis=-1)),
+                     scalars=torch.from_numpy(a["scalars"]), future=torch.from_numpy(metres32(a, "future")),
+                     origin=torch.from_numpy(a["origin"]))
 
 
 class TargetOnlyDataset(StoreDataset):
@@ -157,7 +138,7 @@ class JointStoreDataset(Dataset):
     @classmethod
     def from_arrays(cls, meta: dict, arrays: dict[str, np.ndarray], joint: tuple[np.ndarray, np.ndarray]
                     ) -> JointStoreDataset:
-        """Joint scenes over arrays encoded in memory (pipeline.sampling.tensor_store.encode_in_memory)."""
+        """Joint scenes over arrays in memory (pipeline.sampling.tensor_store.in_memory)."""
         ds = cls(None)
         ds.rows_ds = StoreDataset.from_arrays(meta, arrays, joint_rows=True)
         ds.rows, ds.context = joint

@@ -22,8 +22,9 @@ from model.inference.prediction_plot import plot_prediction
 from model.inference.recordings import predict_recording
 from model.training.loop import fit
 from pipeline.infra.progress import console
+from pipeline.sampling.layout import decoded, scalar
 from pipeline.sampling.sampler import sample
-from pipeline.sampling.tensor_store import decoded, open_store, scalar
+from pipeline.sampling.tensor_store import open_store
 from pipeline.simulate.simulator import simulate
 from pipeline.staging.prepare import prepare
 from pipeline.views.animate import load_scene, render

@@ -54,7 +54,7 @@ def config_hash(cfg: object, schema_version: int = STAGED_SCHEMA_VERSION) -> str
 
 
 #: Bumped whenever the layout or meaning of a sample table changes.
-SAMPLE_SCHEMA_VERSION = 2  # 2: context rows before joint-only rows, num_joint_only
+SAMPLE_SCHEMA_VERSION = 3
 
 
 @dataclass(frozen=True)

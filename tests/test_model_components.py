@@ -17,7 +17,7 @@ from model.layers.kinematic_layer import bound_actions, rollout, states
 from model.layers.stargraph import StarGAT
 from model.starnet import POS_SCALE, StarNet, track_features
 from pipeline import kinematics
-from pipeline.sampling.tensor_store import SCALARS
+from pipeline.sampling.layout import SCALARS
 from tests.fakes import SMALL
 
 

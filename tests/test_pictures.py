@@ -221,7 +221,8 @@ def test_animation_ranks_modes_by_probability_apart_from_the_agents(sim_data: Pa
 
 def test_the_demo_picks_a_turn_or_a_yield_with_others_and_a_map(sim_data: Path) -> None:
     from model.demo import PICK_BRAKE_MPS, PICK_NEAR_M, PICK_TURN_RAD, pick_interacting_sample
-    from pipeline.sampling.tensor_store import decoded, open_store, scalar
+    from pipeline.sampling.layout import decoded, scalar
+    from pipeline.sampling.tensor_store import open_store
 
     pick = pick_interacting_sample(sim_data)
     assert pick == pick_interacting_sample(sim_data)

@@ -188,11 +188,12 @@ def test_in_memory_encoding_is_the_stores(data: Path) -> None:
     import pyarrow.parquet as pq
 
     from pipeline.config import SampleConfig
-    from pipeline.sampling.tensor_store import ARRAYS, encode_in_memory, open_store, shard_paths
+    from pipeline.sampling.layout import ARRAYS
+    from pipeline.sampling.tensor_store import in_memory, open_store, shard_paths
 
     shard = shard_paths(data, "val")[0]
     table = pq.read_table(shard).slice(7)
-    meta, arrays, _ = encode_in_memory(table, None, SampleConfig())
+    meta, arrays, _ = in_memory(table, None, SampleConfig())
     stored_meta, stored = open_store(data / "store" / "val")
     assert meta["count"] == len(table) and meta["config"] == stored_meta["config"]
     rows = np.arange(7, 7 + len(table))  # the split's first shard is the store's first rows

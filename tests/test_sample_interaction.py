@@ -13,6 +13,7 @@ import polars as pl
 from pipeline import kinematics
 from pipeline.config import SampleConfig
 from pipeline.frames import to_global
+from pipeline.sampling.layout import decoded, table_arrays
 from pipeline.sampling.tensor_store import open_joint, open_store
 from pipeline.views.query import connect
 
@@ -71,23 +72,22 @@ def test_local_frame_round_trip_to_raw_positions(sampled_interaction: Path) -> N
                   "WHERE step BETWEEN first AND last ORDER BY i, step").pl()
     assert raw.height == samples.height * (CFG.history + CFG.future)  # every step of every window
     raw_xy = raw.select("x", "y").to_numpy().reshape(samples.height, CFG.history + CFG.future, 2)
-    tracks = np.stack(samples["tracks"].to_numpy()).reshape(-1, CFG.max_agents, 3, CFG.history)
-    local = np.concatenate([tracks[:, 0, :2].transpose(0, 2, 1),
-                            np.stack(samples["future"].to_numpy()).reshape(-1, CFG.future, 2)], axis=1)
+    arrays = table_arrays(samples.to_arrow(), CFG)
+    local = np.concatenate([decoded(arrays, "tracks_xy")[:, 0], decoded(arrays, "future")], axis=1)
     back = to_global(local, samples.select("x0", "y0").to_numpy(), samples["psi0"].to_numpy())
-    assert np.abs(back - raw_xy).max() < 1e-3
+    assert np.linalg.norm(back - raw_xy, axis=-1).max() <= 0.0071  # each local axis rounded to 5 mm
 
 
 def test_past_actions_reproduce_the_past(sampled_interaction: Path) -> None:
     samples = _some_samples(sampled_interaction)
-    tracks = np.stack(samples["tracks"].to_numpy()).reshape(-1, CFG.max_agents, 3, CFG.history)
-    past = tracks[:, 0, :2].transpose(0, 2, 1)  # (S, H, 2)
-    actions = np.stack(samples["actions"].to_numpy()).reshape(-1, CFG.history - 1, 2)
+    arrays = table_arrays(samples.to_arrow(), CFG)
+    past = decoded(arrays, "tracks_xy")[:, 0]  # (S, H, 2)
+    actions = decoded(arrays, "actions")
     states = kinematics.rollout(past[:, 0, 0], past[:, 0, 1], samples["past_psi_start"].to_numpy(),
                                 samples["past_v_start"].to_numpy(), actions[..., 0], actions[..., 1],
                                 samples["length"].to_numpy() / 2)
     err = np.linalg.norm(states[:, :, :2] - past[:, 1:], axis=-1)
-    assert err.max() < 0.03  # a few centimetres (float32 storage)
+    assert err.max() < 0.03  # a few centimetres (as stored: centimetres, float16 actions)
     # The last acceleration brings the model to the dataset's speed at t0.
     np.testing.assert_allclose(np.abs(states[:, -1, 3]), samples["v0"].to_numpy(), atol=2e-3)
 

@@ -16,19 +16,11 @@ import pytest
 from model.data import StoreDataset
 from pipeline.config import SampleConfig
 from pipeline.errors import InputError
+from pipeline.frames import to_global
+from pipeline.sampling.layout import ARRAYS, LAYOUT, SCALAR_INDEX, XY, decoded, dim_sizes, scalar, table_arrays
 from pipeline.sampling.sample_tables import sample_schema
 from pipeline.sampling.sampler import sample
-from pipeline.sampling.tensor_store import (
-    ARRAYS,
-    LAYOUT,
-    SCALAR_INDEX,
-    XY,
-    decoded,
-    dim_sizes,
-    is_current,
-    open_store,
-    scalar,
-)
+from pipeline.sampling.tensor_store import is_current, open_store
 from pipeline.staging.prepare import prepare
 from pipeline.views.query import connect
 from tests.fakes import HEADER, killed_at_rename, write_interaction_release
@@ -138,19 +130,26 @@ def test_store_size_precision_and_staleness(tmp_path: Path) -> None:
     meta, _arrays = open_store(store)
     size = sum(p.stat().st_size for p in store.glob("*.npy")) / meta["count"]
     assert size <= 16 * 1024
-    shard = pl.read_parquet(next((data / "samples").rglob("*.parquet")))
     ds = StoreDataset(store)
     batch = ds.__getitems__(list(range(len(ds)))[::-1])
     order = np.arange(len(ds))[::-1]
-    ids = pl.read_parquet(store / "index.parquet")["sample_id"].to_list()
-    ref = {sid: i for i, sid in enumerate(shard["sample_id"].to_list())}
-    rows = [ref[ids[i]] for i in order]
-    fut = np.stack(shard["future"].to_numpy())[rows].reshape(-1, 30, 2)
-    assert np.abs(batch.future.numpy() - fut).max() <= 0.005 + 1e-6  # centimetres: 5 mm at most
-    trk = np.stack(shard["tracks"].to_numpy())[rows].reshape(-1, CFG.max_agents, 3, CFG.history)
-    assert np.abs(batch.tracks.numpy() - trk).max() <= 0.005 + 1e-6
-    mp = np.stack(shard["map"].to_numpy())[rows].reshape(-1, CFG.max_chunks, CFG.chunk_vectors, 6)
-    assert np.abs(batch.map.numpy() - mp).max() <= 0.005 + 1e-6
+    index = pl.read_parquet(store / "index.parquet")
+    # The shards hold the store's values: the store copies them, it does not encode again.
+    shard = pq.read_table(shard_path_of(data))
+    at = {sid: i for i, sid in enumerate(shard["sample_id"].to_pylist())}
+    in_shard = table_arrays(shard, CFG)
+    for name in ARRAYS:
+        np.testing.assert_array_equal(_arrays[name], in_shard[name][[at[s] for s in index["sample_id"]]], name)
+    # Rounded once from the recorded positions: the future back in the map frame is within 5 mm
+    # of each axis's rounding (7.1 mm as a distance).
+    tracks_table = pl.read_parquet(next((data / "tracks").rglob("*.parquet")))
+    recorded = {(tid, step): (x, y)
+                for tid, step, x, y in tracks_table.select("track_id", "step", "x", "y").iter_rows()}
+    truth = np.array([[recorded[(tid, t0 + k)] for k in range(1, CFG.future + 1)]
+                      for tid, t0 in zip(index["track_id"], index["t0_step"], strict=True)])
+    origin = decoded(_arrays, "origin")
+    back = to_global(decoded(_arrays, "future"), origin[:, :2], origin[:, 2])
+    assert np.linalg.norm(back - truth, axis=-1).max() <= 0.0071
     single = ds[3]
     assert np.array_equal(single.future[0].numpy(), batch.future[len(ds) - 1 - 3].numpy())
     # The layout is declared once: the files are LAYOUT's (shapes, dtypes), decoded() gives what the

@@ -10,7 +10,8 @@ import pyarrow.parquet as pq
 from model.baselines import cv
 from model.inference.metrics import joint_metrics, joint_metrics_by_k, summarize
 from pipeline.errors import InputError
-from pipeline.sampling.tensor_store import decoded, open_joint, open_store, scalar, store_dir
+from pipeline.sampling.layout import decoded, scalar
+from pipeline.sampling.tensor_store import open_joint, open_store, store_dir
 
 
 def _split_arrays(data: Path, split: str) -> tuple[Path, dict[str, np.ndarray]]:

@@ -22,7 +22,7 @@ from model.inference.metrics import summarize
 from model.registry import JOINT
 from pipeline.errors import InputError
 from pipeline.infra.progress import human_rate, progress_bar
-from pipeline.sampling.tensor_store import decoded, scalar
+from pipeline.sampling.layout import decoded, scalar
 
 
 @dataclass

@@ -46,8 +46,9 @@ from pipeline.sampling.inference_windows import (
     predictions_table,
 )
 from pipeline.sampling.inference_windows import TABLE as PREDICTIONS_TABLE
+from pipeline.sampling.layout import decoded
 from pipeline.sampling.sampler import RecordingJob, check_staged, recording_jobs
-from pipeline.sampling.tensor_store import decoded, encode_in_memory
+from pipeline.sampling.tensor_store import in_memory
 
 MANIFEST = "_predictions_manifest.json"
 
@@ -213,7 +214,7 @@ def _predict_one(model: torch.nn.Module, config: RunConfig, windows: InferenceWi
     if windows.samples is None:
         return None
     joint = config.model in JOINT
-    meta, arrays, joint_arrays = encode_in_memory(windows.samples, windows.joint if joint else None, cfg)
+    meta, arrays, joint_arrays = in_memory(windows.samples, windows.joint if joint else None, cfg)
     if joint:
         return _joint_table(model, JointStoreDataset.from_arrays(meta, arrays, joint_arrays), windows, arrays,
                             settings)

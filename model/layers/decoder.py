@@ -9,7 +9,7 @@ from torch import nn
 
 from model.config import ModelConfig
 from model.layers.kinematic_layer import bound_actions, rollout
-from pipeline.sampling.tensor_store import SCALAR_INDEX
+from pipeline.sampling.layout import SCALAR_INDEX
 
 V0, LENGTH = SCALAR_INDEX["v0"], SCALAR_INDEX["length"]
 #: v0 (m/s) and length (m) -> O(1) decoder inputs.

@@ -3,7 +3,9 @@
 A single-agent sample (target i at t0) holds, in i's local frame: the past of i and up to N-1
 neighbours (x, y, present) over H steps, i's past actions (acceleration, steering) from the
 inverse bicycle model, the 3 s future of i (the label), the Q nearest map chunks as vectors
-[xs, ys, xe, ye, one-hot kind], and the transform (x0, y0, psi0) back to the map frame.
+[xs, ys, xe, ye] with each chunk's kind and length, and the transform (x0, y0, psi0) back to the
+map frame. Its tensors are rounded here, once, into the encoding every later stage reads
+(pipeline.sampling.layout).
 
 A joint sample (window, virtual ego) references its K candidates' single-agent samples by id
 and carries the K x K index of agent j's row in candidate k's track list. To make that index
@@ -26,7 +28,8 @@ from pipeline.config import DT, SampleConfig
 from pipeline.errors import InputError
 from pipeline.frames import rotate, to_local, wrap
 from pipeline.infra.partitions import RecordingInfo
-from pipeline.maps.vectorize import KINDS, MapChunks, chunk_distances
+from pipeline.maps.vectorize import MapChunks, chunk_distances
+from pipeline.sampling.layout import TENSOR_COLUMNS, centimetres, tensor_fields
 from pipeline.sampling.windows import Grid, Window, joint_candidates, training_windows
 
 
@@ -109,7 +112,8 @@ def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: Sampl
     nbr_all = np.concatenate([r[1] for r in rows])
     t0_all = np.concatenate([r[2] for r in rows])
     context_all = np.concatenate([r[3] for r in rows])
-    parts = [_tensors(grid, chunks, tgt_all[b:b + BATCH], nbr_all[b:b + BATCH], t0_all[b:b + BATCH], cfg)
+    where = f"recording {info.dataset}:{info.location}:{info.recording}"
+    parts = [_tensors(grid, chunks, tgt_all[b:b + BATCH], nbr_all[b:b + BATCH], t0_all[b:b + BATCH], cfg, where)
              for b in range(0, len(tgt_all), BATCH)]
     cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     t0s = t0_all + grid.first_step
@@ -124,7 +128,7 @@ def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: Sampl
         "heading_end_local": cat["heading_end"], "speed_end": cat["speed_end"],
         "num_neighbours": context_all, "num_joint_only": cat["rows"] - 1 - context_all,
         "num_polylines": cat["num_polylines"], "neighbour_ids": cat["neighbour_ids"],
-        "tracks": cat["tracks"], "actions": cat["actions"], "future": cat["future"], "map": cat["map"],
+        **{name: cat[name] for name in TENSOR_COLUMNS},
     }
     schema = sample_schema(cfg)
     table = pa.table([_column(columns[f.name], f.type) for f in schema], schema=schema)
@@ -134,9 +138,9 @@ def build_samples(grid: Grid, chunks: MapChunks, info: RecordingInfo, cfg: Sampl
 
 def sample_schema(cfg: SampleConfig) -> pa.Schema:
     """The ``samples`` table: one row per (target, t0), in the target's local frame at t0. The
-    tensor columns are flat fixed-size lists of float32 (shapes in the comments; N = max_agents,
-    H = history, F = future, Q = max_chunks, L = chunk_vectors)."""
-    f32, n, h = pa.float32(), cfg.max_agents, cfg.history
+    tensor columns (pipeline.sampling.layout.LAYOUT: tracks_xy, tracks_mask, actions, future,
+    map_xy, map_kind, map_len) are flat fixed-size lists of their stored dtype."""
+    f32 = pa.float32()
     return pa.schema([
         ("sample_id", pa.string()), ("recording", pa.string()), ("t0_step", pa.int32()), ("track_id", pa.int64()),
         ("agent_class", pa.string()), ("length", f32), ("width", f32),
@@ -148,11 +152,8 @@ def sample_schema(cfg: SampleConfig) -> pa.Schema:
         ("num_neighbours", pa.int16()),  # the context: rows 1..num_neighbours of tracks
         ("num_joint_only", pa.int16()),  # joint co-candidates outside the context, after it
         ("num_polylines", pa.int16()),  # valid map chunks
-        ("neighbour_ids", pa.list_(pa.int64(), n)),  # (N,) track id of each row, -1: padding
-        ("tracks", pa.list_(f32, n * 3 * h)),  # (N, 3, H): x, y, present
-        ("actions", pa.list_(f32, (h - 1) * 2)),  # (H-1, 2): acceleration m/s^2, steering rad
-        ("future", pa.list_(f32, cfg.future * 2)),  # (F, 2)
-        ("map", pa.list_(f32, cfg.max_chunks * cfg.chunk_vectors * (4 + len(KINDS)))),  # (Q, L, 4 + kinds)
+        ("neighbour_ids", pa.list_(pa.int64(), cfg.max_agents)),  # (N,) track id of each row, -1: padding
+        *tensor_fields(cfg),
     ])
 
 
@@ -175,9 +176,10 @@ JOINT_SCHEMA = pa.schema([
 BATCH = 512
 
 
-def _tensors(grid: Grid, chunks: MapChunks, tgt: np.ndarray, nbr: np.ndarray, t0: np.ndarray, cfg: SampleConfig
-             ) -> dict[str, np.ndarray]:
-    """Tensors of targets ``tgt`` (T,) at grid steps ``t0`` (T,) with neighbour lists ``nbr`` (T, N)."""
+def _tensors(grid: Grid, chunks: MapChunks, tgt: np.ndarray, nbr: np.ndarray, t0: np.ndarray, cfg: SampleConfig,
+             where: str) -> dict[str, np.ndarray]:
+    """Columns of targets ``tgt`` (T,) at grid steps ``t0`` (T,) with neighbour lists ``nbr`` (T, N),
+    the tensors as stored (``where`` names the recording in errors)."""
     h, f = cfg.history, cfg.future
     origin = np.stack([grid.x[tgt, t0], grid.y[tgt, t0]], axis=-1)
     psi0 = grid.heading[tgt, t0]
@@ -185,8 +187,7 @@ def _tensors(grid: Grid, chunks: MapChunks, tgt: np.ndarray, nbr: np.ndarray, t0
     safe = np.where(nbr >= 0, nbr, 0)[..., None]  # (T, N, 1)
     present = grid.present[safe, past] & (nbr >= 0)[..., None]  # (T, N, H)
     xy = np.stack([grid.x[safe, past], grid.y[safe, past]], axis=-1)  # (T, N, H, 2)
-    local = np.where(present[..., None], to_local(xy, origin, psi0), 0.0)
-    tracks = np.concatenate([local, present[..., None].astype(float)], axis=-1).transpose(0, 1, 3, 2)
+    local = np.where(present[..., None], to_local(xy, origin, psi0), 0.0)  # (T, N, H, 2)
 
     own = local[:, 0]  # (T, H, 2) the target's past, always present
     lr = grid.length[tgt] / 2
@@ -203,7 +204,7 @@ def _tensors(grid: Grid, chunks: MapChunks, tgt: np.ndarray, nbr: np.ndarray, t0
     end = t0 + f
     at_end = grid.present[tgt, end]
 
-    map_t, n_poly = _map_tensors(chunks, origin, psi0, cfg)
+    map_xy, map_kind, map_len, n_poly = _map_tensors(chunks, origin, psi0, cfg)
     return {
         "track_id": grid.track_id[tgt], "agent_class": grid.agent_class[tgt],
         "length": grid.length[tgt], "width": grid.width[tgt], "v0": v_now,
@@ -213,17 +214,23 @@ def _tensors(grid: Grid, chunks: MapChunks, tgt: np.ndarray, nbr: np.ndarray, t0
         "speed_end": np.where(at_end, np.hypot(grid.vx[tgt, end], grid.vy[tgt, end]), 0.0),
         "rows": (nbr >= 0).sum(axis=1), "num_polylines": n_poly,
         "neighbour_ids": np.where(nbr >= 0, grid.track_id[safe[..., 0]], -1),
-        "tracks": tracks, "actions": actions, "future": fut, "map": map_t,
+        "tracks_xy": centimetres(local, cfg, where), "tracks_mask": present.astype(np.uint8),
+        "actions": actions.astype(np.float16), "future": centimetres(fut, cfg, where),
+        "map_xy": centimetres(map_xy, cfg, where), "map_kind": map_kind, "map_len": map_len,
     }
 
 
 def _map_tensors(chunks: MapChunks, origin: np.ndarray, psi0: np.ndarray, cfg: SampleConfig
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """(T, Q, L, 4 + kinds) local map vectors of the Q nearest chunks within the radius."""
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The Q nearest chunks within the radius: (T, Q, L, 4) local vectors xs, ys, xe, ye (padding
+    0), (T, Q) int8 kind (index into KINDS; -1: padding), (T, Q) uint8 valid vectors, and (T,)
+    how many chunks are within the radius."""
     t, q, l_ = len(origin), cfg.max_chunks, cfg.chunk_vectors
-    out = np.zeros((t, q, l_, 4 + len(KINDS)))
+    xy = np.zeros((t, q, l_, 4))
+    kind = np.full((t, q), -1, dtype=np.int8)
+    length = np.zeros((t, q), dtype=np.uint8)
     if not len(chunks):
-        return out, np.zeros(t, dtype=np.int64)
+        return xy, kind, length, np.zeros(t, dtype=np.int64)
     d = chunk_distances(chunks, origin)  # (T, C)
     d = np.where(d <= cfg.map_radius_m, d, np.inf)
     k = min(q, d.shape[1])
@@ -232,7 +239,7 @@ def _map_tensors(chunks: MapChunks, origin: np.ndarray, psi0: np.ndarray, cfg: S
     vec = chunks.vectors[nearest]  # (T, k, L, 4)
     pts = to_local(vec.reshape(t, -1, 2), origin, psi0).reshape(t, k, l_, 4)
     vec_valid = (np.arange(l_)[None, None] < chunks.length[nearest][..., None]) & valid[..., None]
-    onehot = np.eye(len(KINDS))[chunks.kind[nearest]]  # (T, k, kinds)
-    out[:, :k, :, :4] = np.where(vec_valid[..., None], pts, 0.0)
-    out[:, :k, :, 4:] = np.where(vec_valid[..., None], onehot[:, :, None, :], 0.0)
-    return out, valid.sum(axis=1)
+    xy[:, :k] = np.where(vec_valid[..., None], pts, 0.0)
+    kind[:, :k] = np.where(vec_valid[..., 0], chunks.kind[nearest], -1)
+    length[:, :k] = vec_valid.sum(axis=-1)
+    return xy, kind, length, valid.sum(axis=1)

@@ -7,8 +7,9 @@ centimetres (at most 5 mm rounding error; int32 when the map radius allows coord
 default sample instead of 25 KB of float32. ``meta.json`` carries the fingerprint of the shards
 it was built from, so a stale store is detected and rebuilt.
 
-Layout of ``store/<split>/``: one .npy per entry of ``LAYOUT`` (declared there, with its dims,
-dtype and scale; ``decoded`` and ``scalar`` read them back in the model's units), index.parquet
+Layout of ``store/<split>/``: one .npy per entry of ``pipeline.sampling.layout.LAYOUT`` (each
+array as the shards hold it, copied, not re-encoded; the decoders beside LAYOUT read them back in
+the model's units), index.parquet
 (ids; not read while training), meta.json. With joint samples (``starnet sample --joint``) also joint_rows
 (J, K_max) (the store row of each candidate's own sample, -1: padding), joint_context
 (J, K_max, K_max) (row of candidate j in candidate k's track list, -1: padding) and
@@ -21,7 +22,6 @@ import hashlib
 import json
 import os
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,71 +33,12 @@ from pipeline.errors import InputError
 from pipeline.infra.partitions import Partition, find
 from pipeline.infra.store import OutputFile
 from pipeline.maps.vectorize import KINDS
+from pipeline.sampling.layout import ARRAYS, LAYOUT, SCALARS, dim_sizes, table_arrays
 
-SCALARS = ("v0", "vx0_local", "vy0_local", "length", "width", "past_psi_start", "past_v_start",
-           "heading_end_local", "speed_end")
-#: Column of each scalar in the ``scalars`` array.
-SCALAR_INDEX = {name: i for i, name in enumerate(SCALARS)}
 INDEX_COLUMNS = ("sample_id", "recording", "track_id", "t0_step", "agent_class", "num_neighbours", "num_joint_only",
                  "num_polylines")
-#: 2: context_rows (the rows a single-agent model reads) apart from the joint-only rows.
-STORE_VERSION = 2
-#: Stored centimetres -> metres.
-CENTIMETRE = 0.01
-#: The dtype of every coordinate array: int16 centimetres, int32 when the map radius allows
-#: coordinates beyond 327 m.
-XY = "xy"
-
-
-@dataclass(frozen=True)
-class StoreArray:
-    """One array of the store: the dims of a sample's slice (names of SampleConfig sizes, or
-    numbers), its stored dtype (``XY``: the coordinate dtype), and the factor that turns stored
-    values into the model's units (1: stored as they are)."""
-
-    dims: tuple[str | int, ...]
-    dtype: str
-    scale: float = 1.0
-
-    def shape(self, count: int, sizes: dict[str, int]) -> tuple[int, ...]:
-        return (count, *(sizes[d] if isinstance(d, str) else d for d in self.dims))
-
-
-#: The store's arrays, each ``store/<split>/<name>.npy`` of shape (S, *dims). N agents (the
-#: target first, then its context, then joint-only rows), H past steps, F future steps, Q map
-#: chunks of L vectors.
-LAYOUT = {
-    "tracks_xy": StoreArray(("N", "H", 2), XY, CENTIMETRE),  # local x, y of every row's past
-    "tracks_mask": StoreArray(("N", "H"), "uint8"),  # 1: present at that step
-    "context_rows": StoreArray((), "uint8"),  # target + context: the rows a single-agent model reads
-    "actions": StoreArray(("H-1", 2), "float16"),  # the target's acceleration m/s^2, steering rad
-    "future": StoreArray(("F", 2), XY, CENTIMETRE),  # the label
-    "map_xy": StoreArray(("Q", "L", 4), XY, CENTIMETRE),  # xs, ys, xe, ye; padding 0
-    "map_kind": StoreArray(("Q",), "int8"),  # index into KINDS; -1: padding chunk
-    "map_len": StoreArray(("Q",), "uint8"),  # valid vectors of each chunk
-    "scalars": StoreArray(("scalars",), "float32"),  # SCALARS
-    "origin": StoreArray((3,), "float64"),  # x0, y0, psi0 of the local frame in the map frame
-}
-ARRAYS = tuple(LAYOUT)
-
-
-def dim_sizes(cfg: SampleConfig) -> dict[str, int]:
-    """The size of each named dim of LAYOUT under a sampling config."""
-    return {"N": cfg.max_agents, "H": cfg.history, "H-1": cfg.history - 1, "F": cfg.future, "Q": cfg.max_chunks,
-            "L": cfg.chunk_vectors, "scalars": len(SCALARS)}
-
-
-def decoded(arrays: dict[str, np.ndarray], name: str, rows: np.ndarray | None = None) -> np.ndarray:
-    """Array ``name`` of a store opened by :func:`open_store` (its ``rows``; default all) in the
-    model's units, float64."""
-    raw = arrays[name] if rows is None else arrays[name][rows]
-    return np.asarray(raw, dtype=np.float64) * LAYOUT[name].scale
-
-
-def scalar(arrays: dict[str, np.ndarray], name: str, rows: np.ndarray | None = None) -> np.ndarray:
-    """One of SCALARS (``rows``; default all), float64."""
-    column = arrays["scalars"][:, SCALAR_INDEX[name]]
-    return np.asarray(column if rows is None else column[rows], dtype=np.float64)
+#: The store's format; a store of another version is refused (and rebuilt by ``sample``).
+STORE_VERSION = 3
 
 
 def shard_paths(data: Path, split: str, table: str = "samples") -> list[Path]:
@@ -136,42 +77,6 @@ def is_current(data: Path, split: str, cfg: SampleConfig) -> bool:
     return json.loads(meta.read_text()).get("fingerprint") == fp
 
 
-def _xy_dtype(cfg: SampleConfig) -> np.dtype:
-    return np.dtype(np.int16) if cfg.map_radius_m <= 250.0 else np.dtype(np.int32)
-
-
-def _centimetres(a: np.ndarray, dtype: np.dtype, what: str) -> np.ndarray:
-    cm = np.rint(a * 100.0)
-    limit = np.iinfo(dtype).max
-    if np.abs(cm).max(initial=0) > limit:
-        raise InputError(what, f"coordinate beyond {limit / 100:.0f} m does not fit the store's {dtype}")
-    return cm.astype(dtype)
-
-
-def _encode(batch: pa.RecordBatch, arrays: dict[str, np.ndarray], rows: slice, cfg: SampleConfig, xy_t: np.dtype,
-            where: str) -> None:
-    """Write one record batch of the ``samples`` table (samples.sample_schema) into the store's
-    ``rows`` of every LAYOUT array (``where`` names the shard in errors)."""
-    m, n, h, q, l_ = batch.num_rows, cfg.max_agents, cfg.history, cfg.max_chunks, cfg.chunk_vectors
-
-    def col(name: str) -> np.ndarray:  # flatten, unlike .values, honours a sliced batch's offset
-        return batch.column(name).flatten().to_numpy(zero_copy_only=False)
-
-    tracks = col("tracks").reshape(m, n, 3, h)
-    arrays["tracks_xy"][rows] = _centimetres(tracks[:, :, :2].transpose(0, 1, 3, 2), xy_t, where)
-    arrays["tracks_mask"][rows] = tracks[:, :, 2] > 0.5
-    arrays["context_rows"][rows] = batch.column("num_neighbours").to_numpy() + 1
-    arrays["actions"][rows] = col("actions").reshape(m, h - 1, 2)
-    arrays["future"][rows] = _centimetres(col("future").reshape(m, cfg.future, 2), xy_t, where)
-    mp = col("map").reshape(m, q, l_, 4 + len(KINDS))
-    arrays["map_xy"][rows] = _centimetres(mp[..., :4], xy_t, where)
-    valid = mp[..., 4:].sum(-1) > 0.5  # (m, q, l)
-    arrays["map_len"][rows] = valid.sum(-1)
-    arrays["map_kind"][rows] = np.where(valid[..., 0], mp[:, :, 0, 4:].argmax(-1), -1)
-    arrays["scalars"][rows] = np.stack([batch.column(s).to_numpy() for s in SCALARS], axis=-1)
-    arrays["origin"][rows] = np.stack([batch.column(s).to_numpy() for s in ("x0", "y0", "psi0")], -1)
-
-
 def _meta(count: int, cfg: SampleConfig) -> dict:
     """What a reader needs of a store's meta.json besides its provenance."""
     return {"count": count, "version": STORE_VERSION, "scalars": list(SCALARS), "kinds": list(KINDS),
@@ -179,23 +84,16 @@ def _meta(count: int, cfg: SampleConfig) -> dict:
             "config": {k: getattr(cfg, k) for k in ("history", "future", "max_agents", "max_chunks", "chunk_vectors")}}
 
 
-def encode_in_memory(samples: pa.Table, joint: pa.Table | None, cfg: SampleConfig
-                     ) -> tuple[dict, dict[str, np.ndarray], tuple[np.ndarray, np.ndarray] | None]:
-    """(meta, arrays, joint arrays or None) of one samples table (and its joint table) encoded as
+def in_memory(samples: pa.Table, joint: pa.Table | None, cfg: SampleConfig
+              ) -> tuple[dict, dict[str, np.ndarray], tuple[np.ndarray, np.ndarray] | None]:
+    """(meta, arrays, joint arrays or None) of one samples table (and its joint table) as
     :func:`build_store` stores them, in memory: what ``predict`` reads windows it cut on the fly
-    through (the same encoding and the same Dataset as training)."""
-    xy_t = _xy_dtype(cfg)
-    sizes = dim_sizes(cfg)
-    n = samples.num_rows
-    arrays = {k: np.zeros(spec.shape(n, sizes), dtype=xy_t if spec.dtype == XY else np.dtype(spec.dtype))
-              for k, spec in LAYOUT.items()}
-    at = 0
-    for batch in samples.to_batches(max_chunksize=2048):
-        _encode(batch, arrays, slice(at, at + batch.num_rows), cfg, xy_t, "inference windows")
-        at += batch.num_rows
+    through (the same arrays and the same Dataset as training)."""
+    meta = _meta(samples.num_rows, cfg)
+    arrays = table_arrays(samples, cfg)
     if joint is None:
-        return _meta(n, cfg), arrays, None
-    return _meta(n, cfg), arrays, _joint_arrays(joint, samples.column("sample_id").to_pylist(), cfg.joint_max_agents)
+        return meta, arrays, None
+    return meta, arrays, _joint_arrays(joint, samples.column("sample_id").to_pylist(), cfg.joint_max_agents)
 
 
 class _ArrayFiles:
@@ -204,22 +102,18 @@ class _ArrayFiles:
     files would keep every written page resident until the end, and turn a full disk into a
     SIGBUS)."""
 
-    def __init__(self, folder: Path, total: int, sizes: dict[str, int], xy_t: np.dtype) -> None:
-        self.sizes = sizes
-        self.dtypes = {k: xy_t if spec.dtype == XY else np.dtype(spec.dtype) for k, spec in LAYOUT.items()}
+    def __init__(self, folder: Path, total: int, cfg: SampleConfig) -> None:
+        self.sizes = dim_sizes(cfg)
+        self.dtypes = {k: spec.numpy_dtype(cfg) for k, spec in LAYOUT.items()}
         self.files = {k: OutputFile(folder / f"{k}.npy") for k in LAYOUT}
         for k, spec in LAYOUT.items():
             header = {"descr": np.lib.format.dtype_to_descr(self.dtypes[k]), "fortran_order": False,
-                      "shape": spec.shape(total, sizes)}
+                      "shape": spec.shape(total, self.sizes)}
             np.lib.format.write_array_header_1_0(self.files[k], header)
-
-    def buffers(self, rows: int) -> dict[str, np.ndarray]:
-        """Empty arrays for the next ``rows`` rows, which the caller fills whole."""
-        return {k: np.empty(spec.shape(rows, self.sizes), dtype=self.dtypes[k]) for k, spec in LAYOUT.items()}
 
     def append(self, rows: dict[str, np.ndarray]) -> None:
         for k, fh in self.files.items():
-            fh.write(np.ascontiguousarray(rows[k]).tobytes())
+            fh.write(np.ascontiguousarray(rows[k], dtype=self.dtypes[k]).tobytes())
 
     def __enter__(self) -> _ArrayFiles:
         return self
@@ -242,20 +136,17 @@ def build_store(data: Path, split: str, cfg: SampleConfig) -> int:
     total = int(sum(pq.ParquetFile(p).metadata.num_rows for p in paths))
     joint_paths = {_recording_key(p, data): p for p in shard_paths(data, split, "joint_samples")}
     joints = int(sum(pq.ParquetFile(p).metadata.num_rows for p in joint_paths.values()))
-    xy_t = _xy_dtype(cfg)
     tmp = target.with_name(f".tmp-{os.getpid()}-{split}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        with _ArrayFiles(tmp, total, dim_sizes(cfg), xy_t) as files, _JointFiles(tmp, joints, cfg) as joint_files:
+        with _ArrayFiles(tmp, total, cfg) as files, _JointFiles(tmp, joints, cfg) as joint_files:
             index = _TableFile(tmp / "index.parquet")
             at = 0
             for path in paths:
                 part = Partition.of(path, data)
                 for batch in pq.ParquetFile(path).iter_batches(batch_size=STORE_BATCH):
-                    rows = files.buffers(batch.num_rows)
-                    _encode(batch, rows, slice(0, batch.num_rows), cfg, xy_t, str(path))
-                    files.append(rows)
+                    files.append(table_arrays(batch, cfg))
                 shard = pq.read_table(path, columns=list(INDEX_COLUMNS))
                 m = shard.num_rows
                 index.write(shard.append_column("location", pa.array([part.location] * m)).append_column(

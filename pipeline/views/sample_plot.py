@@ -19,6 +19,7 @@ from pipeline.frames import to_global, to_local
 from pipeline.geometry import box_corners
 from pipeline.infra.partitions import find
 from pipeline.maps.vectorize import KINDS
+from pipeline.sampling.layout import decode_map, decode_tracks, metres32, row_arrays
 from pipeline.views.animate import CLASS_COLOURS, OKABE_ITO, agent_sizes, outlined
 
 KIND_STYLE = {"road_boundary": dict(color="0.2", lw=1.4), "centerline": dict(color="0.68", lw=0.8, ls=(0, (5, 3)))}
@@ -166,8 +167,8 @@ def finish_axes(ax, title: str, view: tuple[float, float, float, float], handles
 
 def _draw_sample(ax, data: Path, row: dict, cfg: SampleConfig, frame: tuple[np.ndarray, float] | None,
                  colour: str, draw_map: bool) -> tuple[dict, list, list[np.ndarray]]:
-    n, h, f, q, l_ = cfg.max_agents, cfg.history, cfg.future, cfg.max_chunks, cfg.chunk_vectors
     own = (np.array([[row["x0"], row["y0"]]]), np.array([row["psi0"]]))
+    arrays = row_arrays(row, cfg)
 
     def place(xy: np.ndarray) -> np.ndarray:
         if frame is None:
@@ -175,9 +176,9 @@ def _draw_sample(ax, data: Path, row: dict, cfg: SampleConfig, frame: tuple[np.n
         g = to_global(xy.reshape(1, -1, 2), *own)
         return to_local(g, frame[0][None], np.array([frame[1]])).reshape(xy.shape)
 
-    map_vectors = np.asarray(row["map"]).reshape(q, l_, 4 + len(KINDS)) if draw_map else None
-    handles, points = draw_local(ax, np.asarray(row["tracks"]).reshape(n, 3, h),
-                                 np.asarray(row["future"]).reshape(f, 2), map_vectors, colour, place)
+    map_vectors = decode_map(arrays, len(KINDS))[0][0] if draw_map else None
+    handles, points = draw_local(ax, decode_tracks(arrays, joint_rows=True)[0], metres32(arrays, "future")[0],
+                                 map_vectors, colour, place)
     boxes = draw_agent_boxes(ax, data, row, 1 + row["num_neighbours"] + row["num_joint_only"], place)
     return handles, boxes, points
 
