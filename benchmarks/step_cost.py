@@ -28,8 +28,9 @@ from model.config import RECIPES, SIZES
 from model.data import StoreDataset, TargetOnlyDataset
 from model.inference.predict import validate
 from model.registry import build_model
-from model.training.loop import make_optimizer, refresh_batchnorm, val_indices
+from model.training.loop import refresh_batchnorm, val_indices
 from model.training.losses import wta_loss
+from model.training.schedule import make_optimizer
 
 BASE = replace(SIZES["fast"], decoder_state=True)
 #: label -> (model name, config, batch transform)
@@ -65,7 +66,7 @@ VARIANTS = {
 def step_ms(name: str, cfg, cut, batches: list[dict]) -> float:
     torch.manual_seed(0)
     model = build_model(name, cfg)
-    opt = make_optimizer(model, 7e-4)
+    opt = make_optimizer(list(model.parameters()), 7e-4)
     model.train()
 
     def step(batch: dict) -> None:

@@ -29,13 +29,13 @@ from model.config import RECIPES
 from model.data import StoreDataset
 from model.training.losses import wta_loss
 from model.registry import build_model
-from model.training.loop import make_optimizer
+from model.training.schedule import make_optimizer
 torch.set_num_threads({threads})
 recipe = RECIPES["cpu"]
 ds = StoreDataset({store!r})
 rng = np.random.default_rng(0)
 model = build_model("starnet", recipe.model)
-opt = make_optimizer(model, recipe.train.lr)
+opt = make_optimizer(list(model.parameters()), recipe.train.lr)
 model.train()
 def step():
     batch = ds.__getitems__(sorted(rng.integers(0, len(ds), recipe.train.batch_size).tolist()))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import Field, dataclass, field, fields, replace
 from typing import Literal, get_args, get_origin, get_type_hints
 
 from pipeline.errors import InputError
@@ -22,6 +22,50 @@ def _check_choice(name: str, value: object, choices: object) -> None:
 
 
 @dataclass(frozen=True)
+class Lever:
+    """What makes a config field a lever, a setting ``starnet fit --set KEY=VALUE`` reaches: its
+    one line of help and the range its value must be in (a Literal field: one of its values)."""
+
+    help: str
+    low: float | None = None  # at least
+    high: float | None = None  # at most
+    above: float | None = None  # more than
+
+    def check(self, key: str, value: object) -> None:
+        where = f"--set {key}"
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            return
+        if not math.isfinite(value):
+            raise InputError(where, f"must be a finite number, not {value}")
+        if self.low is not None and value < self.low:
+            raise InputError(where, f"must be {self.low:g} or more, not {value}")
+        if self.high is not None and value > self.high:
+            raise InputError(where, f"must be at most {self.high:g}, not {value}")
+        if self.above is not None and value <= self.above:
+            raise InputError(where, f"must be more than {self.above:g}, not {value}")
+
+
+def lever(default: object, help: str, **bounds: float) -> Field:
+    """A config field that is a lever: its default, help and range, declared once, with the field."""
+    return field(default=default, metadata={"lever": Lever(help, **bounds)})
+
+
+def lever_fields(config: type) -> list[tuple[str, Lever]]:
+    """(name, Lever) of each lever of a config dataclass, in field order."""
+    return [(f.name, f.metadata["lever"]) for f in fields(config) if "lever" in f.metadata]
+
+
+def _check_levers(config: object) -> None:
+    """Every lever of ``config`` within its range, a category one of its values (where configs are built)."""
+    hints = get_type_hints(type(config))
+    for name, spec in lever_fields(type(config)):
+        value = getattr(config, name)
+        if get_origin(hints[name]) is Literal:
+            _check_choice(name, value, hints[name])
+        spec.check(name, value)
+
+
+@dataclass(frozen=True)
 class ModelConfig:
     d_track: int = 128  # z: position-track embeddings, graph nodes
     d_action: int = 64  # w: action-track embedding
@@ -30,9 +74,9 @@ class ModelConfig:
     heads: int = 8  # GAT and MHA heads
     gat_layers: int = 2
     decoder_widths: tuple[int, int] = (512, 256)
-    gru_hidden: int = 512
-    gru_layers: int = 2
-    modes: int = 3  # m
+    gru_hidden: int = lever(512, "width of the decoder's GRU", low=1)
+    gru_layers: int = lever(2, "layers of the decoder's GRU", low=1)
+    modes: int = lever(3, "predicted modes m", low=1)
     future: int = 30
     max_accel: float = 8.0  # m/s^2, bound of predicted accelerations
     max_steer: float = math.pi / 4
@@ -41,39 +85,38 @@ class ModelConfig:
     joint_mask: bool = True  # joint-StarNet: False is the no-mask ablation
     #: Star graph edges: "directed" (the paper: vectors -> centre only) or "undirected" (centre
     #: <-> vectors, the other reading of docs/design.md §8; it measured 2-2.5 % worse).
-    star_edges: StarEdges = "directed"
+    star_edges: StarEdges = lever("directed", "directed (vectors -> centre, the paper's) or undirected")
     #: Not in the paper (off: the paper's form; on in the cpu recipe, where it measured better
     #: warm-started, benchmarks/README.md): joint-StarNet adds the Joint MHA's output to z^k_k,
     #: with the output projection zero-initialised, so a Joint MHA warm-started on a trained
     #: StarNet starts as the identity instead of scrambling what the decoder reads.
-    joint_residual: bool = False
+    joint_residual: bool = lever(False, "joint-StarNet adds the Joint MHA's output to z^k_k")
     #: Not in the paper (off by default): the decoder also sees the target's current speed and
     #: length, the two numbers the kinematic layer integrates its actions from, instead of
     #: having to recover them from the track embedding.
-    decoder_state: bool = False
+    decoder_state: bool = lever(False, "the decoder also reads the target's speed and length")
     #: Not in the paper (0: all): StarNet (and joint-StarNet) read only the first ``map_chunks``
     #: of a sample's stored map chunks and the first ``neighbours`` of its other agents. Both
     #: are stored nearest first (a joint model's candidates outside the context after it, always
     #: kept), so a cap drops the farthest context, and the map's star graphs are most of a
     #: training step's CPU.
-    map_chunks: int = 0
-    neighbours: int = 0
+    map_chunks: int = lever(0, "StarNet reads the nearest N map chunks (0: all)", low=0)
+    neighbours: int = lever(0, "StarNet reads the nearest N other agents (0: all)", low=0)
     #: Hidden layers of the map-less ``mlp`` baseline, and the past steps it reads (the store's
     #: SampleConfig.history; ``fit`` sets it from the store).
     mlp_widths: tuple[int, int] = (256, 256)
     history: int = 25
     #: "actornet" (the paper's 1D CNN) or "mlp" (not in the paper: one hidden layer of twice the
     #: widest track channel over the flattened track; a fraction of the CPU per track).
-    track_encoder: TrackEncoder = "actornet"
+    track_encoder: TrackEncoder = lever("actornet", "the agents' track encoder: actornet (the paper's) or mlp")
     #: Not in the paper (off: the paper's form): the decoder reads the target's own embedding plus
     #: the map-dependent MHA's reading of the rest (its other tokens only; 0 where there is none,
     #: and everywhere at initialisation), so the context adds to what the target's past says
     #: instead of replacing it, and a context warm-up step skips the map and the MHA altogether.
-    context_residual: bool = False
+    context_residual: bool = lever(False, "the decoder adds the context's reading to the target's")
 
     def __post_init__(self) -> None:
-        _check_choice("star_edges", self.star_edges, StarEdges)
-        _check_choice("track_encoder", self.track_encoder, TrackEncoder)
+        _check_levers(self)
 
 
 #: The learning-rate rules of ``TrainConfig.schedule``.
@@ -85,52 +128,39 @@ class TrainConfig:
     epochs: int = 10
     batch_size: int = 8
     lr: float = 1e-4
-    lr_factor: float = 0.2  # after `patience` epochs without improvement of val minFDE
-    patience: int = 2
+    lr_factor: float = lever(0.2, "plateau schedule: the lr's factor when it drops", above=0, high=1)
+    patience: int = lever(2, "plateau schedule: epochs without gain before the lr drops", low=1)
     #: "plateau" (the paper's: x lr_factor after `patience` epochs without improvement) or
     #: "cosine" (anneals per step to 0 over the epochs or the time budget, whichever ends first;
     #: what a fixed CPU budget wants, since a plateau schedule rarely fires within a few epochs).
-    schedule: Schedule = "plateau"
-    beta: float = 1.0  # weight of the mode classification loss
+    schedule: Schedule = lever("plateau", "plateau (x0.2 after 2 epochs without gain) or cosine")
+    beta: float = lever(1.0, "weight of the mode classification loss", low=0)
     seed: int = 0
     time_budget_min: float = 0.0  # wall-clock minutes; 0: no limit
     #: CPU minutes of this process (all its threads); 0: no limit. Unlike wall time it does not
     #: shrink when other work shares the machine, so budgets compare across runs.
     cpu_budget_min: float = 0.0
-    max_val_samples: int = 0  # 0: the whole validation split each epoch
+    max_val_samples: int = lever(0, "validate on a fixed random subset this big (0: all)", low=0)
     #: Not in the paper: the first share of the run (of its epochs or budget, as the cosine
     #: schedule counts it) trains on the target's own past, map and neighbours masked out,
     #: at a fraction of a full step's CPU; then on whole samples.
-    context_warmup: float = 0.0
+    context_warmup: float = lever(0.0, "share of the run on the target's own past alone (StarNet)", low=0, high=1)
     #: Not in the paper: the warm-up ends after this many epochs even where its share of a long
     #: budget runs on (0: no cap). The target's own past plateaus within tens of epochs, and
     #: every warm-up epoch is one the context phase does not get.
-    context_warmup_epochs: float = 0.0
+    context_warmup_epochs: float = lever(0.0, "end that warm-up after N epochs at most (0: no cap)", low=0)
     #: Not in the paper: with a context warm-up and the cosine schedule, the parameters that only
     #: the context uses (untrained when the warm-up ends) run the cosine afresh from ``lr`` over
     #: the rest of the run, while the rest keep the run's schedule.
-    context_restart: bool = False
+    context_restart: bool = lever(False, "the context's parameters restart the cosine after it")
     #: Not in the paper: joint models learn this share of their loss with one mode per scene (the
     #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
     #: each agent's own best (model/training/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
-    scene_wta: float = 0.0
+    scene_wta: float = lever(0.0, "joint: loss share with one mode per scene (cpu: 0.5)", low=0, high=1)
 
     def __post_init__(self) -> None:
-        _check_choice("schedule", self.schedule, Schedule)
-        if not 0 <= self.context_warmup <= 1:
-            raise InputError("--set context_warmup", f"must be between 0 and 1 (the whole run), not "
-                             f"{self.context_warmup}")
-        if self.context_warmup_epochs < 0:
-            raise InputError("--set context_warmup_epochs",
-                             f"must be 0 (no cap) or more, not {self.context_warmup_epochs}")
-        if not 0 <= self.scene_wta <= 1:
-            raise InputError("--set scene_wta", f"must be between 0 (the paper's loss) and 1, not {self.scene_wta}")
+        _check_levers(self)
 
-    def warming_up(self, progress: float, epochs_done: float) -> bool:
-        """Whether a step at ``progress`` (0..1 of the run) after ``epochs_done`` epochs (fractional)
-        trains on the target's own past only."""
-        capped = self.context_warmup_epochs > 0 and epochs_done >= self.context_warmup_epochs
-        return progress < self.context_warmup and not capped
 
 
 #: Named sizes for ``starnet fit --size``: the paper's, and a faster CPU configuration
@@ -206,45 +236,22 @@ RETIRED_SETTINGS: dict[str, object] = {"decoder_head": "gru", "target_encoder": 
                                        "frozen_epochs": 0}
 
 
-@dataclass(frozen=True)
-class Lever:
-    """One setting ``starnet fit --set KEY=VALUE`` changes: a field of ModelConfig or TrainConfig."""
-
-    key: str
-    help: str
+#: The one lever that is not a field: ``--set size=NAME`` sets every field of SIZE_FIELDS.
+SIZE_LEVER = ("size", "model widths: paper or fast (half widths, one GRU layer)")
 
 
-#: What ``--set`` reaches (``--set help`` lists it with each recipe's value). The settings with an
-#: option of their own (--epochs, --lr, --no-map, ...) and those the data fixes (history, future)
-#: are not here.
-LEVERS = (
-    Lever("size", "model widths: paper or fast (half widths, one GRU layer)"),
-    Lever("schedule", "plateau (x0.2 after 2 epochs without gain) or cosine"),
-    Lever("max_val_samples", "validate on a fixed random subset this big (0: all)"),
-    Lever("map_chunks", "StarNet reads the nearest N map chunks (0: all)"),
-    Lever("neighbours", "StarNet reads the nearest N other agents (0: all)"),
-    Lever("star_edges", "directed (vectors -> centre, the paper's) or undirected"),
-    Lever("track_encoder", "the agents' track encoder: actornet (the paper's) or mlp"),
-    Lever("decoder_state", "the decoder also reads the target's speed and length"),
-    Lever("context_residual", "the decoder adds the context's reading to the target's"),
-    Lever("joint_residual", "joint-StarNet adds the Joint MHA's output to z^k_k"),
-    Lever("gru_hidden", "width of the decoder's GRU"),
-    Lever("gru_layers", "layers of the decoder's GRU"),
-    Lever("modes", "predicted modes m"),
-    Lever("context_warmup", "share of the run on the target's own past alone (StarNet)"),
-    Lever("context_warmup_epochs", "end that warm-up after N epochs at most (0: no cap)"),
-    Lever("context_restart", "the context's parameters restart the cosine after it"),
-    Lever("scene_wta", "joint: loss share with one mode per scene (cpu: 0.5)"),
-    Lever("beta", "weight of the mode classification loss"),
-    Lever("lr_factor", "plateau schedule: the lr's factor when it drops"),
-    Lever("patience", "plateau schedule: epochs without gain before the lr drops"),
-)
+def levers() -> list[tuple[str, str]]:
+    """(key, help) of everything ``--set`` reaches (``--set help`` lists it with each recipe's
+    value): size, then the fields declared with :func:`lever`. The settings with an option of
+    their own (--epochs, --lr, --no-map, ...) and those the data fixes (history, future) are not levers."""
+    return [SIZE_LEVER, *((name, spec.help) for config in (ModelConfig, TrainConfig)
+                          for name, spec in lever_fields(config))]
 
 
 def parse_levers(pairs: list[str]) -> tuple[str | None, dict[str, object], dict[str, object]]:
     """``--set KEY=VALUE`` pairs -> (size, ModelConfig settings, TrainConfig settings), every value
     parsed as its field's type; an unknown key or a value of the wrong type is one line."""
-    known = {lever.key for lever in LEVERS}
+    known = {key for key, _ in levers()}
     model_types, train_types = get_type_hints(ModelConfig), get_type_hints(TrainConfig)
     size, model, train = None, {}, {}
     for pair in pairs:
@@ -263,8 +270,6 @@ def parse_levers(pairs: list[str]) -> tuple[str | None, dict[str, object], dict[
             model[key] = _parse_value(key, text, model_types[key])
         else:
             train[key] = _parse_value(key, text, train_types[key])
-    if not 0 < train.get("lr_factor", 0.5) <= 1:
-        raise InputError("--set lr_factor", f"must be above 0 and at most 1, not {train['lr_factor']}")
     return size, model, train
 
 
@@ -272,7 +277,8 @@ _TRUE, _FALSE = ("true", "on", "yes", "1"), ("false", "off", "no", "0")
 
 
 def _parse_value(key: str, text: str, kind: object) -> object:
-    """``text`` as a value of the field type ``kind`` (bool, int, float, a Literal, a tuple of ints)."""
+    """``text`` as a value of the field type ``kind`` (bool, int, float, a Literal, a tuple of ints);
+    its range is the config's to check (:class:`Lever`)."""
     where = f"--set {key}"
     text = text.strip()
     if kind is bool:
@@ -284,44 +290,30 @@ def _parse_value(key: str, text: str, kind: object) -> object:
         return text
     try:
         if kind is int:
-            return _at_least_zero(where, int(text))
+            return int(text)
         if kind is float:
             value = float(text)
             if not math.isfinite(value):
                 raise ValueError
-            return _at_least_zero(where, value)
-        if get_origin(kind) is tuple:
-            return tuple(_at_least_zero(where, int(part)) for part in text.split(","))
+            return value
     except ValueError:
         raise InputError(where, f"{text!r} is not a finite {getattr(kind, '__name__', kind)}") from None
     raise InputError(where, f"cannot be set from the command line ({kind})")
 
 
-#: Settings that count something there must be at least one of.
-_AT_LEAST_ONE = ("gru_hidden", "gru_layers", "modes", "patience", "d_track", "d_action", "heads", "gat_layers",
-                 "track_widths", "decoder_widths", "mlp_widths")
-
-
-def _at_least_zero(where: str, value: float) -> float:
-    least = 1 if where.removeprefix("--set ") in _AT_LEAST_ONE else 0
-    if value < least:
-        raise InputError(where, f"must be {least} or more, not {value}")
-    return value
-
-
 def lever_table(recipes: dict[str, Recipe]) -> str:
     """``starnet fit --set help``: each key, its type and its value in every recipe."""
     rows = [("key", *recipes, "what it sets")]
-    for lever in LEVERS:
+    for key, help_line in levers():
         values = []
         for recipe in recipes.values():
-            if lever.key == "size":
+            if key == "size":
                 values.append(next((n for n, c in SIZES.items() if c.d_track == recipe.model.d_track), "?"))
                 continue
-            config = recipe.model if lever.key in {f.name for f in fields(ModelConfig)} else recipe.train
-            value = getattr(config, lever.key)
+            config = recipe.model if key in {f.name for f in fields(ModelConfig)} else recipe.train
+            value = getattr(config, key)
             values.append(str(value).lower() if isinstance(value, bool) else str(value))
-        rows.append((lever.key, *values, lever.help))
+        rows.append((key, *values, help_line))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=False)) + "  " + row[-1]
                      for row in rows)

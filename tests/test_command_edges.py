@@ -279,13 +279,13 @@ def test_a_read_only_output_folder_is_one_line_for_every_command(sim_data: Path,
 
 
 def test_fit_set_help_lists_every_lever_with_each_recipes_value() -> None:
-    from model.config import LEVERS, RECIPES
+    from model.config import RECIPES, levers
 
     proc = _cli("fit", "--out", "unused", "--set", "help")
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert lines[0].split()[:3] == ["key", "cpu", "paper"] and max(len(line) for line in lines) <= 100
     rows = {line.split()[0]: line.split()[1:3] for line in lines[1:]}
-    assert list(rows) == [lever.key for lever in LEVERS]
+    assert list(rows) == [key for key, _ in levers()]
     assert rows["map_chunks"] == [str(RECIPES["cpu"].model.map_chunks), "0"] and rows["size"] == ["fast", "paper"]
     assert not Path(REPO / "unused").exists()

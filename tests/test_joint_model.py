@@ -129,7 +129,7 @@ def test_scene_wta_trains_joint_models_and_refuses_single_agent_ones(sim_data: P
     report = fit(sim_data, tmp_path / "scene", "joint-starnet", CHEAP, cfg)
     assert report.epochs_run == 1 and np.isfinite(report.best_val["val_minADE"])
     assert RunConfig.load(tmp_path / "scene").train_config.scene_wta == 0.5
-    with pytest.raises(InputError, match="--scene-wta"):
+    with pytest.raises(InputError, match="--set scene_wta: only joint models"):
         fit(sim_data, tmp_path / "single", "starnet", CHEAP, cfg)
     assert not (tmp_path / "single").exists()
     with pytest.raises(InputError, match="--set scene_wta"):

@@ -17,11 +17,12 @@ import torch
 
 from model.batch import Batch
 from model.config import RECIPES, SIZES, ModelConfig, TrainConfig, apply_recipe
-from model.data import StoreDataset
+from model.data import StoreDataset, TargetOnlyDataset
 from model.registry import build_model
 from model.run import load_run
 from model.starnet import StarNet
 from model.training.loop import fit
+from model.training.warmup import ContextWarmup
 from pipeline.errors import InputError
 from tests.fakes import CHEAP, SMALL, fit_batch
 
@@ -189,15 +190,16 @@ def test_context_warmup_trains_and_refuses_joint_models(sim_data: Path, tmp_path
     cfg = TrainConfig(epochs=2, batch_size=16, lr=1e-3, schedule="cosine", context_warmup=0.5)
     report = fit(sim_data, tmp_path / "warm", "starnet", CHEAP, cfg)
     assert report.epochs_run == 2
-    with pytest.raises(InputError, match="context-warmup"):
+    with pytest.raises(InputError, match="--set context_warmup: joint models"):
         fit(sim_data, tmp_path / "joint", "joint-starnet", SMALL, cfg)
 
 
 def test_context_warmup_ends_at_its_share_or_its_epoch_cap(sim_data: Path, tmp_path: Path,
                                                            monkeypatch: pytest.MonkeyPatch) -> None:
     cfg = TrainConfig(context_warmup=0.5, context_warmup_epochs=2.5)
-    assert cfg.warming_up(0.49, 2.4) and not cfg.warming_up(0.5, 0.0) and not cfg.warming_up(0.1, 2.5)
-    assert TrainConfig(context_warmup=0.5).warming_up(0.49, 400.0)  # no cap: the share alone
+    warmup = ContextWarmup(cfg)
+    assert warmup.warming_up(0.49, 2.4) and not warmup.warming_up(0.5, 0.0) and not warmup.warming_up(0.1, 2.5)
+    assert ContextWarmup(TrainConfig(context_warmup=0.5)).warming_up(0.49, 400.0)  # no cap: the share alone
     with pytest.raises(InputError, match="--set context_warmup_epochs"):
         TrainConfig(context_warmup_epochs=-1)
     # In a run: a warm-up share of the whole run, capped at one epoch, masks exactly one epoch's steps.
@@ -225,7 +227,7 @@ def test_warmup_epochs_refresh_and_validate_on_the_targets_own_past(sim_data: Pa
 
     def spy_refresh(model, ds, *args, **kwargs):
         seen.append(("bn", type(ds).__name__))
-        if isinstance(ds, train.TargetOnlyDataset):
+        if isinstance(ds, TargetOnlyDataset):
             warm_models.append(copy.deepcopy(model))
         refresh(model, ds, *args, **kwargs)
 
@@ -243,7 +245,7 @@ def test_warmup_epochs_refresh_and_validate_on_the_targets_own_past(sim_data: Pa
     train_ds, val_ds = StoreDataset(sim_data / "store" / "train"), StoreDataset(sim_data / "store" / "val")
     idx = np.arange(len(val_ds))
     answers = []
-    for ds_train, ds_val in ((train_ds, val_ds), (train.TargetOnlyDataset(train_ds), train.TargetOnlyDataset(val_ds))):
+    for ds_train, ds_val in ((train_ds, val_ds), (TargetOnlyDataset(train_ds), TargetOnlyDataset(val_ds))):
         model = copy.deepcopy(warm_models[0])
         refresh(model, ds_train, 32, seed=5)
         answers.append((validate(model, ds_val, idx, "cpu"), model.state_dict()))
@@ -258,19 +260,24 @@ def test_warmup_epochs_refresh_and_validate_on_the_targets_own_past(sim_data: Pa
 
 def test_context_restart_gives_the_context_modules_a_fresh_cosine(sim_data: Path, tmp_path: Path,
                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    import model.training.loop as train
+    from model.training.schedule import Schedule
 
     lrs: list[tuple[float, ...]] = []
     groups: list[set[int]] = []
-    real = train._set_learning_rates
+    real = Schedule.before_step
 
-    def spy(run, progress):
-        real(run, progress)
-        lrs.append(tuple(g["lr"] for g in run.opt.param_groups))
-        groups.append({id(p) for p in run.opt.param_groups[-1]["params"]})
-        spy.model = run.model
+    def spy(schedule, progress):
+        real(schedule, progress)
+        lrs.append(tuple(g["lr"] for g in schedule.opt.param_groups))
+        groups.append({id(p) for p in schedule.opt.param_groups[-1]["params"]})
 
-    monkeypatch.setattr(train, "_set_learning_rates", spy)
+    def model_spy(warmup, model):
+        spy.model = model
+        return real_groups(warmup, model)
+
+    real_groups = ContextWarmup.parameter_groups
+    monkeypatch.setattr(Schedule, "before_step", spy)
+    monkeypatch.setattr(ContextWarmup, "parameter_groups", model_spy)
     cfg = TrainConfig(epochs=3, batch_size=16, lr=1e-3, schedule="cosine", context_warmup=1.0,
                       context_warmup_epochs=1, context_restart=True)
     fit(sim_data, tmp_path / "restart", "starnet", CHEAP, cfg)

@@ -11,6 +11,11 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
+from model.batch import Batch
+from model.config import TrainConfig
+from model.registry import JOINT
+from pipeline.errors import InputError
+
 
 def _ade(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     """(B, m) mean displacement of each mode of ``pred`` (B, m, F, 2) from ``gt`` (B, F, 2)."""
@@ -53,3 +58,18 @@ def joint_wta_loss(pred: torch.Tensor, logits: torch.Tensor, gt: torch.Tensor, s
         reg = (1 - scene_weight) * reg + scene_weight * scene_reg
         cls = (1 - scene_weight) * cls + scene_weight * scene_cls
     return _report(reg, cls, beta)
+
+
+def check_loss(cfg: TrainConfig, model_name: str) -> None:
+    """A scene loss (``TrainConfig.scene_wta``) needs a model that predicts scenes."""
+    if cfg.scene_wta > 0 and model_name not in JOINT:
+        raise InputError("--set scene_wta", f"only joint models predict scenes, not {model_name}")
+
+
+def batch_loss(cfg: TrainConfig, net: torch.nn.Module, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+    """The training loss of a batch through ``net``: each target's best mode (``beta`` weighing
+    the mode scores), or with ``scene_wta`` partly the scene's."""
+    pred, logits, _ = net(batch)
+    if cfg.scene_wta:
+        return joint_wta_loss(pred, logits, batch.future, batch.scene, cfg.beta, cfg.scene_wta)
+    return wta_loss(pred, logits, batch.future, cfg.beta)
