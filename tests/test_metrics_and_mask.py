@@ -4,6 +4,7 @@ hand-built inputs with known answers."""
 from __future__ import annotations
 
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -140,12 +141,13 @@ def test_per_k_joint_metrics_average_to_the_overall_ones() -> None:
     assert by_k[1]["cross_collision"] == 0.0
 
 
-def _mix_inputs(k: int = 3, d: int = SMALL.d_track) -> tuple[torch.Tensor, dict]:
+def _mix_inputs(k: int = 3, d: int = SMALL.d_track) -> tuple[torch.Tensor, SimpleNamespace]:
     """One scene of K candidates: z (K, K, D), the features z^k_j of agent j in candidate k's frame
-    in the order the model uses (position j is candidate j, through the context index)."""
+    in the order the model uses (position j is candidate j, through the context index), and the
+    scene structure of a SceneBatch (all the Joint MHA reads of it)."""
     torch.manual_seed(0)
-    batch = {"context": torch.arange(k).expand(k, k).clone(), "scene": torch.zeros(k, dtype=torch.long),
-             "cand": torch.arange(k), "joint_k": torch.tensor([k])}
+    batch = SimpleNamespace(context=torch.arange(k).expand(k, k).clone(), scene=torch.zeros(k, dtype=torch.long),
+                            cand=torch.arange(k), joint_k=torch.tensor([k]))
     return torch.randn(k, k, d), batch
 
 
