@@ -157,6 +157,10 @@ class TrainConfig:
     #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
     #: each agent's own best (model/training/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
     scene_wta: float = lever(0.0, "joint: loss share with one mode per scene (cpu: 0.5)", low=0, high=1)
+    #: Not in the paper (0: off): validate and keep in best.pt an exponential moving average of
+    #: the weights with this decay per step (model/training/average.py).
+    ema: float = lever(0.0, "validate and keep an average of the weights, decay per step (0: off)", low=0,
+                       high=0.99999)
 
     def __post_init__(self) -> None:
         _check_levers(self)

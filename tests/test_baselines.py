@@ -11,6 +11,7 @@ import torch
 
 from model.baselines.ffw_asp import CELL, X_RANGE, Y_RANGE, rasterize
 from model.baselines.vectornet import track_vectors
+from model.batch import Batch
 from model.config import TrainConfig
 from model.data import StoreDataset
 from model.registry import build_model
@@ -18,7 +19,7 @@ from model.training.loop import fit
 from tests.fakes import SMALL
 
 
-def _batch(data: Path, n: int = 16) -> dict[str, torch.Tensor]:
+def _batch(data: Path, n: int = 16) -> Batch:
     ds = StoreDataset(data / "store" / "train")
     return ds.__getitems__(list(range(0, min(len(ds), n * 5), 5))[:n])
 

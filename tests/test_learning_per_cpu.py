@@ -29,7 +29,7 @@ from tests.fakes import CHEAP, SMALL, fit_batch
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _batch(data: Path, n: int = 16) -> dict[str, torch.Tensor]:
+def _batch(data: Path, n: int = 16) -> Batch:
     ds = StoreDataset(data / "store" / "train")
     return ds.__getitems__(list(range(0, min(len(ds), n * 3), 3))[:n])
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from model.batch import Batch
 from model.config import RECIPES, TrainConfig
 from model.data import StoreDataset
 from model.inference.predict import predict
@@ -25,7 +26,7 @@ from tests.fakes import CHEAP, SMALL, fit_batch
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _batch(data: Path, n: int = 16, split: str = "train") -> dict[str, torch.Tensor]:
+def _batch(data: Path, n: int = 16, split: str = "train") -> Batch:
     ds = StoreDataset(data / "store" / split)
     return ds.__getitems__(list(range(0, min(len(ds), n * 3), 3))[:n])
 
@@ -300,3 +301,41 @@ def test_run_config_round_trips_and_refuses_what_it_does_not_know(tmp_path: Path
         assert str(tmp_path / "config.json") in str(err.value) and "\n" not in str(err.value)
     with pytest.raises(InputError, match="--set schedule: unknown value 'step': one of plateau, cosine"):
         TrainConfig(schedule="step")
+
+
+def test_ema_weights_are_what_best_pt_holds(sim_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With --set ema, best.pt holds the average of the weights after every step, by its
+    definition from the initial weights (decay min(ema, (1 + n) / (10 + n)) at step n), not the
+    last step's weights; last.pt keeps the average for a resume."""
+    from model.training.average import WeightAverage
+
+    seen: list[dict[str, torch.Tensor]] = []
+    start: dict[str, torch.Tensor] = {}
+    real = WeightAverage.update
+
+    def spy(self, model):
+        if self.steps == 0:
+            start.update({k: v.detach().clone() for k, v in self.model.named_parameters()})
+        seen.append({k: v.detach().clone() for k, v in model.named_parameters()})
+        real(self, model)
+
+    monkeypatch.setattr(WeightAverage, "update", spy)
+    ema = 0.95
+    fit(sim_data, tmp_path / "ema", "starnet", CHEAP, TrainConfig(epochs=1, batch_size=16, lr=1e-3, ema=ema))
+    expected = dict(start)
+    for n, weights in enumerate(seen):
+        decay = min(ema, (1 + n) / (10 + n))
+        expected = {k: decay * expected[k] + (1 - decay) * weights[k] for k in expected}
+    best = torch.load(tmp_path / "ema" / "best.pt", weights_only=True)["model"]
+    last = torch.load(tmp_path / "ema" / "last.pt", weights_only=True)
+    assert len(seen) > 20 and set(expected) <= set(best)
+    for name, value in expected.items():
+        torch.testing.assert_close(best[name], value, atol=1e-6, rtol=1e-5, msg=name)
+    assert max(float((best[k] - seen[-1][k]).abs().max()) for k in expected) > 1e-3  # not the last weights
+    assert last["average"]["steps"] == len(seen)
+    assert torch.equal(last["average"]["model"][next(iter(expected))], best[next(iter(expected))])
+    # Off (the default), best.pt is the trained weights themselves.
+    seen.clear()
+    fit(sim_data, tmp_path / "plain", "starnet", CHEAP, TrainConfig(epochs=1, batch_size=16, lr=1e-3))
+    plain = torch.load(tmp_path / "plain" / "best.pt", weights_only=True)["model"]
+    assert all(torch.equal(plain[k], seen[-1][k]) for k in seen[-1])
