@@ -175,7 +175,7 @@ def test_nearest_context_caps_drop_the_farthest_only(sim_data: Path) -> None:
 
 
 @pytest.mark.parametrize("name", ["starnet", "vectornet", "ffw-asp"])
-def test_without_context_is_the_masked_model(sim_data: Path, name: str) -> None:
+def test_target_only_batch_is_the_masked_model(sim_data: Path, name: str) -> None:
     torch.manual_seed(0)
     model = build_model(name, SMALL).eval()
     masked = build_model(name, replace(SMALL, use_map=False, use_neighbours=False)).eval()
