@@ -157,10 +157,6 @@ class TrainConfig:
     #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
     #: each agent's own best (model/training/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
     scene_wta: float = lever(0.0, "joint: loss share with one mode per scene (cpu: 0.5)", low=0, high=1)
-    #: Not in the paper (0: off): validate and keep in best.pt an exponential moving average of
-    #: the weights with this decay per step (model/training/average.py).
-    ema: float = lever(0.0, "validate and keep an average of the weights, decay per step (0: off)", low=0,
-                       high=0.99999)
 
     def __post_init__(self) -> None:
         _check_levers(self)
@@ -237,7 +233,7 @@ def apply_recipe(recipe: Recipe, size: str | None = None, threads: int | None = 
 #: Settings of levers measured and not adopted, whose code is gone (benchmarks/README.md, "Tried
 #: and not kept"): a run's config.json that holds one at its off value still loads.
 RETIRED_SETTINGS: dict[str, object] = {"decoder_head": "gru", "target_encoder": "shared", "neighbour_loss": 0.0,
-                                       "frozen_epochs": 0}
+                                       "frozen_epochs": 0, "ema": 0.0}
 
 
 #: The one lever that is not a field: ``--set size=NAME`` sets every field of SIZE_FIELDS.

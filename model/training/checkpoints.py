@@ -52,7 +52,6 @@ def start_or_resume(run: TrainingRun, out: Path, resume: bool) -> Resumed:
             raise InputError(last, f"its optimiser state does not fit this run's settings ({err}); resume with "
                              "the options it was started with") from None
         run.schedule.load_state_dict(state["scheduler"])
-        run.average.load_state_dict(state.get("average"), run.model)
         torch.set_rng_state(state["rng"])
         run.warmup.start = state.get("context_start")
         if run.world.main:
@@ -93,17 +92,14 @@ def run_record(run: TrainingRun, out: Path, data: Path, model_name: str, init_re
 
 
 def save_epoch(run: TrainingRun, out: Path, epoch: int, improved: bool, best: Best, clock: Budget) -> None:
-    """config.json, best.pt (the weights validated: the average, with ``ema``) when ``improved``,
-    and last.pt, together under the weights lock."""
+    """config.json, best.pt when ``improved``, and last.pt, together under the weights lock."""
     run_id = run.record.run_id
     with weights_lock(out, shared=False):
         run.record.save(out)
         if improved:
-            save_checkpoint({"model": run.average.model.state_dict(), "epoch": epoch, "run_id": run_id},
-                            out / "best.pt")
+            save_checkpoint({"model": run.model.state_dict(), "epoch": epoch, "run_id": run_id}, out / "best.pt")
         save_checkpoint({"model": run.model.state_dict(), "optimizer": run.opt.state_dict(),
                          "scheduler": run.schedule.state_dict(), "epoch": epoch, "best": best.min_fde,
                          "best_epoch": best.epoch, "rng": torch.get_rng_state(), "spent_s": clock.wall_s(),
-                         "cpu_s": clock.cpu_s(), "context_start": run.warmup.start, "run_id": run_id,
-                         "average": run.average.state_dict()},
+                         "cpu_s": clock.cpu_s(), "context_start": run.warmup.start, "run_id": run_id},
                         out / "last.pt")

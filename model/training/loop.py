@@ -25,7 +25,6 @@ from model.finite import NonFiniteTraining, check_step, check_weights, stopped
 from model.inference.predict import open_split, validate
 from model.registry import JOINT, build_model
 from model.run import check_run_folder
-from model.training.average import WeightAverage
 from model.training.budget import Budget
 from model.training.checkpoints import Best, initialise, run_record, save_epoch, start_or_resume
 from model.training.curve import draw_training_curve
@@ -152,7 +151,6 @@ def _train_epoch(run: TrainingRun, epoch: int, clock: Budget) -> tuple[int, dict
             loss.backward()
             check_step(run.model, info["loss"], epoch, steps + 1)
             run.opt.step()
-            run.average.update(run.model)
             steps += 1
             run.done_steps += 1
             run.seen += len(batch)
@@ -182,26 +180,24 @@ def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: Train
     warmup = ContextWarmup(train_cfg)
     opt = make_optimizer(warmup.parameter_groups(model), train_cfg.lr)
     steps_per_epoch = len(train_ds) // world.size // train_cfg.batch_size
-    run = TrainingRun(model, net, opt, Schedule(opt, train_cfg, warmup), warmup, WeightAverage(model, train_cfg.ema),
-                      train_ds, train_cfg, device, world, "scenes" if model_name in JOINT else "samples",
-                      steps_per_epoch * train_cfg.epochs, model_cfg=model_cfg, steps_per_epoch=steps_per_epoch)
+    run = TrainingRun(model, net, opt, Schedule(opt, train_cfg, warmup), warmup, train_ds, train_cfg, device, world,
+                      "scenes" if model_name in JOINT else "samples", steps_per_epoch * train_cfg.epochs,
+                      model_cfg=model_cfg, steps_per_epoch=steps_per_epoch)
     return run, val_ds
 
 
 def _end_epoch(run: TrainingRun, out: Path, epoch: int, row: dict, val_ds: Dataset | None,
                val_idx: np.ndarray | None, best: Best, clock: Budget, board) -> None:
-    """Fresh BatchNorm statistics, validation, the plateau rule, best.pt and last.pt, the log row
-    (of the weight average where ``ema`` keeps one)."""
+    """Fresh BatchNorm statistics, validation, the plateau rule, best.pt and last.pt, the log row."""
     kept = stopped(epoch)
     check_weights(run.model.state_dict(), f"epoch {epoch + 1}", kept)
-    scored = run.average.model
-    train_ds, val_ds = run.warmup.epoch_end_sets(scored, run.model_cfg, run.train_ds, val_ds)
-    refresh_batchnorm(scored, train_ds, max(run.cfg.batch_size, 32), seed=run.cfg.seed * 1000 + epoch)
+    train_ds, val_ds = run.warmup.epoch_end_sets(run.model, run.model_cfg, run.train_ds, val_ds)
+    refresh_batchnorm(run.model, train_ds, max(run.cfg.batch_size, 32), seed=run.cfg.seed * 1000 + epoch)
     # Every rank validates the same subset with the same weights, so plateau decisions agree.
     improved = val_ds is None
     if val_ds is not None:
         try:
-            val = validate(scored, val_ds, val_idx, run.device)
+            val = validate(run.model, val_ds, val_idx, run.device)
         except InputError:  # the model's answers are not finite
             raise NonFiniteTraining(f"epoch {epoch + 1}", f"validation is not finite: {kept}") from None
         row |= {f"val_{k}": v for k, v in val.items()}

@@ -10,7 +10,6 @@ from torch.utils.data import Dataset
 
 from model.config import ModelConfig, TrainConfig
 from model.run import RunConfig
-from model.training.average import WeightAverage
 from model.training.distributed import World
 from model.training.schedule import Schedule
 from model.training.warmup import ContextWarmup
@@ -25,7 +24,6 @@ class TrainingRun:
     opt: torch.optim.Optimizer
     schedule: Schedule
     warmup: ContextWarmup
-    average: WeightAverage  # what validation and best.pt read (the model itself without ``ema``)
     train_ds: Dataset
     cfg: TrainConfig
     device: str
