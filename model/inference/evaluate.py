@@ -65,7 +65,7 @@ def evaluate_run_and_scenes(run: Path, data: Path, split: str, device: str = "cp
     """:func:`evaluate_run`, and for a single-agent model on a split sampled with ``--joint`` the
     scene metrics of its predictions, each scene's candidates predicted alone and joined by a
     common mode index (None without joint scenes; joint models: :func:`evaluate_joint_run`)."""
-    from model.inference.predict import open_run_split, predict, sample_rows
+    from model.inference.predict import open_run_split, predict
     from model.run import load_run
 
     path, arrays = _split_arrays(data, split)
@@ -73,7 +73,7 @@ def evaluate_run_and_scenes(run: Path, data: Path, split: str, device: str = "cp
     ds = open_run_split(config.model, config.model_config, path, run)
     scenes = np.arange(len(ds))
     pred, _ = predict(model, ds, scenes, device=device, label=f"predict {Path(run).name} ({split})")
-    rows = sample_rows(ds, scenes)
+    rows = ds.label_rows(scenes)
     per_agent = _grouped(path, arrays, pred, rows, by=by)
     if ds.joint or not (path / "joint_rows.npy").is_file():
         return per_agent, None

@@ -111,11 +111,6 @@ def predict(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, batch_size
     return np.concatenate([p for p, _ in parts]), np.concatenate([q for _, q in parts])
 
 
-def sample_rows(ds: Dataset, indices: np.ndarray) -> np.ndarray:
-    """Store rows whose labels :func:`predict` answers for ``indices``."""
-    return ds.label_rows(indices)
-
-
 def open_split(model_name: str, path: Path) -> Dataset:
     """The dataset a model trains on: joint scenes for joint models, single samples otherwise."""
     return JointStoreDataset(path) if model_name in JOINT else StoreDataset(path)
@@ -135,7 +130,7 @@ def open_run_split(model_name: str, model_config: ModelConfig, path: Path, run: 
 
 def validate(model: torch.nn.Module, ds: Dataset, indices: np.ndarray, device: str) -> dict[str, float]:
     pred, _ = predict(model, ds, indices, device=device)
-    rows = sample_rows(ds, indices)
+    rows = ds.label_rows(indices)
     arrays = ds.arrays
     return summarize(pred, decoded(arrays, "future", rows), scalar(arrays, "heading_end_local", rows),
                      scalar(arrays, "speed_end", rows))
