@@ -7,6 +7,8 @@ The raw folders are symbolic links into ``--raw`` under ``--work``; rerunning re
 sample and fit skip what is current).
 
     python benchmarks/leave_one_out.py --hold-out DR_USA_Roundabout_FT --budget 10 --work /tmp/loso
+    python benchmarks/leave_one_out.py --hold-out DR_USA_Roundabout_FT --budget 10 --work /tmp/loso \
+        --set rotate_deg=10   # a lever of `starnet fit --set`, in a run of its own beside the default's
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=10.0, help="CPU-minutes of training")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", type=Path, required=True)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a `starnet fit --set` lever")
     args = ap.parse_args()
     scenarios = sorted(p.name for p in (args.raw / "recorded_trackfiles").iterdir() if p.is_dir())
     if args.hold_out not in scenarios:
@@ -67,9 +70,9 @@ def main() -> None:
         raw = _linked_release(args.raw, work / f"raw_{name}", chosen)
         _cli("prepare", "interaction", "--raw", str(raw), "--out", str(work / name))
         _cli("sample", "--data", str(work / name))
-    run = work / f"starnet-{args.budget:g}-seed{args.seed}"
+    run = work / "-".join([f"starnet-{args.budget:g}-seed{args.seed}", *args.set])
     fit = ["fit", "--data", str(work / "seen"), "--out", str(run), "--cpu-budget", f"{args.budget:g}",
-           "--seed", str(args.seed)]
+           "--seed", str(args.seed), *(arg for lever in args.set for arg in ("--set", lever))]
     if (run / "last.pt").is_file():
         fit.append("--resume")
     _cli(*fit)
@@ -79,7 +82,8 @@ def main() -> None:
         out = work / f"{run.name}.{data}-{split}.json"
         _cli("evaluate", str(run), "--data", str(work / data), "--split", split, "--json", str(out))
         figures[label] = _overall(out)
-    print(f"StarNet, {args.budget:g} CPU-minutes, seed {args.seed}, trained on {len(seen)} scenarios")
+    levers = f", {' '.join(args.set)}" if args.set else ""
+    print(f"StarNet{levers}, {args.budget:g} CPU-minutes, seed {args.seed}, trained on {len(seen)} scenarios")
     print("| evaluated on | samples | minADE3 | minFDE3 | MR |")
     print("|---|---|---|---|---|")
     for label, r in figures.items():
