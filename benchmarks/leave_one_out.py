@@ -8,7 +8,7 @@ sample and fit skip what is current).
 
     python benchmarks/leave_one_out.py --hold-out DR_USA_Roundabout_FT --budget 10 --work /tmp/loso
     python benchmarks/leave_one_out.py --hold-out DR_USA_Roundabout_FT --budget 10 --work /tmp/loso \
-        --set rotate_deg=10   # a lever of `starnet fit --set`, in a run of its own beside the default's
+        --set context_warmup=0.2   # a lever of `starnet fit --set`, in a run of its own beside the default's
 """
 
 from __future__ import annotations

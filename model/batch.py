@@ -33,9 +33,6 @@ class Batch:
     scalars: Tensor  # (B, S) float32: pipeline.sampling.tensor_store.SCALARS
     future: Tensor | None = None  # (B, F, 2) float32: the label; None where unknown (an exported model)
     origin: Tensor | None = None  # (B, 3) float64: x0, y0, psi0 of each local frame in the map frame
-    #: (B,) float32: each target's heading at t0 in its frame, where the kinematic layer starts;
-    #: None: 0, as sampled (only a rotated training sample's differs, model/training/augment.py)
-    heading: Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.tracks)

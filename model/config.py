@@ -157,9 +157,6 @@ class TrainConfig:
     #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
     #: each agent's own best (model/training/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
     scene_wta: float = lever(0.0, "joint: loss share with one mode per scene (cpu: 0.5)", low=0, high=1)
-    #: Not in the paper: each training sample turned by a random angle of at most this many
-    #: degrees, with its map, neighbours, future and start heading (model/training/augment.py; 0: off).
-    rotate_deg: float = lever(0.0, "augment: turn each training sample by up to N degrees", low=0, high=180)
 
     def __post_init__(self) -> None:
         _check_levers(self)

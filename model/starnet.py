@@ -134,7 +134,7 @@ class StarNet(nn.Module):
     def decode(self, z: torch.Tensor, w: torch.Tensor, batch: Batch
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Positions (B, m, F, 2), mode logits (B, m), actions (B, m, F, 2) of each row's target."""
-        return self.decoder.decode(z, w, batch.scalars, batch.heading)
+        return self.decoder.decode(z, w, batch.scalars)
 
     def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Predicted positions (B, m, F, 2), mode logits (B, m) and actions (B, m, F, 2)."""

@@ -79,4 +79,4 @@ class FFWASP(nn.Module):
                            self.cfg.use_neighbours)
         z = self.cnn(raster)
         w = self.actions(batch.actions.transpose(1, 2))
-        return self.decoder.decode(z, w, batch.scalars, batch.heading)
+        return self.decoder.decode(z, w, batch.scalars)

@@ -32,7 +32,7 @@ class PastMLP(PastEncoder):
         predicts no actions: (B, m, 0, 2)."""
         z, w = super().forward(track_features(batch.tracks[:, 0]), batch.actions)
         if not self.direct:
-            return self.decoder.decode(z, w, batch.scalars, batch.heading)
+            return self.decoder.decode(z, w, batch.scalars)
         b, m, f = len(z), self.cfg.modes, self.cfg.future
         pos = z[:, : m * f * 2].reshape(b, m, f, 2) / POSITION_SCALE
         return pos, z[:, m * f * 2:], pos.new_zeros(b, m, 0, 2)

@@ -86,4 +86,4 @@ class VectorNet(nn.Module):
         keep = torch.cat([agents, chunks], dim=1)
         out, _ = self.glob(tokens[:, :1], tokens, tokens, key_padding_mask=~keep, need_weights=False)
         w = self.actions(batch.actions.transpose(1, 2))
-        return self.decoder.decode(out[:, 0], w, batch.scalars, batch.heading)
+        return self.decoder.decode(out[:, 0], w, batch.scalars)

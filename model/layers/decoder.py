@@ -40,13 +40,12 @@ class ActionDecoder(nn.Module):
         actions = raw[..., :-1].reshape(*raw.shape[:2], self.cfg.future, 2)
         return bound_actions(actions, self.cfg.max_accel, self.cfg.max_steer), raw[..., -1]
 
-    def decode(self, z: torch.Tensor, w: torch.Tensor, scalars: torch.Tensor, heading: torch.Tensor | None = None
+    def decode(self, z: torch.Tensor, w: torch.Tensor, scalars: torch.Tensor
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Positions (B, m, F, 2) through the kinematic layer, mode logits (B, m), actions (B, m, F, 2):
-        every model's output, from its target feature z and action embedding w (``heading``: the
-        batch's ``Batch.heading``)."""
+        every model's output, from its target feature z and action embedding w."""
         actions, logits = self(z, w, scalars)
-        return to_positions(actions, scalars, heading), logits, actions
+        return to_positions(actions, scalars), logits, actions
 
 
 def kinematic_start(scalars: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -55,9 +54,7 @@ def kinematic_start(scalars: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return scalars[:, V0][:, None], (scalars[:, LENGTH] / 2).clamp(min=0.5)[:, None]
 
 
-def to_positions(actions: torch.Tensor, scalars: torch.Tensor, heading: torch.Tensor | None = None
-                 ) -> torch.Tensor:
-    """The kinematic layer: (B, m, F, 2) actions -> positions from each target's v0, lr = length / 2
-    and heading (B,) at t0 (None: 0, the local frame's own)."""
+def to_positions(actions: torch.Tensor, scalars: torch.Tensor) -> torch.Tensor:
+    """The kinematic layer: (B, m, F, 2) actions -> positions from each target's v0, lr = length / 2."""
     v0, lr = kinematic_start(scalars)
-    return rollout(v0, actions, lr, psi0=None if heading is None else heading[:, None])
+    return rollout(v0, actions, lr)

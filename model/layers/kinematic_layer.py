@@ -1,9 +1,7 @@
 """The differentiable bicycle-model rollout (torch), the model's output layer.
 
 Same equations as the NumPy reference :mod:`pipeline.kinematics` (tested against it): explicit
-Euler, dt = 0.1 s, lf = lr = length / 2, starting in the agent's local frame at (0, 0, psi0, v0):
-psi0 is 0 for every sample as sampled (the frame is the target's own at t0) and another angle
-only for a rotated training sample (model/training/augment.py).
+Euler, dt = 0.1 s, lf = lr = length / 2, starting in the agent's local frame at (0, 0, 0, v0).
 """
 
 from __future__ import annotations
@@ -18,11 +16,10 @@ def bound_actions(raw: torch.Tensor, max_accel: float, max_steer: float) -> torc
     return torch.stack([max_accel * torch.tanh(raw[..., 0]), max_steer * torch.tanh(raw[..., 1])], dim=-1)
 
 
-def rollout(v0: torch.Tensor, actions: torch.Tensor, lr: torch.Tensor, dt: float = DT,
-            psi0: torch.Tensor | None = None) -> torch.Tensor:
-    """Positions (..., T, 2) after each of the T actions (..., T, 2) from (0, 0, psi0, v0).
+def rollout(v0: torch.Tensor, actions: torch.Tensor, lr: torch.Tensor, dt: float = DT) -> torch.Tensor:
+    """Positions (..., T, 2) after each of the T actions (..., T, 2) from (0, 0, 0, v0).
 
-    ``v0``, ``lr`` and ``psi0`` (None: 0) broadcast against ``actions[..., 0, 0]``. Explicit Euler makes every state
+    ``v0`` and ``lr`` broadcast against ``actions[..., 0, 0]``. Explicit Euler makes every state
     a prefix sum of the previous ones' increments (speed of the accelerations, yaw of the yaw
     rates, position of the velocities), so the rollout is three cumulative sums instead of a
     30-step Python loop: about 10 operations forward and backward instead of 300.
@@ -33,8 +30,6 @@ def rollout(v0: torch.Tensor, actions: torch.Tensor, lr: torch.Tensor, dt: float
     v = v0[..., None] + dt * (torch.cumsum(a, dim=-1) - a)
     yaw_rate = v / lr[..., None] * torch.sin(beta) * dt
     psi = torch.cumsum(yaw_rate, dim=-1) - yaw_rate
-    if psi0 is not None:
-        psi = psi + psi0[..., None]
     heading = psi + beta
     vel = torch.stack([v * torch.cos(heading), v * torch.sin(heading)], dim=-1) * dt
     return torch.cumsum(vel, dim=-2)

@@ -134,7 +134,6 @@ def _train_epoch(run: TrainingRun, epoch: int, clock: Budget) -> tuple[int, dict
     """One epoch (or until the budget ends): (steps, summed losses, stopped by the budget)."""
     cfg = run.cfg
     sampler = epoch_batches(run.train_ds, cfg.batch_size, cfg.seed, epoch, run.world)
-    run.augment.start_epoch(epoch)
     loader = DataLoader(run.train_ds, batch_sampler=sampler, collate_fn=identity_collate)
     run.model.train()
     sums = {"loss": 0.0, "reg": 0.0, "cls": 0.0}
@@ -146,7 +145,6 @@ def _train_epoch(run: TrainingRun, epoch: int, clock: Budget) -> tuple[int, dict
         for batch in loader:
             progress = max(run.done_steps / run.total_steps, clock.used())
             batch = run.warmup.step_batch(batch.to(run.device), progress, run.done_steps / run.steps_per_epoch)
-            batch = run.augment(batch)
             run.schedule.before_step(progress)
             loss, info = batch_loss(run.cfg, run.net, batch)
             run.opt.zero_grad()

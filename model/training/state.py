@@ -10,7 +10,6 @@ from torch.utils.data import Dataset
 
 from model.config import ModelConfig, TrainConfig
 from model.run import RunConfig
-from model.training.augment import Augment
 from model.training.distributed import World
 from model.training.schedule import Schedule
 from model.training.warmup import ContextWarmup
@@ -18,7 +17,7 @@ from model.training.warmup import ContextWarmup
 
 @dataclass
 class TrainingRun:
-    """The model, its optimiser, schedule, warm-up and augmentation, the data, and the run's counters."""
+    """The model, its optimiser, schedule and warm-up, the data, and the run's counters."""
 
     model: torch.nn.Module
     net: torch.nn.Module  # the model, or its DistributedDataParallel wrapper
@@ -37,7 +36,3 @@ class TrainingRun:
     seen: int = 0
     first_epoch: int = 0  # this process's first epoch (0: a fresh run)
     record: RunConfig | None = None  # config.json, written with the checkpoints
-    augment: Augment = dataclasses.field(init=False)  # the training batches' augmentation (off by default)
-
-    def __post_init__(self) -> None:
-        self.augment = Augment(self.cfg)
