@@ -21,7 +21,6 @@ from pipeline.infra.progress import console, labelled
 
 if TYPE_CHECKING:
     from model.config import Recipe
-    from model.training.loop import FitReport
 
 
 app = typer.Typer(
@@ -276,18 +275,7 @@ def fit(
     from model.training.loop import fit as run
 
     report = run(data, out, model, chosen.model, chosen.train, device, resume, init, overwrite)
-    console.print(fit_summary(report, out))
-
-
-def fit_summary(report: FitReport, out: Path) -> str:
-    """fit's last lines: why it stopped, the best epoch's figures, where the run is and what next."""
-    val = {k[4:]: v for k, v in report.best_val.items() if k.startswith("val_")}
-    samples = int(val.pop("samples", 0))
-    figures = ", ".join(f"{k} {v:.4g}" for k, v in val.items())
-    best = (f"best epoch {report.best_epoch} (val, {samples} samples): {figures}" if figures
-            else "no val split: best.pt is the last epoch")
-    return (f"{report.stop_reason}; {report.epochs_run} epochs at {report.samples_per_s:.0f} samples/s\n"
-            f"{best}\nrun: {out}\nnext: starnet evaluate {out}\n      starnet predict {out}")
+    console.print(report.summary(out))
 
 
 #: `fit` options that set one TrainConfig field (option parameter -> field); --no-map and
@@ -413,7 +401,11 @@ def evaluate(
     for path, option in ((json_out, "--json"), (markdown, "--markdown"), (csv_out, "--csv")):
         _check_output_file(path, option)
     if table:
-        _evaluate_table(runs, split, data, device, json_out, markdown, csv_out)
+        from model.inference.evaluate import write_table
+
+        if not runs:
+            raise InputError("--table", "name at least one RUN folder")
+        sys.stdout.write(write_table(runs, split, data, device, json_out, markdown, csv_out) + "\n")
         return
     if len(runs) > 1:
         raise _InputError(" ".join(map(str, runs)), "several runs need --table")
@@ -429,31 +421,6 @@ def evaluate(
     sys.stdout.write(format_table(split, results) + "\n")
     if json_out is not None:
         json_out.write_text(json.dumps({"split": split, "results": results}, indent=1))
-
-
-def _evaluate_table(runs: list[Path], split: str, data: Path | None, device: str, json_out: Path | None,
-                    markdown: Path | None, csv_out: Path | None) -> None:
-    """`evaluate --table`: the paper's Table I over the runs, printed and written where asked."""
-    import json
-
-    from model.inference.evaluate import evaluate_table, table_markdown
-
-    if not runs:
-        raise InputError("--table", "name at least one RUN folder")
-    rows = evaluate_table(runs, split, data, device)
-    text = table_markdown(split, rows)
-    sys.stdout.write(text + "\n")
-    if markdown is not None:
-        markdown.write_text(text + "\n")
-    if csv_out is not None:
-        import csv
-
-        with csv_out.open("w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
-            writer.writeheader()
-            writer.writerows(rows)
-    if json_out is not None:
-        json_out.write_text(json.dumps({"split": split, "table": rows}, indent=1))
 
 
 def _check_output_file(path: Path | None, option: str = "the output") -> None:
@@ -626,7 +593,7 @@ def query(
 
       starnet query "SELECT run, count(*) FROM predictions GROUP BY run" --predictions /tmp/preds
     """
-    from pipeline.views.query import head, open_query, terminal_table, write_result
+    from pipeline.views.query import open_query, write_query_output
 
     _check_output_file(output, "--output")
     if output is not None:
@@ -634,27 +601,7 @@ def query(
 
         check_output(output, "--output", inputs=(data,) + ((predictions,) if predictions else ()))
     result = open_query(data, sql, unsafe, memory_limit, predictions)
-    if fmt is OutputFormat.table:
-        first = head(result, rows, data)
-        text = terminal_table(first.rows)
-        if first.total > first.rows.height:
-            more = "more than " if first.capped else ""
-            text += (f"\n({first.rows.height:,} rows shown, {more}{first.total - first.rows.height:,} left out: "
-                     "--rows N shows more, --format csv --output FILE writes them all)")
-        if output is None:
-            sys.stdout.write(text if text.endswith("\n") else text + "\n")
-            return
-    if output is None:
-        write_result(result, fmt.value, sys.stdout, data)
-        return
-    from pipeline.infra.store import sweep_dead_temporaries, written_atomically
-
-    sweep_dead_temporaries(output)
-    with written_atomically(output) as tmp, tmp.open("w", encoding="utf-8", newline="") as fh:
-        if fmt is OutputFormat.table:
-            fh.write(text if text.endswith("\n") else text + "\n")
-        else:
-            write_result(result, fmt.value, fh, data)
+    write_query_output(result, fmt.value, rows, data, output, sys.stdout)
 
 
 def main() -> None:

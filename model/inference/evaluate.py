@@ -189,3 +189,24 @@ def _per_k_markdown(table: list[dict]) -> list[str]:
 
 def _cell(v: float | None) -> str:
     return "" if v is None else f"{v:.3f}"
+
+
+def write_table(runs: list[Path], split: str, data: Path | None, device: str, json_out: Path | None = None,
+                markdown: Path | None = None, csv_out: Path | None = None) -> str:
+    """`evaluate --table`: the paper's Table I over ``runs``, written as Markdown, CSV and JSON
+    where asked; returns its Markdown for the terminal."""
+    import csv
+    import json
+
+    rows = evaluate_table(runs, split, data, device)
+    text = table_markdown(split, rows)
+    if markdown is not None:
+        markdown.write_text(text + "\n")
+    if csv_out is not None:
+        with csv_out.open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
+            writer.writeheader()
+            writer.writerows(rows)
+    if json_out is not None:
+        json_out.write_text(json.dumps({"split": split, "table": rows}, indent=1))
+    return text

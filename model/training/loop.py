@@ -51,6 +51,16 @@ class FitReport:
     stopped_by_budget: bool
     stop_reason: str = ""  # why training stopped, as a user reads it
 
+    def summary(self, out: Path) -> str:
+        """fit's last lines: why it stopped, the best epoch's figures, where the run is and what next."""
+        val = {k[4:]: v for k, v in self.best_val.items() if k.startswith("val_")}
+        samples = int(val.pop("samples", 0))
+        figures = ", ".join(f"{k} {v:.4g}" for k, v in val.items())
+        best = (f"best epoch {self.best_epoch} (val, {samples} samples): {figures}" if figures
+                else "no val split: best.pt is the last epoch")
+        return (f"{self.stop_reason}; {self.epochs_run} epochs at {self.samples_per_s:.0f} samples/s\n"
+                f"{best}\nrun: {out}\nnext: starnet evaluate {out}\n      starnet predict {out}")
+
 
 def refresh_batchnorm(model: torch.nn.Module, ds: Dataset, batch_size: int, batches: int = 100, seed: int = 0
                       ) -> None:
@@ -178,7 +188,7 @@ def _build(data: Path, model_name: str, model_cfg: ModelConfig, train_cfg: Train
     net = DistributedDataParallel(model, find_unused_parameters=not model_cfg.use_map) if world.distributed \
         else model
     warmup = ContextWarmup(train_cfg)
-    opt = make_optimizer(warmup.parameter_groups(model), train_cfg.lr)
+    opt = make_optimizer(warmup.parameter_groups(model), train_cfg.lr, train_cfg.weight_decay)
     steps_per_epoch = len(train_ds) // world.size // train_cfg.batch_size
     run = TrainingRun(model, net, opt, Schedule(opt, train_cfg, warmup), warmup, train_ds, train_cfg, device, world,
                       "scenes" if model_name in JOINT else "samples", steps_per_epoch * train_cfg.epochs,

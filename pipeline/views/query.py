@@ -230,3 +230,35 @@ def terminal_table(df: pl.DataFrame) -> str:
                 shown = str(value if not isinstance(value, list) or len(value) <= 4 else [*value[:4], "..."])
                 rows.append(f"{name:<{width}}  {shown[:100]}")
         return "\n".join(rows)
+
+
+def _shown_table(result: duckdb.DuckDBPyRelation | None, rows: int, data: Path) -> str:
+    """A result's first ``rows`` rows as a terminal table, with a line on how many it left out."""
+    first = head(result, rows, data)
+    text = terminal_table(first.rows)
+    if first.total > first.rows.height:
+        more = "more than " if first.capped else ""
+        text += (f"\n({first.rows.height:,} rows shown, {more}{first.total - first.rows.height:,} left out: "
+                 "--rows N shows more, --format csv --output FILE writes them all)")
+    return text if text.endswith("\n") else text + "\n"
+
+
+def write_query_output(result: duckdb.DuckDBPyRelation | None, fmt: str, rows: int, data: Path,
+                       output: Path | None, stdout: TextIO) -> None:
+    """`starnet query`'s output: ``fmt`` "table" (its first ``rows`` rows), "csv" or "json"
+    (every row, streamed), to ``stdout`` or to ``output``, which appears whole or not at all."""
+    text = _shown_table(result, rows, data) if fmt == "table" else None
+    if output is None:
+        if text is not None:
+            stdout.write(text)
+        else:
+            write_result(result, fmt, stdout, data)
+        return
+    from pipeline.infra.store import sweep_dead_temporaries, written_atomically
+
+    sweep_dead_temporaries(output)
+    with written_atomically(output) as tmp, tmp.open("w", encoding="utf-8", newline="") as fh:
+        if text is not None:
+            fh.write(text)
+        else:
+            write_result(result, fmt, fh, data)
