@@ -16,13 +16,14 @@ from model.config import TrainConfig
 from model.training.warmup import ContextWarmup
 
 
-def make_optimizer(params: list, lr: float) -> torch.optim.Optimizer:
-    """Adam with its fused kernel where this torch has one (one pass over all parameters instead
-    of ~10 small operations per tensor: 5 % of a CPU training step, benchmarks/README.md)."""
+def make_optimizer(params: list, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:
+    """Adam (AdamW with ``weight_decay``) with its fused kernel where this torch has one (one pass over
+    all parameters instead of ~10 small operations per tensor: 5 % of a CPU training step, benchmarks/README.md)."""
+    kind, extra = (torch.optim.AdamW, {"weight_decay": weight_decay}) if weight_decay else (torch.optim.Adam, {})
     try:
-        return torch.optim.Adam(params, lr=lr, fused=True)
+        return kind(params, lr=lr, fused=True, **extra)
     except (RuntimeError, TypeError):
-        return torch.optim.Adam(params, lr=lr)
+        return kind(params, lr=lr, **extra)
 
 
 def cosine_lr(lr: float, progress: float) -> float:
