@@ -157,9 +157,6 @@ class TrainConfig:
     #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
     #: each agent's own best (model/training/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
     scene_wta: float = lever(0.0, "joint: loss share with one mode per scene (cpu: 0.5)", low=0, high=1)
-    #: Not in the paper (0: its ADE): this share of each mode's error, for choosing the best mode
-    #: and regressing it, is the final step's displacement, the one minFDE measures.
-    endpoint_loss: float = lever(0.0, "share of the mode error that is the final step's", low=0, high=1)
     #: Not in the paper (0: plain Adam): Adam's decoupled weight decay (AdamW), per step x lr.
     weight_decay: float = lever(0.0, "AdamW's decoupled weight decay (0: Adam)", low=0)
 
@@ -238,7 +235,7 @@ def apply_recipe(recipe: Recipe, size: str | None = None, threads: int | None = 
 #: Settings of levers measured and not adopted, whose code is gone (benchmarks/README.md, "Tried
 #: and not kept"): a run's config.json that holds one at its off value still loads.
 RETIRED_SETTINGS: dict[str, object] = {"decoder_head": "gru", "target_encoder": "shared", "neighbour_loss": 0.0,
-                                       "frozen_epochs": 0, "ema": 0.0}
+                                       "frozen_epochs": 0, "ema": 0.0, "endpoint_loss": 0.0}
 
 
 #: The one lever that is not a field: ``--set size=NAME`` sets every field of SIZE_FIELDS.

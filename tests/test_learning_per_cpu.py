@@ -383,3 +383,15 @@ def test_context_residual_adds_context_and_nothing_without_it(sim_data: Path) ->
         assert (full[1:] - alone[1:]).abs().amax(dim=(1, 2, 3)).min() > 1e-4  # every other sample reads context
     with pytest.raises(InputError, match="--set star_edges: unknown value 'both'"):
         StarNet(replace(SMALL, star_edges="both"))
+
+
+def test_weight_decay_shrinks_weights_decoupled_from_their_gradient() -> None:
+    from model.training.schedule import make_optimizer
+
+    for decay, expected in ((0.0, 1.0), (0.1, 1.0 - 1e-2 * 0.1)):
+        weight = torch.nn.Parameter(torch.ones(4))
+        opt = make_optimizer([weight], 1e-2, decay)
+        weight.grad = torch.zeros(4)  # no gradient: Adam's step is 0, only the decay moves it
+        opt.step()
+        torch.testing.assert_close(weight.detach(), torch.full((4,), expected))
+        assert type(opt) is (torch.optim.AdamW if decay else torch.optim.Adam)

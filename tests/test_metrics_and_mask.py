@@ -68,22 +68,6 @@ def test_wta_loss_regresses_the_mode_of_least_ade_and_labels_it() -> None:
     assert logits.grad[0, 1] < 0 < logits.grad[0, 0]  # and its score raised
 
 
-def test_endpoint_loss_chooses_and_regresses_by_the_final_step_in_its_share() -> None:
-    gt = torch.tensor(_line((30.0, 0.0)), dtype=torch.float32)[None]
-    near_end = gt[0].clone()
-    near_end[:-5] += torch.tensor([0.0, 2.0])  # ADE 5/3 m, FDE 0: the winner by FDE
-    side = gt[0] + torch.tensor([0.0, 1.0])  # ADE 1 m, FDE 1 m: the winner by ADE
-    pred = torch.stack([near_end, side])[None].requires_grad_(True)
-    logits = torch.zeros(1, 2, requires_grad=True)
-    loss, info = wta_loss(pred, logits, gt, beta=1.0, endpoint=1.0)
-    assert info["reg"] == pytest.approx(0.0, abs=1e-6)  # mode 0 ends on the ground truth
-    loss.backward()
-    assert pred.grad[0, 1].abs().max() == 0 and logits.grad[0, 0] < 0  # mode 0 is the label
-    # Half and half: mode 0's error 0.5 * 5/3 = 0.833 m, mode 1's 1 m: mode 0 still wins.
-    assert wta_loss(pred.detach(), logits.detach(), gt, endpoint=0.5)[1]["reg"] == pytest.approx(5 / 6, abs=1e-5)
-    assert wta_loss(pred.detach(), logits.detach(), gt, endpoint=0.0)[1]["reg"] == pytest.approx(1.0, abs=1e-6)
-
-
 def _two_agent_scene() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Agent 0 is best at mode 0 (ADE 0, 1, 5 m), agent 1 at mode 1 (3, 0, 5 m): their summed
     ADE (3, 1, 10 m) makes mode 1 the scene's. A third row is a scene alone (best at mode 2)."""

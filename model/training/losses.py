@@ -17,13 +17,9 @@ from model.registry import JOINT
 from pipeline.errors import InputError
 
 
-def _ade(pred: torch.Tensor, gt: torch.Tensor, endpoint: float = 0.0) -> torch.Tensor:
-    """(B, m) mean displacement of each mode of ``pred`` (B, m, F, 2) from ``gt`` (B, F, 2); with
-    ``endpoint`` > 0 that share of it is the final step's displacement instead (what minFDE reads)."""
-    dist = torch.linalg.vector_norm(pred - gt[:, None], dim=-1)
-    if endpoint:
-        return (1 - endpoint) * dist.mean(dim=-1) + endpoint * dist[..., -1]
-    return dist.mean(dim=-1)
+def _ade(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """(B, m) mean displacement of each mode of ``pred`` (B, m, F, 2) from ``gt`` (B, F, 2)."""
+    return torch.linalg.vector_norm(pred - gt[:, None], dim=-1).mean(dim=-1)
 
 
 def _wta(ade: torch.Tensor, logits: torch.Tensor, best: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -36,10 +32,10 @@ def _report(reg: torch.Tensor, cls: torch.Tensor, beta: float) -> tuple[torch.Te
     return loss, {"loss": float(loss.detach()), "reg": float(reg.detach()), "cls": float(cls.detach())}
 
 
-def wta_loss(pred: torch.Tensor, logits: torch.Tensor, gt: torch.Tensor, beta: float = 1.0,
-             endpoint: float = 0.0) -> tuple[torch.Tensor, dict[str, float]]:
+def wta_loss(pred: torch.Tensor, logits: torch.Tensor, gt: torch.Tensor, beta: float = 1.0
+             ) -> tuple[torch.Tensor, dict[str, float]]:
     """The paper's loss: each row's best mode (least ADE) regressed and its scores' label."""
-    ade = _ade(pred, gt, endpoint)
+    ade = _ade(pred, gt)
     return _report(*_wta(ade, logits, ade.argmin(dim=1)), beta)
 
 
@@ -51,12 +47,11 @@ def scene_modes(ade: torch.Tensor, scene: torch.Tensor) -> torch.Tensor:
 
 
 def joint_wta_loss(pred: torch.Tensor, logits: torch.Tensor, gt: torch.Tensor, scene: torch.Tensor,
-                   beta: float = 1.0, scene_weight: float = 0.0, endpoint: float = 0.0
-                   ) -> tuple[torch.Tensor, dict[str, float]]:
+                   beta: float = 1.0, scene_weight: float = 0.0) -> tuple[torch.Tensor, dict[str, float]]:
     """(1 - scene_weight) x the rows' own winner-takes-all loss + scene_weight x the scene's: every
     row of a scene regresses the scene's mode (``scene_modes``) and learns it as the label, so
     the modes of one index become one joint future. 0: the paper's loss."""
-    ade = _ade(pred, gt, endpoint)
+    ade = _ade(pred, gt)
     reg, cls = _wta(ade, logits, ade.argmin(dim=1))
     if scene_weight > 0:
         scene_reg, scene_cls = _wta(ade, logits, scene_modes(ade, scene))
@@ -76,5 +71,5 @@ def batch_loss(cfg: TrainConfig, net: torch.nn.Module, batch: Batch) -> tuple[to
     the mode scores), or with ``scene_wta`` partly the scene's."""
     pred, logits, _ = net(batch)
     if cfg.scene_wta:
-        return joint_wta_loss(pred, logits, batch.future, batch.scene, cfg.beta, cfg.scene_wta, cfg.endpoint_loss)
-    return wta_loss(pred, logits, batch.future, cfg.beta, cfg.endpoint_loss)
+        return joint_wta_loss(pred, logits, batch.future, batch.scene, cfg.beta, cfg.scene_wta)
+    return wta_loss(pred, logits, batch.future, cfg.beta)
