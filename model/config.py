@@ -157,7 +157,9 @@ class TrainConfig:
     #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
     #: each agent's own best (model/training/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
     scene_wta: float = lever(0.0, "joint: loss share with one mode per scene (cpu: 0.5)", low=0, high=1)
-    #: Not in the paper (0: plain Adam): Adam's decoupled weight decay (AdamW), per step x lr.
+    #: Not in the paper (0: plain Adam): Adam's decoupled weight decay (AdamW; each step shrinks the
+    #: weights by lr x weight_decay). 0.05 measured ahead of 0 on seen and unseen scenarios
+    #: (benchmarks/README.md, "Learning per CPU-second"); off until the recipe's figures are re-run with it.
     weight_decay: float = lever(0.0, "AdamW's decoupled weight decay (0: Adam)", low=0)
 
     def __post_init__(self) -> None:
