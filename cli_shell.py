@@ -1,11 +1,13 @@
 """What wraps every ``starnet`` command: the root group (commands in pipeline order, flags shown
 as flags) and the entry point's shell: one line per bad-input error with exit status 1, Ctrl-C
 as one line with the command's resume hint, and the previous release's `fit` spellings.
-The commands themselves are in cli.py.
+Also the option checks every command shares. The commands themselves are in cli.py (the
+pipeline's) and cli_model.py (the models').
 """
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 
@@ -116,6 +118,53 @@ def _same_number(value: str, default: str) -> bool:
         return float(value) == float(default)
     except ValueError:
         return value == default
+
+
+def finite(value: float | None) -> float | None:
+    """A float option's value, refused where it is not a finite number (a range check passes NaN)."""
+    import math
+
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"{value} is not a finite number")
+    return value
+
+
+def positive(value: float | None) -> float | None:
+    """A float option that must be a finite number above 0."""
+    if value is not None and not (finite(value) > 0):
+        raise typer.BadParameter(f"{value} is not above 0")
+    return value
+
+
+def check_output_file(path: Path | None, option: str = "the output") -> None:
+    """An output file's path is usable before the work that fills it starts, and lies in no
+    folder another command owns (a staged data, predictions, run or raw folder)."""
+    if path is None:
+        return
+    if path.is_dir():
+        raise InputError(path, "is a folder; name the file to write")
+    if not path.parent.is_dir():
+        raise InputError(path, f"its folder {path.parent} does not exist")
+    from pipeline.infra.ownership import check_output
+
+    check_output(path, option)
+
+
+def use_threads(threads: int) -> None:
+    """``threads`` CPU threads for torch (intra- and inter-op) and for the BLAS libraries, which
+    read their variables when first loaded, before torch or numpy is imported (0: their defaults)."""
+    import os
+
+    if threads > 0:
+        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            os.environ[var] = str(threads)
+    import torch
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+        # Fails once set, or once parallel work has started in this process: then it stays.
+        with contextlib.suppress(RuntimeError):
+            torch.set_num_interop_threads(threads)
 
 
 def note(text: str) -> None:

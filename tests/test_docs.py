@@ -98,8 +98,7 @@ HISTORY = re.compile(r"\b[Ii]ssues? #?\d+|\b20\d\d-\d\d-\d\d\b|\b(?:this|an earl
 
 def test_no_page_comment_or_test_name_tells_the_projects_history() -> None:
     files = PAGES + sorted(p for folder in ("pipeline", "model", "tests", "benchmarks") for p in
-                           (REPO / folder).rglob("*.py")) + [REPO / name for name in ("cli.py", "cli_shell.py",
-                                                                                        "starnet.py")]
+                           (REPO / folder).rglob("*.py")) + sorted(REPO.glob("cli*.py")) + [REPO / "starnet.py"]
     hits = [f"{f.relative_to(REPO)}:{n}: {line.strip()}" for f in files if f != Path(__file__)
             for n, line in enumerate(f.read_text().splitlines(), 1) if HISTORY.search(line)]
     assert not hits, "\n".join(hits[:20])
