@@ -5,7 +5,19 @@ Bad input anywhere surfaces as one line ``error: <file>: <problem>`` and exit st
 
 from __future__ import annotations
 
+import signal
 import sys
+
+
+def _interrupted_while_starting(signum: int, frame: object) -> None:
+    sys.stderr.write("interrupted: nothing was started\n")
+    raise SystemExit(130)
+
+
+# A Ctrl-C during the imports below (a few tenths of a second) is one line, not a traceback from
+# inside them; cli_shell.run puts the commands' own handler in place.
+signal.signal(signal.SIGINT, _interrupted_while_starting)
+
 from dataclasses import replace
 from enum import Enum
 from pathlib import Path

@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.errors import InputError
+from pipeline.infra.lock import LOCK_NAME
 from pipeline.infra.store import sweep_dead_temporaries
 from pipeline.simulate.simulator import simulate
 
@@ -37,13 +38,13 @@ def _one_line(proc: subprocess.CompletedProcess, needle: str, code: int = 1) -> 
     return errors[0]
 
 
-def _interrupted(args: list[str], started: Path, min_wait: float = 0.0) -> subprocess.CompletedProcess:
-    """Run a command in its own process group, wait until ``started`` exists, then Ctrl-C the
-    whole group (as a terminal does: workers get it too)."""
+def _interrupted(args: list[str], started: Callable[[], bool], min_wait: float = 0.0) -> subprocess.CompletedProcess:
+    """Run a command in its own process group, wait until ``started()``, then Ctrl-C the whole
+    group (as a terminal does: workers get it too)."""
     proc = subprocess.Popen([*CLI, *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     deadline = time.monotonic() + 300
-    while not started.exists() and time.monotonic() < deadline and proc.poll() is None:
+    while not started() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
     time.sleep(min_wait)
     os.killpg(proc.pid, signal.SIGINT)
@@ -54,7 +55,7 @@ def _interrupted(args: list[str], started: Path, min_wait: float = 0.0) -> subpr
 def test_ctrl_c_says_what_was_kept_and_a_rerun_resumes(sim_data: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     proc = _interrupted(["fit", "--data", str(sim_data), "--out", str(run), "--epochs", "500", "--batch-size", "8"],
-                        run / "last.pt")
+                        (run / "last.pt").exists)
     _one_line(proc, "rerun with --resume to continue", code=130)
     proc = _cli("fit", "--data", str(sim_data), "--out", str(run), "--resume", "--epochs", "1")
     assert proc.returncode == 0 and "resuming" in proc.stdout + proc.stderr, proc.stdout + proc.stderr
@@ -65,11 +66,26 @@ def test_ctrl_c_of_workers_prints_no_traceback(tmp_path: Path) -> None:
     simulate(raw, "intersection", minutes=3, recordings=4, seed=2)
     staged = tmp_path / "staged"
     assert _cli("prepare", "inD", "--raw", str(raw), "--out", str(staged), "--workers", "1").returncode == 0
-    proc = _interrupted(["sample", "--data", str(staged), "--joint", "--workers", "2"], staged / ".starnet.lock",
-                        min_wait=2.0)
+    lock = staged / LOCK_NAME  # prepare leaves it empty; the running sample names itself there
+    proc = _interrupted(["sample", "--data", str(staged), "--joint", "--workers", "2"],
+                        lambda: "sample" in lock.read_text(), min_wait=0.5)
     _one_line(proc, "rerun the same command to resume", code=130)
     proc = _cli("sample", "--data", str(staged), "--joint", "--workers", "2")
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_ctrl_c_while_the_command_line_still_imports_is_one_line() -> None:
+    # A Ctrl-C at the moment the command imports typer, its first slow import.
+    script = ("import importlib.abc, os, signal, sys\n"
+              "class CtrlCAtTyper(importlib.abc.MetaPathFinder):\n"
+              "    def find_spec(self, name, path, target=None):\n"
+              "        if name == 'typer':\n"
+              "            os.kill(os.getpid(), signal.SIGINT)\n"
+              "sys.meta_path.insert(0, CtrlCAtTyper())\n"
+              "import cli\n"
+              "print('imported')\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 130 and proc.stdout == "" and proc.stderr == "interrupted: nothing was started\n", proc
 
 
 @pytest.fixture

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import multiprocessing
 import os
 import shutil
 import signal
@@ -18,6 +19,7 @@ import polars as pl
 import pytest
 
 from pipeline.errors import InputError
+from pipeline.infra import parallel
 from pipeline.sampling.sampler import sample
 from pipeline.sampling.tensor_store import open_store, store_dir
 from pipeline.staging.prepare import prepare
@@ -162,6 +164,21 @@ def test_workers_die_with_their_parent(tmp_path: Path) -> None:
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(parent.pid, signal.SIGKILL)
+
+
+@pytest.mark.skipif(not hasattr(signal, "pthread_sigmask"), reason="signal masks are POSIX")
+def test_a_ctrl_c_while_a_worker_is_still_importing_is_held_not_raised() -> None:
+    """A Ctrl-C that reaches a spawned worker before its initializer runs kills it (a traceback
+    from inside its imports) unless the worker was started the way run_jobs starts it."""
+    exitcodes = []
+    for start in (contextlib.nullcontext, parallel._born_deaf):
+        with parallel._main_not_rerun(), start():
+            worker = multiprocessing.get_context("spawn").Process(target=time.sleep, args=(0.2,))
+            worker.start()  # returns once the worker's interpreter is exec'd, long before its imports end
+        os.kill(worker.pid, signal.SIGINT)
+        worker.join(60)
+        exitcodes.append(worker.exitcode)
+    assert exitcodes[0] != 0 and exitcodes[1] == 0, exitcodes
 
 
 def test_a_stale_old_manifest_is_refused_by_sample(tmp_path: Path) -> None:

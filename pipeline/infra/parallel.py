@@ -9,6 +9,7 @@ the parent, however it ends.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import threading
 import time
@@ -29,10 +30,11 @@ def _die_with_parent(parent: int) -> None:
     """Worker initializer: a worker never outlives the command that started it (a kill -9 of the
     parent runs no cleanup, and an orphan would go on writing files). Linux kills it with the
     parent (PR_SET_PDEATHSIG); everywhere, a daemon thread exits it once it is reparented."""
-    import signal
-
     # Ctrl-C reaches the whole process group: the parent decides, a worker prints no traceback.
+    # The worker was born with it blocked (_born_deaf); one pending since is dropped here.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     try:
         import ctypes
 
@@ -73,6 +75,25 @@ def _main_not_rerun() -> Iterator[None]:
         main.__dict__.update(saved)
 
 
+@contextmanager
+def _born_deaf() -> Iterator[None]:
+    """Processes started inside the block are born with Ctrl-C blocked.
+
+    A spawned worker spends its first moments importing, before its initializer can ignore
+    Ctrl-C; a Ctrl-C to the process group then would print a KeyboardInterrupt traceback from
+    inside that import. A blocked signal mask survives the spawn's exec, so the worker holds
+    such a Ctrl-C pending until ``_die_with_parent`` drops it. Here it is held for the moment
+    of the start and delivered when the block ends: the parent still sees every Ctrl-C."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: Callable[[J], int],
              ahead: int | None = None, inline: bool = True) -> Iterator[tuple[J, Any]]:
     """Yield (job, fn(job) or the InputError it raised) in completion order.
@@ -102,7 +123,7 @@ def run_jobs(fn: Callable[[J], Any], jobs: list[J], workers: int | None, size: C
         while waiting or pending:
             while waiting and len(pending) < limit:
                 job = waiting.pop(0)
-                with _main_not_rerun():  # the pool starts its workers at the first submit
+                with _main_not_rerun(), _born_deaf():  # the pool starts its workers at the submits
                     pending[pool.submit(fn, job)] = job
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
