@@ -157,9 +157,9 @@ class TrainConfig:
     #: index whose summed ADE over the scene's agents is least, as minJointADE chooses) instead of
     #: each agent's own best (model/training/losses.py; 0: the paper's per-agent loss, 1: the scene's only).
     scene_wta: float = lever(0.0, "joint: loss share with one mode per scene (cpu: 0.5)", low=0, high=1)
-    #: Not in the paper (0: plain Adam): Adam's decoupled weight decay (AdamW; each step shrinks the
-    #: weights by lr x weight_decay). 0.05 measured ahead of 0 on seen and unseen scenarios
-    #: (benchmarks/README.md, "Learning per CPU-second"); off until the recipe's figures are re-run with it.
+    #: Not in the paper (0: plain Adam, the paper's): Adam's decoupled weight decay (AdamW; each
+    #: step shrinks the weights by lr x weight_decay). The cpu recipe's 0.05 measured ahead of 0 on
+    #: seen and unseen scenarios, at 10, 30 and 120 CPU-minutes (benchmarks/README.md, "Learning per CPU-second").
     weight_decay: float = lever(0.0, "AdamW's decoupled weight decay (0: Adam)", low=0)
 
     def __post_init__(self) -> None:
@@ -196,7 +196,8 @@ RECIPES = {
     "cpu": Recipe(replace(SIZES["fast"], decoder_state=True, map_chunks=16, neighbours=8, track_encoder="mlp",
                           joint_residual=True, context_residual=True, star_edges="directed"),
                   TrainConfig(epochs=20, batch_size=64, lr=7e-4, schedule="cosine", max_val_samples=3000,
-                              context_warmup=0.5, context_warmup_epochs=20, context_restart=True),
+                              context_warmup=0.5, context_warmup_epochs=20, context_restart=True,
+                              weight_decay=0.05),
                   threads=1, joint_scene_wta=0.5),
     "paper": Recipe(SIZES["paper"], TrainConfig(), threads=0),
 }
