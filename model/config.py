@@ -159,7 +159,8 @@ class TrainConfig:
     scene_wta: float = lever(0.0, "joint: loss share with one mode per scene (cpu: 0.5)", low=0, high=1)
     #: Not in the paper (0: plain Adam, the paper's): Adam's decoupled weight decay (AdamW; each
     #: step shrinks the weights by lr x weight_decay). The cpu recipe's 0.05 measured ahead of 0 on
-    #: seen and unseen scenarios, at 10, 30 and 120 CPU-minutes (benchmarks/README.md, "Learning per CPU-second").
+    #: seen and unseen scenarios at 10, 30 and 120 CPU-minutes, behind (inside the spread) at 5
+    #: (benchmarks/README.md, "Learning per CPU-second").
     weight_decay: float = lever(0.0, "AdamW's decoupled weight decay (0: Adam)", low=0)
 
     def __post_init__(self) -> None:
